@@ -1,0 +1,109 @@
+//! Subcommands and the model/parameter selection they share.
+
+mod simulate;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand, ValueEnum};
+
+use tetherlab::dynamics::{linear, ModelKind, ModelParams};
+
+/// Planner, simulator and controller for the tethered-satellite climber rig.
+#[derive(Debug, Parser)]
+#[command(name = "tetherlab", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Simulate a climber transit on the orbit or rig model.
+    Simulate(simulate::SimulateArgs),
+    /// Print the table inclination that emulates the orbit (eq. 47).
+    Inclination {
+        /// Rig parameter file (TOML, `model = "rig"`); default: the paper's rig.
+        #[arg(long)]
+        params: Option<PathBuf>,
+    },
+}
+
+/// `--model` on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ModelArg {
+    Orbit,
+    Rig,
+}
+
+impl Cli {
+    /// Runs the chosen subcommand.
+    pub fn run(self) -> anyhow::Result<()> {
+        match self.command {
+            Command::Simulate(args) => simulate::run(args),
+            Command::Inclination { params } => inclination(params.as_deref()),
+        }
+    }
+}
+
+/// Resolves `--model` and `--params`: the file's `model` key must agree
+/// with `--model` when both are given; without a file, the paper preset.
+fn resolve_params(model: Option<ModelArg>, params: Option<&Path>) -> anyhow::Result<ModelParams> {
+    let loaded = match params {
+        Some(path) => Some(ModelParams::load(path)?),
+        None => None,
+    };
+    let want = model.map(|m| match m {
+        ModelArg::Orbit => ModelKind::Orbit,
+        ModelArg::Rig => ModelKind::Rig,
+    });
+    match (want, loaded) {
+        (_, Some(p)) => {
+            let kind = kind_of(&p);
+            if let Some(w) = want.filter(|&w| w != kind) {
+                bail!(
+                    "--model {} disagrees with {}, which has model = \"{}\"",
+                    name(w),
+                    params.map(|p| p.display().to_string()).unwrap_or_default(),
+                    name(kind)
+                );
+            }
+            Ok(p)
+        }
+        (Some(ModelKind::Orbit), None) => Ok(ModelParams::preset("orbit-paper").context("preset")?),
+        (Some(ModelKind::Rig), None) => Ok(ModelParams::preset("rig-paper").context("preset")?),
+        (None, None) => bail!("give --model orbit|rig or --params FILE"),
+    }
+}
+
+fn kind_of(p: &ModelParams) -> ModelKind {
+    match p {
+        ModelParams::Orbit(_) => ModelKind::Orbit,
+        ModelParams::Rig(_) => ModelKind::Rig,
+    }
+}
+
+fn name(k: ModelKind) -> &'static str {
+    match k {
+        ModelKind::Orbit => "orbit",
+        ModelKind::Rig => "rig",
+    }
+}
+
+fn inclination(params: Option<&Path>) -> anyhow::Result<()> {
+    let p = match resolve_params(Some(ModelArg::Rig), params)? {
+        ModelParams::Rig(p) => p,
+        ModelParams::Orbit(_) => unreachable!("resolve_params checked the model"),
+    };
+    let phi = linear::inclination_eq47_rad(&p);
+    let alt = linear::inclination_coriolis_matched_rad(&p);
+    println!("phi_eq47_deg = {:.4}", phi.to_degrees());
+    println!("sin_phi = {:.6}", phi.sin());
+    println!("# eq. 47 matches the single-pendulum libration to the orbit's with Omega = omega;");
+    println!(
+        "# with Omega = omega cos(phi) (the Coriolis rate) instead: phi = {:.4} deg",
+        alt.to_degrees()
+    );
+    println!("# configured phi_deg = {}", p.phi_deg);
+    Ok(())
+}

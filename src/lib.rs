@@ -1,0 +1,15 @@
+//! tetherlab: planning, simulation and (later) operation of a turntable rig
+//! that emulates a tethered satellite system with a climber
+//! (Kojima, Sugimoto & Furukawa, Acta Astronautica 69 (2011) 96-108).
+//!
+//! - [`dynamics`]: the orbit and rig models of `shared/docs/physics.md`;
+//! - [`profile`]: climber profiles L1(t), constant-speed or sampled from CSV;
+//! - [`ode`]: the DOP853 integrator with dense output;
+//! - [`simulate`]: adaptive integration of a transit with its velocity steps;
+//! - [`plot`]: PNG plots in the paper's layout.
+
+pub mod dynamics;
+pub mod ode;
+pub mod plot;
+pub mod profile;
+pub mod simulate;

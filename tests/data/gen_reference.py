@@ -1,0 +1,162 @@
+#!/usr/bin/env python3
+"""Independent reference transits for tests/reference.rs.
+
+Integrates the prescribed-L1 dynamics with SciPy's solve_ivp (DOP853,
+rtol 1e-12) using the *scalar* forms of f (physics.md sections 2.2 and 2.3,
+the paper's eqs 32-34 and 42-44 as corrected there) and the explicit mass
+matrix of section 2.1. tetherlab implements the vector form of section 2.4
+instead, so agreement checks the algebra as well as the integration.
+
+Writes tests/data/reference_<case>.csv (t_s, angles, rates, T_N) and, for
+the sampled-profile case, the profile CSV it used. Run from the repo root:
+    python3 tests/data/gen_reference.py
+"""
+import math
+import pathlib
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+HERE = pathlib.Path(__file__).resolve().parent
+SAMPLES = 201
+
+ORBIT = dict(kind="orbit", mu=3.98613e14, R=6.6e6, L=1.0e5, m1=1000.0, m2=1000.0, e=1.0e4, c=0.0)
+ORBIT["Omega"] = math.sqrt(ORBIT["mu"] / ORBIT["R"] ** 3)
+ORBIT["period"] = 2 * math.pi / ORBIT["Omega"]
+
+PHI = math.radians(12.0)
+RIG = dict(kind="rig", m1=0.09, m2=0.09, L=0.40, e=0.04, R=0.70, omega=math.pi / 3, g=9.8, phi=PHI)
+RIG["c"] = 2 * 0.0197 * math.sqrt(RIG["g"] * math.sin(PHI) / RIG["L"])
+RIG["period"] = 2 * math.pi / RIG["omega"]
+
+
+def mass(p, th1, th2, L1):
+    m1, m2, L = p["m1"], p["m2"], p["L"]
+    L2 = L - L1
+    s12, c12 = math.sin(th1 - th2), math.cos(th1 - th2)
+    return np.array([
+        [(m1 + m2) * L1**2, m2 * L1 * L2 * c12, m2 * L1 * s12],
+        [m2 * L1 * L2 * c12, m2 * L2**2, m2 * L2 * s12],
+        [m2 * L1 * s12, m2 * L2 * s12, m1 + 2 * m2 * (1 - c12)],
+    ])
+
+
+def f_orbit(p, th1, th2, L1, th1d, th2d, L1d):
+    mu, R, L, m1, m2, Om = p["mu"], p["R"], p["L"], p["m1"], p["m2"], p["Omega"]
+    L2 = L - L1
+    s1, c1, s2, c2 = math.sin(th1), math.cos(th1), math.sin(th2), math.cos(th2)
+    s12, c12 = math.sin(th1 - th2), math.cos(th1 - th2)
+    a1, a2 = Om + th1d, Om + th2d
+    rho1 = math.hypot(R - L1 * c1, L1 * s1)
+    rho2 = math.hypot(R - L1 * c1 - L2 * c2, L1 * s1 + L2 * s2)
+    k1, k2 = mu / rho1**3, mu / rho2**3
+    f1 = (k1 * m1 * R * L1 * s1 + k2 * m2 * L1 * (R * s1 - L2 * s12)
+          - (m1 + m2) * R * L1 * Om**2 * s1 + m2 * L1 * L2 * a2**2 * s12
+          + 2 * (m1 + m2) * L1 * L1d * a1 - 2 * m2 * L1 * L1d * a2 * c12)
+    f2 = (k2 * m2 * L2 * (R * s2 + L1 * s12)
+          - m2 * L2 * R * Om**2 * s2 - m2 * L1 * L2 * a1**2 * s12
+          - 2 * m2 * L2 * L1d * Om + 2 * m2 * L2 * L1d * a1 * c12 - 2 * m2 * L2 * L1d * th2d)
+    f3 = (k1 * m1 * (L1 - R * c1) + k2 * m2 * (R * (c2 - c1) + (2 * L1 - L) * (1 - c12))
+          + 2 * m2 * L1d * (th1d - th2d) * s12
+          - m1 * L1 * a1**2 - m2 * L1 * a1**2 * (1 - c12) + m2 * L2 * a2**2 * (1 - c12)
+          + (m1 + m2) * R * Om**2 * c1 - m2 * R * Om**2 * c2)
+    return np.array([f1, f2, f3])
+
+
+def f_rig(p, th1, th2, L1, th1d, th2d, L1d):
+    R, L, m1, m2, w, phi = p["R"], p["L"], p["m1"], p["m2"], p["omega"], p["phi"]
+    L2 = L - L1
+    G = p["g"] * math.sin(phi)
+    W = w * math.cos(phi)
+    Wc2, Ws2 = (w * math.cos(phi)) ** 2, (w * math.sin(phi)) ** 2
+    s1, c1, s2, c2 = math.sin(th1), math.cos(th1), math.sin(th2), math.cos(th2)
+    s12, c12 = math.sin(th1 - th2), math.cos(th1 - th2)
+    a1, a2 = W + th1d, W + th2d
+    f1 = ((m1 + m2) * G * L1 * s1 - (m1 + m2) * R * L1 * Wc2 * s1 + m2 * L1 * L2 * a2**2 * s12
+          + 2 * (m1 + m2) * L1 * L1d * a1 - 2 * m2 * L1 * L1d * a2 * c12
+          - (m1 + m2) * L1**2 * Ws2 * c1 * s1 - m2 * L1 * L2 * Ws2 * c1 * s2)
+    f2 = (m2 * L2 * G * s2 - m2 * L2 * R * Wc2 * s2 - m2 * L1 * L2 * a1**2 * s12
+          - 2 * m2 * L2 * L1d * W + 2 * m2 * L2 * L1d * a1 * c12 - 2 * m2 * L2 * L1d * th2d
+          - m2 * L1 * L2 * Ws2 * s1 * c2 - m2 * L2**2 * Ws2 * s2 * c2)
+    f3 = (-(m1 + m2) * G * c1 + m2 * G * c2
+          - m1 * L1 * a1**2 - m2 * L1 * a1**2 * (1 - c12) + m2 * L2 * a2**2 * (1 - c12)
+          + (m1 + m2) * R * Wc2 * c1 - m2 * R * Wc2 * c2
+          + 2 * m2 * L1d * (th1d - th2d) * s12
+          - (m1 + m2) * L1 * Ws2 * s1**2 + m2 * L2 * Ws2 * s2**2 + m2 * (L1 - L2) * Ws2 * s1 * s2)
+    return np.array([f1, f2, f3])
+
+
+def accel(p, x, prof):
+    """thdd and T from rows 1-3 with L1, L1dot, L1ddot prescribed."""
+    th1, th2, th1d, th2d, L1, L1d, L1dd = x
+    M = mass(p, th1, th2, L1)
+    f = (f_orbit if p["kind"] == "orbit" else f_rig)(p, th1, th2, L1, th1d, th2d, L1d)
+    qd = np.array([th1d, th2d, L1d])
+    rhs = -f - p["c"] * M @ qd
+    b = rhs[:2] - M[:2, 2] * L1dd
+    thdd = np.linalg.solve(M[:2, :2], b)
+    qdd = np.array([thdd[0], thdd[1], L1dd])
+    T = -(M[2] @ qdd) + rhs[2]
+    return thdd, T
+
+
+def run(p, prof, tf, name):
+    """prof(t) -> (L1, L1d, L1dd) inside [0, tf]. Starts from rest, th = 0."""
+    def fun(t, y):
+        L1, L1d, L1dd = prof(t)
+        thdd, _ = accel(p, (y[0], y[1], y[2], y[3], L1, L1d, L1dd), prof)
+        return [y[2], y[3], thdd[0], thdd[1]]
+
+    n = 2 * math.pi / p["period"]
+    t_eval = np.linspace(0.0, tf, SAMPLES)
+    sol = solve_ivp(fun, (0.0, tf), [0.0, 0.0, 0.0, 0.0], method="DOP853", t_eval=t_eval,
+                    rtol=1e-12, atol=[1e-14, 1e-14, 1e-14 * n, 1e-14 * n])
+    assert sol.success, sol.message
+    rows = []
+    for k, t in enumerate(sol.t):
+        y = sol.y[:, k]
+        L1, L1d, L1dd = prof(t)
+        _, T = accel(p, (y[0], y[1], y[2], y[3], L1, L1d, L1dd), prof)
+        rows.append((t, y[0], y[1], y[2], y[3], T))
+    path = HERE / f"reference_{name}.csv"
+    with path.open("w") as fh:
+        fh.write("t_s,theta1_rad,theta2_rad,theta1dot_radps,theta2dot_radps,T_N\n")
+        for r in rows:
+            fh.write(",".join(repr(float(v)) for v in r) + "\n")
+    print(f"wrote {path} ({len(rows)} rows, nfev {sol.nfev})")
+
+
+def constant(p, direction, tf_orbits):
+    tf = tf_orbits * p["period"]
+    a, b = (p["e"], p["L"] - p["e"]) if direction == "descent" else (p["L"] - p["e"], p["e"])
+    v = (b - a) / tf
+    return (lambda t: (a + v * t, v, 0.0)), tf
+
+
+def cubic(p, direction, tf_orbits, name):
+    """Rest-to-rest cubic, also written as a profile CSV for `--profile FILE`."""
+    tf = tf_orbits * p["period"]
+    a, b = (p["e"], p["L"] - p["e"]) if direction == "descent" else (p["L"] - p["e"], p["e"])
+    D = b - a
+
+    def prof(t):
+        s = t / tf
+        return a + D * (3 * s**2 - 2 * s**3), D * 6 * (s - s**2) / tf, D * 6 * (1 - 2 * s) / tf**2
+
+    path = HERE / f"profile_{name}.csv"
+    with path.open("w") as fh:
+        fh.write("t_s,L1_m,L1dot_mps,L1ddot_mps2\n")
+        for t in np.linspace(0.0, tf, 51):
+            fh.write(",".join(repr(float(v)) for v in (t, *prof(t))) + "\n")
+    print(f"wrote {path}")
+    return prof, tf
+
+
+if __name__ == "__main__":
+    for p, direction, tf_orbits in [(ORBIT, "descent", 0.8), (ORBIT, "ascent", 0.6), (RIG, "descent", 0.8), (RIG, "ascent", 1.0)]:
+        prof, tf = constant(p, direction, tf_orbits)
+        run(p, prof, tf, f"{p['kind']}_{direction}_constant")
+    for p, direction, tf_orbits in [(RIG, "ascent", 1.0), (ORBIT, "descent", 0.6)]:
+        name = f"{p['kind']}_{direction}_cubic"
+        prof, tf = cubic(p, direction, tf_orbits, name)
+        run(p, prof, tf, name)
