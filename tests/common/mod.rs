@@ -1,0 +1,48 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use tetherlab::dynamics::{Model, ModelParams, OrbitParams, RigParams};
+
+/// The paper's orbit.
+pub fn orbit() -> Model {
+    Model::new(&ModelParams::Orbit(OrbitParams::default()))
+}
+
+/// The paper's rig at `phi_deg` with damping ratio `zeta`.
+pub fn rig(phi_deg: f64, zeta: f64) -> Model {
+    Model::new(&ModelParams::Rig(RigParams {
+        phi_deg,
+        damping_ratio: zeta,
+        ..RigParams::default()
+    }))
+}
+
+/// Both undamped models, named.
+pub fn undamped_models() -> Vec<(&'static str, Model)> {
+    vec![("orbit", orbit()), ("rig", rig(12.0, 0.0))]
+}
+
+/// Upward zero crossings of `x(t)`, refined by one Newton step with the rate `xd`.
+pub fn upward_crossings(t: &[f64], x: &[f64], xd: &[f64]) -> Vec<f64> {
+    (1..t.len())
+        .filter(|&k| x[k - 1] < 0.0 && x[k] >= 0.0)
+        .map(|k| {
+            let j = if x[k].abs() < x[k - 1].abs() { k } else { k - 1 };
+            t[j] - x[j] / xd[j]
+        })
+        .collect()
+}
+
+/// Local maxima of `x`, refined by a parabola through the three samples around each.
+pub fn maxima(t: &[f64], x: &[f64]) -> Vec<(f64, f64)> {
+    (1..t.len() - 1)
+        .filter(|&k| x[k] > x[k - 1] && x[k] >= x[k + 1])
+        .map(|k| {
+            let (a, b, c) = (x[k - 1], x[k], x[k + 1]);
+            let denom = a - 2.0 * b + c;
+            let off = if denom == 0.0 { 0.0 } else { 0.5 * (a - c) / denom };
+            let dt = t[k + 1] - t[k];
+            (t[k] + off * dt, b - 0.25 * (a - c) * off)
+        })
+        .collect()
+}
