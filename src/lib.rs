@@ -10,6 +10,7 @@
 
 pub mod dynamics;
 pub mod ode;
+pub mod plan;
 pub mod plot;
 pub mod profile;
 pub mod simulate;

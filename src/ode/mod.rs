@@ -9,7 +9,7 @@
 //! its coefficient table generated from SciPy (`scripts/gen_dop853_tableau.py`),
 //! so our results and the SciPy reference of `tests/data/` share one method.
 
-mod tableau;
+pub mod tableau;
 
 use nalgebra::SVector;
 use tableau::{A, B, C, D, E3, E5, INTERPOLATOR_POWER, N_STAGES, N_STAGES_EXTENDED};

@@ -1,0 +1,185 @@
+//! The discretised transit: control `u = L1ddot` piecewise linear on a
+//! uniform grid of N intervals, state `x = [th1, th2, th1dot, th2dot, L1, L1dot]`
+//! integrated by the DOP853 8th-order formula at a fixed step (a few substeps
+//! per interval), with the exact derivative of that discrete map with
+//! respect to the N + 1 control nodes (forward sensitivities through the
+//! Runge-Kutta stages).
+//!
+//! A fixed step makes the discrete J a smooth function of the controls, so
+//! Gauss-Newton converges and finite differences agree with the gradient;
+//! `tetherlab simulate` re-integrates the result adaptively as a check.
+
+use nalgebra::{DMatrix, DVector, SVector, Vector3};
+
+use crate::dynamics::{Model, State};
+use crate::ode::tableau::{A, B, C, N_STAGES};
+
+/// `[th1, th2, th1dot, th2dot, L1, L1dot]` [rad, rad/s, m, m/s].
+pub type X = SVector<f64, 6>;
+
+/// A uniform control grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grid {
+    /// Transit time [s].
+    pub tf_s: f64,
+    /// Control intervals.
+    pub intervals: usize,
+    /// Integration substeps per interval.
+    pub substeps: usize,
+}
+
+/// The transit for given control nodes, with sensitivities.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    /// State at each control node (N + 1 of them).
+    pub nodes: Vec<X>,
+    /// `d x(t_k) / d u` at each node (6 x (N + 1)), when requested.
+    pub node_sens: Vec<DMatrix<f64>>,
+    /// `d x(tf) / d u`.
+    pub final_sens: DMatrix<f64>,
+}
+
+impl Grid {
+    /// Interval length [s].
+    pub fn h_s(&self) -> f64 {
+        self.tf_s / self.intervals as f64
+    }
+
+    /// Node times [s].
+    pub fn node_times_s(&self) -> Vec<f64> {
+        (0..=self.intervals).map(|k| self.tf_s * k as f64 / self.intervals as f64).collect()
+    }
+}
+
+/// Right-hand side `dx/dt` for control value `u` [m/s^2].
+pub fn rhs(model: &Model, x: &X, u: f64) -> X {
+    let s = State { q: Vector3::new(x[0], x[1], x[4]), qd: Vector3::new(x[2], x[3], x[5]) };
+    let thdd = model.prescribed(&s, u).thdd_radps2;
+    X::new(x[2], x[3], thdd[0], thdd[1], x[5], u)
+}
+
+/// Reel force T [N] at state `x` with control `u`.
+pub fn reel_force(model: &Model, x: &X, u: f64) -> f64 {
+    let s = State { q: Vector3::new(x[0], x[1], x[4]), qd: Vector3::new(x[2], x[3], x[5]) };
+    model.prescribed(&s, u).t_n
+}
+
+/// Central-difference gradient of `g(x, u)` with respect to `[x; u]` (7 entries).
+/// Steps are `1e-5 * scale[i]`, so the error is about 1e-10 relative.
+pub fn gradient_xu(g: impl Fn(&X, f64) -> f64, x: &X, u: f64, scale: &[f64; 7]) -> [f64; 7] {
+    let jac = jacobian_xu(|x, u| SVector::<f64, 1>::new(g(x, u)), x, u, scale);
+    jac[0]
+}
+
+/// Central-difference Jacobian of a vector function `g(x, u)` with respect
+/// to `[x; u]`: `jac[row][col]`.
+pub fn jacobian_xu<const R: usize>(
+    g: impl Fn(&X, f64) -> SVector<f64, R>,
+    x: &X,
+    u: f64,
+    scale: &[f64; 7],
+) -> [[f64; 7]; R] {
+    let mut jac = [[0.0; 7]; R];
+    for i in 0..7 {
+        let h = 1e-5 * scale[i];
+        let (mut xp, mut xm, mut up, mut um) = (*x, *x, u, u);
+        if i < 6 {
+            xp[i] += h;
+            xm[i] -= h;
+        } else {
+            up += h;
+            um -= h;
+        }
+        let d = (g(&xp, up) - g(&xm, um)) / (2.0 * h);
+        for (row, out) in jac.iter_mut().enumerate() {
+            out[i] = d[row];
+        }
+    }
+    jac
+}
+
+/// Integrates from `x0` with control nodes `u` (N + 1 values), returning node
+/// states and (`with_sens`) `dx/du`; `keep_node_sens` keeps it at every node.
+pub fn evaluate(
+    model: &Model,
+    grid: &Grid,
+    x0: &X,
+    u: &DVector<f64>,
+    scale: &[f64; 7],
+    with_sens: bool,
+    keep_node_sens: bool,
+) -> Evaluation {
+    let n = grid.intervals;
+    let p = n + 1;
+    let hs = grid.h_s() / grid.substeps as f64;
+    let mut x = *x0;
+    let p = if with_sens { p } else { 0 };
+    let mut sens = DMatrix::<f64>::zeros(6, p);
+    let mut nodes = Vec::with_capacity(p);
+    let mut node_sens = Vec::new();
+    nodes.push(x);
+    if keep_node_sens {
+        node_sens.push(sens.clone());
+    }
+    let mut k_val = [X::zeros(); N_STAGES];
+    let mut k_sens: Vec<DMatrix<f64>> = vec![DMatrix::zeros(6, p); N_STAGES];
+    for k in 0..n {
+        for m in 0..grid.substeps {
+            // Control inside the interval: u(s) = (1 - s) u_k + s u_{k+1}, s in [0, 1].
+            let s0 = m as f64 / grid.substeps as f64;
+            for st in 0..N_STAGES {
+                let mut xs = x;
+                let mut dxs = sens.clone();
+                for j in 0..st {
+                    if A[st][j] != 0.0 {
+                        xs += k_val[j] * (hs * A[st][j]);
+                        if with_sens {
+                            dxs += &k_sens[j] * (hs * A[st][j]);
+                        }
+                    }
+                }
+                let s = s0 + C[st] / grid.substeps as f64;
+                let us = (1.0 - s) * u[k] + s * u[k + 1];
+                k_val[st] = rhs(model, &xs, us);
+                if !with_sens {
+                    continue;
+                }
+                let ks = &mut k_sens[st];
+                // Rows 0, 1: d(th_dot); rows 4: d(L1dot); row 5: du/dp (hat functions).
+                ks.row_mut(0).copy_from(&dxs.row(2));
+                ks.row_mut(1).copy_from(&dxs.row(3));
+                ks.row_mut(4).copy_from(&dxs.row(5));
+                ks.row_mut(5).fill(0.0);
+                ks[(5, k)] = 1.0 - s;
+                ks[(5, k + 1)] = s;
+                let accel = |x: &X, u: f64| {
+                    let f = rhs(model, x, u);
+                    SVector::<f64, 2>::new(f[2], f[3])
+                };
+                let jac = jacobian_xu(accel, &xs, us, scale);
+                for (row, g) in jac.iter().enumerate() {
+                    let mut out = dxs.row(0) * g[0];
+                    for (i, gi) in g.iter().enumerate().take(6).skip(1) {
+                        out += dxs.row(i) * *gi;
+                    }
+                    out[k] += g[6] * (1.0 - s);
+                    out[k + 1] += g[6] * s;
+                    ks.row_mut(2 + row).copy_from(&out);
+                }
+            }
+            for st in 0..N_STAGES {
+                if B[st] != 0.0 {
+                    x += k_val[st] * (hs * B[st]);
+                    if with_sens {
+                        sens += &k_sens[st] * (hs * B[st]);
+                    }
+                }
+            }
+        }
+        nodes.push(x);
+        if keep_node_sens {
+            node_sens.push(sens.clone());
+        }
+    }
+    Evaluation { nodes, node_sens, final_sens: sens }
+}
