@@ -6,11 +6,15 @@
 //! - [`profile`]: climber profiles L1(t), constant-speed or sampled from CSV;
 //! - [`ode`]: the DOP853 integrator with dense output;
 //! - [`simulate`]: adaptive integration of a transit with its velocity steps;
+//! - [`plan`]: optimal transits (the paper's TPBVP) by Gauss-Newton SQP;
+//! - [`check`]: feasibility of a profile against the reel's limits;
 //! - [`plot`]: PNG plots in the paper's layout.
 
+pub mod check;
 pub mod dynamics;
 pub mod ode;
 pub mod plan;
 pub mod plot;
 pub mod profile;
+pub mod reproduce;
 pub mod simulate;

@@ -1,5 +1,7 @@
 //! Subcommands and the model/parameter selection they share.
 
+mod plan;
+mod reproduce;
 mod simulate;
 
 use std::path::{Path, PathBuf};
@@ -21,6 +23,12 @@ pub struct Cli {
 enum Command {
     /// Simulate a climber transit on the orbit or rig model.
     Simulate(simulate::SimulateArgs),
+    /// Plan an optimal climber transit (the paper's TPBVP).
+    Plan(plan::PlanArgs),
+    /// Check a profile against the reel's limits and the tension bounds.
+    CheckProfile(plan::CheckArgs),
+    /// Plan and simulate the paper's 12 cases: Table 1 and the figure set.
+    Reproduce(reproduce::ReproduceArgs),
     /// Print the table inclination that emulates the orbit (eq. 47).
     Inclination {
         /// Rig parameter file (TOML, `model = "rig"`); default: the paper's rig.
@@ -41,6 +49,9 @@ impl Cli {
     pub fn run(self) -> anyhow::Result<()> {
         match self.command {
             Command::Simulate(args) => simulate::run(args),
+            Command::Plan(args) => plan::run_plan(args),
+            Command::CheckProfile(args) => plan::run_check(args),
+            Command::Reproduce(args) => reproduce::run(args),
             Command::Inclination { params } => inclination(params.as_deref()),
         }
     }

@@ -54,6 +54,12 @@ pub struct RigParams {
     /// Damping ratio zeta of the hanging pendulum of length L on the
     /// non-rotating table; the drag coefficient is c = 2 zeta sqrt(g sin phi / L).
     pub damping_ratio: f64,
+    /// Largest reel speed |L1dot| the reel stepper can follow [m/s].
+    pub reel_max_speed_mps: f64,
+    /// Largest reel acceleration |L1ddot| [m/s^2].
+    pub reel_max_accel_mps2: f64,
+    /// Smallest reel-string tension T [N]: the string can only pull.
+    pub min_tension_n: f64,
 }
 
 /// Either model's parameters, as read from a file with a `model` key.
@@ -124,6 +130,9 @@ impl Default for RigParams {
             g_mps2: 9.8,
             phi_deg: 12.0,
             damping_ratio: 0.0197,
+            reel_max_speed_mps: 0.30,
+            reel_max_accel_mps2: 2.0,
+            min_tension_n: 0.0,
         }
     }
 }
@@ -185,6 +194,14 @@ impl ModelParams {
                     p.damping_ratio,
                     p.damping_ratio >= 0.0 && p.damping_ratio.is_finite(),
                     "expected a finite value >= 0",
+                )?;
+                positive("reel_max_speed_mps", p.reel_max_speed_mps)?;
+                positive("reel_max_accel_mps2", p.reel_max_accel_mps2)?;
+                check(
+                    "min_tension_n",
+                    p.min_tension_n,
+                    p.min_tension_n.is_finite(),
+                    "expected a finite value",
                 )?;
                 (p.m1_kg, p.m2_kg, p.l_m, p.e_m, p.r_m)
             }

@@ -8,10 +8,12 @@
 //! J changes by less than the refinement tolerance. Shooting is well posed
 //! here: the librations are stable oscillations over at most a few orbits.
 
+mod output;
 mod problem;
 mod sqp;
 pub mod transcription;
 
+pub use output::{write_profile_csv, PlanReport, TerminalState, PROFILE_HEADER};
 pub use problem::orbit_equivalent_scales;
 
 use std::time::Instant;
@@ -170,7 +172,11 @@ pub fn plan(model: &Model, req: &PlanRequest) -> Result<Plan, PlanError> {
     let mut refinements = Vec::new();
     let mut iterations = 0;
     loop {
-        let grid = Grid { tf_s: req.tf_s, intervals, substeps: substeps(model, req.tf_s, intervals) };
+        let grid = Grid {
+            tf_s: req.tf_s,
+            intervals,
+            substeps: substeps(model, req.tf_s, intervals),
+        };
         let problem = Problem::new(model, req, grid);
         let sol = sqp::solve(&problem, p)?;
         iterations += sol.iterations;
@@ -209,16 +215,26 @@ fn validate(model: &Model, req: &PlanRequest) -> Result<(), PlanError> {
         return bad(format!("tf must be > 0, got {} s", req.tf_s));
     }
     if !(model.e_m > 0.0 && 2.0 * model.e_m < model.l_m) {
-        return bad(format!("e must satisfy 0 < e < L/2, got e = {} m, L = {} m", model.e_m, model.l_m));
+        return bad(format!(
+            "e must satisfy 0 < e < L/2, got e = {} m, L = {} m",
+            model.e_m, model.l_m
+        ));
     }
     if let Some(i) = req.weights.iter().position(|w| !(*w >= 0.0 && w.is_finite())) {
-        return bad(format!("weight w{} must be a finite number >= 0, got {}", i + 1, req.weights[i]));
+        return bad(format!(
+            "weight w{} must be a finite number >= 0, got {}",
+            i + 1,
+            req.weights[i]
+        ));
     }
     if req.min_tension_n.is_some_and(|t| !t.is_finite()) {
         return bad("the minimum tension must be finite".into());
     }
     if req.initial_intervals < 4 || req.max_intervals < req.initial_intervals {
-        return bad(format!("grid sizes {} .. {} are not usable", req.initial_intervals, req.max_intervals));
+        return bad(format!(
+            "grid sizes {} .. {} are not usable",
+            req.initial_intervals, req.max_intervals
+        ));
     }
     Ok(())
 }
@@ -236,7 +252,18 @@ fn initial_guess(req: &PlanRequest, n: usize) -> DVector<f64> {
         Guess::Constant => {
             let sign = if req.direction == Direction::Descent { 1.0 } else { -1.0 };
             let peak = 2.0 * n as f64;
-            DVector::from_iterator(n + 1, (0..=n).map(|k| if k == 0 { sign * peak } else if k == n { -sign * peak } else { 0.0 }))
+            DVector::from_iterator(
+                n + 1,
+                (0..=n).map(|k| {
+                    if k == 0 {
+                        sign * peak
+                    } else if k == n {
+                        -sign * peak
+                    } else {
+                        0.0
+                    }
+                }),
+            )
         }
     }
 }
@@ -244,7 +271,16 @@ fn initial_guess(req: &PlanRequest, n: usize) -> DVector<f64> {
 /// Doubles a piecewise-linear control grid exactly (midpoints are averages).
 fn refine(p: &DVector<f64>) -> DVector<f64> {
     let n = p.len() - 1;
-    DVector::from_iterator(2 * n + 1, (0..=2 * n).map(|i| if i % 2 == 0 { p[i / 2] } else { 0.5 * (p[i / 2] + p[i / 2 + 1]) }))
+    DVector::from_iterator(
+        2 * n + 1,
+        (0..=2 * n).map(|i| {
+            if i % 2 == 0 {
+                p[i / 2]
+            } else {
+                0.5 * (p[i / 2] + p[i / 2 + 1])
+            }
+        }),
+    )
 }
 
 /// Substeps per interval so that the fastest libration moves at most 0.3 rad a step.

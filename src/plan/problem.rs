@@ -77,7 +77,18 @@ impl<'a> Problem<'a> {
         let u_ref = d / (grid.tf_s * grid.tf_s);
         let n = model.orbit_rate_radps;
         let fd_scale = [1.0, 1.0, n, n, model.l_m, model.l_m / grid.tf_s, u_ref];
-        Self { model, req, grid, x0, l1_target_m, u_ref, w_eff, k_control: kl * kl / (kt * kt * kt), hard, fd_scale }
+        Self {
+            model,
+            req,
+            grid,
+            x0,
+            l1_target_m,
+            u_ref,
+            w_eff,
+            k_control: kl * kl / (kt * kt * kt),
+            hard,
+            fd_scale,
+        }
     }
 
     /// Number of control variables.
@@ -116,7 +127,15 @@ impl<'a> Problem<'a> {
     pub fn linearise(&self, p: &DVector<f64>, derivatives: bool) -> Linearisation {
         let u = self.controls(p);
         let need_nodes = derivatives && self.req.min_tension_n.is_some();
-        let eval = evaluate(self.model, &self.grid, &self.x0, &u, &self.fd_scale, derivatives, need_nodes);
+        let eval = evaluate(
+            self.model,
+            &self.grid,
+            &self.x0,
+            &u,
+            &self.fd_scale,
+            derivatives,
+            need_nodes,
+        );
         let nv = self.n_vars();
         let xf = eval.nodes[eval.nodes.len() - 1];
         let sf = &eval.final_sens * self.u_ref;
@@ -152,7 +171,10 @@ impl<'a> Problem<'a> {
             } else {
                 let rm = DMatrix::from_rows(&rows_r);
                 let rv = DVector::from_vec(r);
-                (rm.transpose() * rv * 2.0 + &q * p * 2.0, (rm.transpose() * &rm + &q) * 2.0)
+                (
+                    rm.transpose() * rv * 2.0 + &q * p * 2.0,
+                    (rm.transpose() * &rm + &q) * 2.0,
+                )
             };
             (grad, hess, DMatrix::from_rows(&c_rows))
         } else {

@@ -9,7 +9,9 @@
 //! certifies an infeasible bound.
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT, ZeroConeT};
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT, ZeroConeT,
+};
 use nalgebra::{DMatrix, DVector};
 
 use super::problem::{Linearisation, Problem};
@@ -60,18 +62,36 @@ pub fn solve(problem: &Problem<'_>, p0: DVector<f64>) -> Result<GridSolution, Pl
                 tension_violation_n: t_viol,
             });
         }
-        tracing::debug!(it, intervals = problem.grid.intervals, j = lin.j, feas, step = d.amax(), kkt, t_viol, "sqp iteration");
+        tracing::debug!(
+            it,
+            intervals = problem.grid.intervals,
+            j = lin.j,
+            feas,
+            step = d.amax(),
+            kkt,
+            t_viol,
+            "sqp iteration"
+        );
         mu = mu.max(2.0 * lambda.amax().max(nu.amax()));
         p = line_search(problem, &p, &d, &lin, mu);
     }
-    Err(PlanError::NotConverged { iterations: MAX_ITER, intervals: problem.grid.intervals })
+    Err(PlanError::NotConverged {
+        iterations: MAX_ITER,
+        intervals: problem.grid.intervals,
+    })
 }
 
 fn violation(c: &DVector<f64>, margin: &DVector<f64>) -> f64 {
     c.abs().sum() + margin.iter().map(|m| (-m).max(0.0)).sum::<f64>()
 }
 
-fn line_search(problem: &Problem<'_>, p: &DVector<f64>, d: &DVector<f64>, lin: &Linearisation, mu: f64) -> DVector<f64> {
+fn line_search(
+    problem: &Problem<'_>,
+    p: &DVector<f64>,
+    d: &DVector<f64>,
+    lin: &Linearisation,
+    mu: f64,
+) -> DVector<f64> {
     let phi0 = lin.j + mu * violation(&lin.c, &lin.t_margin);
     let slope = lin.grad.dot(d) - mu * violation(&lin.c, &lin.t_margin);
     let mut alpha = 1.0;
@@ -100,7 +120,11 @@ fn qp_step(lin: &Linearisation) -> Result<(DVector<f64>, DVector<f64>, DVector<f
         rhs.rows_mut(0, n).copy_from(&(-&lin.grad));
         rhs.rows_mut(n, m).copy_from(&(-&lin.c));
         let sol = kkt.lu().solve(&rhs).ok_or(PlanError::SingularKkt)?;
-        return Ok((sol.rows(0, n).into_owned(), sol.rows(n, m).into_owned(), DVector::zeros(0)));
+        return Ok((
+            sol.rows(0, n).into_owned(),
+            sol.rows(n, m).into_owned(),
+            DVector::zeros(0),
+        ));
     }
     let k = lin.t_margin.len();
     // Clarabel: min 1/2 d^T P d + q^T d, A d + s = b, s in K.
@@ -120,16 +144,23 @@ fn qp_step(lin: &Linearisation) -> Result<(DVector<f64>, DVector<f64>, DVector<f
         .tol_feas(1e-12)
         .build()
         .map_err(|e| PlanError::Qp(format!("{e:?}")))?;
-    let mut solver = DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings).map_err(|e| PlanError::Qp(format!("{e:?}")))?;
+    let mut solver =
+        DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings).map_err(|e| PlanError::Qp(format!("{e:?}")))?;
     solver.solve();
     match solver.solution.status {
         SolverStatus::Solved | SolverStatus::AlmostSolved => {}
-        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => return Err(PlanError::InfeasibleTension),
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+            return Err(PlanError::InfeasibleTension)
+        }
         other => return Err(PlanError::Qp(format!("QP status {other:?}"))),
     }
     let d = DVector::from_column_slice(&solver.solution.x);
     let z = &solver.solution.z;
-    Ok((d, DVector::from_column_slice(&z[..m]), DVector::from_column_slice(&z[m..])))
+    Ok((
+        d,
+        DVector::from_column_slice(&z[..m]),
+        DVector::from_column_slice(&z[m..]),
+    ))
 }
 
 fn csc_full(a: &DMatrix<f64>) -> CscMatrix<f64> {

@@ -47,20 +47,28 @@ impl Grid {
 
     /// Node times [s].
     pub fn node_times_s(&self) -> Vec<f64> {
-        (0..=self.intervals).map(|k| self.tf_s * k as f64 / self.intervals as f64).collect()
+        (0..=self.intervals)
+            .map(|k| self.tf_s * k as f64 / self.intervals as f64)
+            .collect()
     }
 }
 
 /// Right-hand side `dx/dt` for control value `u` [m/s^2].
 pub fn rhs(model: &Model, x: &X, u: f64) -> X {
-    let s = State { q: Vector3::new(x[0], x[1], x[4]), qd: Vector3::new(x[2], x[3], x[5]) };
+    let s = State {
+        q: Vector3::new(x[0], x[1], x[4]),
+        qd: Vector3::new(x[2], x[3], x[5]),
+    };
     let thdd = model.prescribed(&s, u).thdd_radps2;
     X::new(x[2], x[3], thdd[0], thdd[1], x[5], u)
 }
 
 /// Reel force T [N] at state `x` with control `u`.
 pub fn reel_force(model: &Model, x: &X, u: f64) -> f64 {
-    let s = State { q: Vector3::new(x[0], x[1], x[4]), qd: Vector3::new(x[2], x[3], x[5]) };
+    let s = State {
+        q: Vector3::new(x[0], x[1], x[4]),
+        qd: Vector3::new(x[2], x[3], x[5]),
+    };
     model.prescribed(&s, u).t_n
 }
 
@@ -181,5 +189,9 @@ pub fn evaluate(
             node_sens.push(sens.clone());
         }
     }
-    Evaluation { nodes, node_sens, final_sens: sens }
+    Evaluation {
+        nodes,
+        node_sens,
+        final_sens: sens,
+    }
 }

@@ -166,6 +166,20 @@ impl SampledProfile {
         }
     }
 
+    /// The same motion in other units: times multiplied by `time_factor`,
+    /// lengths by `length_factor` (the paper's orbit-to-rig replay in
+    /// normalised time t / T_orbit and length L1 / L).
+    pub fn scaled(&self, time_factor: f64, length_factor: f64) -> Self {
+        let v = length_factor / time_factor;
+        let a = v / time_factor;
+        Self {
+            t_s: self.t_s.iter().map(|t| t * time_factor).collect(),
+            l1_m: self.l1_m.iter().map(|x| x * length_factor).collect(),
+            l1dot_mps: self.l1dot_mps.iter().map(|x| x * v).collect(),
+            l1ddot_mps2: self.l1ddot_mps2.iter().map(|x| x * a).collect(),
+        }
+    }
+
     /// The knot times [s].
     pub fn knot_times_s(&self) -> &[f64] {
         &self.t_s

@@ -1,0 +1,284 @@
+//! `tetherlab plan` and `tetherlab check-profile`.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use clap::Args;
+
+use tetherlab::check::{check_profile, Limits, Violation};
+use tetherlab::dynamics::{Model, ModelParams};
+use tetherlab::plan::{plan, write_profile_csv, Guess, Plan, PlanReport, PlanRequest, Terminal, TerminalState};
+use tetherlab::plot::{plot_panels, Series};
+use tetherlab::profile::{ConstantSpeed, Direction, Profile, SampledProfile};
+use tetherlab::simulate::{simulate, SimOptions, Trajectory};
+
+use super::{resolve_params, ModelArg};
+
+#[derive(Debug, Args)]
+pub struct PlanArgs {
+    /// Model to plan on.
+    #[arg(long, value_enum)]
+    model: Option<ModelArg>,
+    /// Parameter file (TOML); default: the paper preset of --model.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Transit direction.
+    #[arg(long, value_enum)]
+    direction: Direction,
+    /// Transit time in orbits (table revolutions on the rig).
+    #[arg(long)]
+    tf_orbits: f64,
+    /// Which terminal conditions are hard.
+    #[arg(long, value_enum, default_value = "paper")]
+    terminal: Terminal,
+    /// Weights w1,w2,w3,w4 on th1^2, th2^2, th1dot^2, th2dot^2 (SI at orbit scale).
+    #[arg(long, value_delimiter = ',', num_args = 4, default_values_t = PlanRequest::PAPER_WEIGHTS)]
+    weights: Vec<f64>,
+    /// Path constraint T(t) >= X [N] (the reel string can only pull).
+    #[arg(long)]
+    min_tension_n: Option<f64>,
+    /// Initial guess.
+    #[arg(long, value_enum, default_value = "cubic")]
+    guess: Guess,
+    /// Output profile CSV; profile.json is written beside it.
+    #[arg(long)]
+    out: PathBuf,
+    /// Rows of the profile CSV (uniform in time, both ends included).
+    #[arg(long, default_value_t = 1001)]
+    rows: usize,
+    /// Print profile.json on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Draw L1/L, th1, th2 with the constant-speed transit overlaid (PNG beside the CSV).
+    #[arg(long)]
+    plot: bool,
+    /// Plan on the orbit, then re-express the profile on the rig in t / T_orbit and L1 / L, as the paper did.
+    #[arg(long, value_parser = ["rig"])]
+    scale_to: Option<String>,
+    /// Rig parameters for --scale-to (default: the paper's rig).
+    #[arg(long)]
+    rig_params: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct CheckArgs {
+    /// Profile CSV (t_s,L1_m[,L1dot_mps,L1ddot_mps2]).
+    file: PathBuf,
+    /// Model to check on.
+    #[arg(long, value_enum)]
+    model: Option<ModelArg>,
+    /// Parameter file with the reel's limits; default: the paper preset.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Margin at both tether ends [m]; default: e from the parameters.
+    #[arg(long)]
+    margin_m: Option<f64>,
+    /// Override the minimum reel-string tension [N].
+    #[arg(long)]
+    min_tension_n: Option<f64>,
+}
+
+pub fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
+    let params = resolve_params(args.model, args.params.as_deref())?;
+    let model = Model::new(&params);
+    if !(args.tf_orbits > 0.0 && args.tf_orbits.is_finite()) {
+        bail!("--tf-orbits must be > 0, got {}", args.tf_orbits);
+    }
+    if args.rows < 2 {
+        bail!("--rows must be at least 2");
+    }
+    let weights: [f64; 4] = args
+        .weights
+        .clone()
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("--weights takes exactly 4 numbers"))?;
+    let scale_to_rig = args.scale_to.is_some();
+    if scale_to_rig && !matches!(params, ModelParams::Orbit(_)) {
+        bail!("--scale-to rig re-expresses an orbit plan: use it with --model orbit");
+    }
+    let req = PlanRequest {
+        terminal: args.terminal,
+        weights,
+        min_tension_n: args.min_tension_n,
+        guess: args.guess,
+        ..PlanRequest::new(args.direction, args.tf_orbits * model.orbit_period_s())
+    };
+    let plan = plan(&model, &req).context("planning failed")?;
+
+    // The profile is written for the rig when --scale-to rig, otherwise for the planning model.
+    let (target_params, profile) = if scale_to_rig {
+        let rig_params = resolve_params(Some(ModelArg::Rig), args.rig_params.as_deref())?;
+        let rig = Model::new(&rig_params);
+        let scaled = plan
+            .profile()
+            .scaled(rig.orbit_period_s() / model.orbit_period_s(), rig.l_m / model.l_m);
+        (rig_params, scaled)
+    } else {
+        (params.clone(), plan.profile())
+    };
+    let target = Model::new(&target_params);
+    let mut limits = Limits::from_params(&target_params, None);
+    if let Some(t) = args.min_tension_n {
+        limits.min_tension_n = Some(t);
+    }
+    let (violations, traj) =
+        check_profile(&target, &profile, &limits, args.rows).context("re-simulating the plan failed")?;
+
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let file = File::create(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    write_profile_csv(BufWriter::new(file), &traj).with_context(|| format!("cannot write {}", args.out.display()))?;
+    let report = report(
+        &plan,
+        &req,
+        &params,
+        &target_params,
+        scale_to_rig,
+        args.tf_orbits,
+        &traj,
+        &target,
+        violations,
+    );
+    let json = serde_json::to_string_pretty(&report)?;
+    let json_path = args.out.with_file_name("profile.json");
+    std::fs::write(&json_path, &json).with_context(|| format!("cannot write {}", json_path.display()))?;
+    print_violations(&args.out, &report.violations);
+    if args.plot {
+        let png = args.out.with_extension("png");
+        draw_with_constant(
+            &png,
+            &target,
+            &traj,
+            args.direction,
+            &format!("{:?} plan", args.terminal),
+        )?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "J = {:.6} (terminal {:.6}, control {:.6}) on {} intervals, {} SQP iterations, KKT {:.1e}, {:.3} s",
+            report.j,
+            report.j_terminal,
+            report.j_control,
+            report.intervals,
+            report.iterations,
+            report.kkt_residual,
+            report.wall_s
+        );
+        println!("wrote {} and {}", args.out.display(), json_path.display());
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn report(
+    plan: &Plan,
+    req: &PlanRequest,
+    params: &ModelParams,
+    target_params: &ModelParams,
+    scaled: bool,
+    tf_orbits: f64,
+    traj: &Trajectory,
+    target: &Model,
+    violations: Vec<Violation>,
+) -> PlanReport {
+    let transit = &traj.samples[..=traj.tf_index];
+    let t_min = transit.iter().fold(
+        (f64::INFINITY, 0.0),
+        |a, s| if s.t_n < a.0 { (s.t_n, s.t_s) } else { a },
+    );
+    PlanReport {
+        model: kind(target_params),
+        params: target_params.clone(),
+        planned_on: kind(params),
+        request: req.clone(),
+        tf_orbits,
+        j: plan.j,
+        j_terminal: plan.j_terminal,
+        j_control: plan.j_control,
+        terminal_state: if scaled {
+            TerminalState::from_trajectory(traj)
+        } else {
+            plan.terminal_state()
+        },
+        terminal_state_resimulated: TerminalState::from_trajectory(traj),
+        t_min_n: t_min.0,
+        t_min_t_orbits: t_min.1 / target.orbit_period_s(),
+        intervals: plan.grid.intervals,
+        refinements: plan.refinements.clone(),
+        iterations: plan.iterations,
+        kkt_residual: plan.kkt_residual,
+        constraint_residual: plan.constraint_residual,
+        tension_violation_n: plan.tension_violation_n,
+        wall_s: plan.wall_s,
+        violations,
+    }
+}
+
+fn kind(p: &ModelParams) -> &'static str {
+    match p {
+        ModelParams::Orbit(_) => "orbit",
+        ModelParams::Rig(_) => "rig",
+    }
+}
+
+fn print_violations(file: &Path, violations: &[Violation]) {
+    for v in violations {
+        eprintln!("{}: infeasible: {v}", file.display());
+    }
+}
+
+/// Plots a planned transit over the constant-speed one of the same direction and tf.
+pub fn draw_with_constant(
+    png: &Path,
+    model: &Model,
+    traj: &Trajectory,
+    direction: Direction,
+    label: &str,
+) -> anyhow::Result<()> {
+    let (a, b) = direction.endpoints_m(model.l_m, model.e_m);
+    let constant = ConstantSpeed {
+        l1_start_m: a,
+        l1_end_m: b,
+        duration_s: traj.tf_s,
+    };
+    let opts = SimOptions {
+        samples: traj.tf_index + 1,
+        observe_s: traj.samples[traj.samples.len() - 1].t_s - traj.tf_s,
+        ..SimOptions::default()
+    };
+    let reference = simulate(model, &constant, &opts)?;
+    let period = model.orbit_period_s();
+    let series = [
+        Series::from_trajectory("constant speed", &reference, model.l_m, period),
+        Series::from_trajectory(label, traj, model.l_m, period),
+    ];
+    let title = format!("{direction:?}, tf = {:.2} orbits", traj.tf_s / period);
+    plot_panels(png, &title, &series)?;
+    Ok(())
+}
+
+pub fn run_check(args: CheckArgs) -> anyhow::Result<()> {
+    let params = resolve_params(args.model, args.params.as_deref())?;
+    let model = Model::new(&params);
+    let mut limits = Limits::from_params(&params, args.margin_m);
+    if let Some(t) = args.min_tension_n {
+        limits.min_tension_n = Some(t);
+    }
+    let profile = SampledProfile::from_csv_path(&args.file, model.l_m)?;
+    let (violations, _) = check_profile(&model, &profile, &limits, 2001).context("simulating the profile failed")?;
+    if violations.is_empty() {
+        println!(
+            "{}: feasible ({:.3} s transit)",
+            args.file.display(),
+            profile.duration_s()
+        );
+        return Ok(());
+    }
+    print_violations(&args.file, &violations);
+    bail!("{}: {} violation(s)", args.file.display(), violations.len());
+}

@@ -1,0 +1,97 @@
+//! `tetherlab reproduce`: the paper's Table 1 and figure set, in simulation.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+
+use tetherlab::dynamics::{Model, ModelParams};
+use tetherlab::plot::{plot_panels, Series};
+use tetherlab::profile::Direction;
+use tetherlab::reproduce::{run_case, Metrics, PAPER_TF_ORBITS};
+
+use super::{resolve_params, ModelArg};
+
+#[derive(Debug, Args)]
+pub struct ReproduceArgs {
+    /// Model; default: both, the orbit and the rig.
+    #[arg(long, value_enum)]
+    model: Option<ModelArg>,
+    /// Output directory.
+    #[arg(long, default_value = "out/reproduce")]
+    out: PathBuf,
+}
+
+pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
+    let models = match args.model {
+        Some(m) => vec![m],
+        None => vec![ModelArg::Orbit, ModelArg::Rig],
+    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut csv = String::from(
+        "model,direction,tf_orbits,profile,theta1_tf_rad,theta2_tf_rad,residual_theta1_rad,residual_theta2_rad,J\n",
+    );
+    let mut md = String::from(
+        "# Table 1 (simulation): terminal angles and residual libration over 2 orbits after arrival\n\n\
+         | model | direction | tf [orbits] | profile | θ1(tf) [deg] | θ2(tf) [deg] | max \\|θ1\\| after [deg] | max \\|θ2\\| after [deg] | J |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
+    );
+    for m in models {
+        let params = resolve_params(Some(m), None)?;
+        let name = match params {
+            ModelParams::Orbit(_) => "orbit",
+            ModelParams::Rig(_) => "rig",
+        };
+        let model = Model::new(&params);
+        for direction in [Direction::Descent, Direction::Ascent] {
+            for tf in PAPER_TF_ORBITS {
+                let case =
+                    run_case(&model, direction, tf).with_context(|| format!("{name} {direction:?} tf = {tf}"))?;
+                let dir = format!("{direction:?}").to_lowercase();
+                for (label, traj, j) in [
+                    ("constant", &case.constant, f64::INFINITY),
+                    ("optimal", &case.optimal, case.j_optimal),
+                ] {
+                    let m = Metrics::of(traj);
+                    writeln!(
+                        csv,
+                        "{name},{dir},{tf},{label},{},{},{},{},{j}",
+                        m.theta1_tf_rad, m.theta2_tf_rad, m.residual_theta1_rad, m.residual_theta2_rad
+                    )?;
+                    writeln!(
+                        md,
+                        "| {name} | {dir} | {tf} | {label} | {:.3} | {:.3} | {:.3} | {:.3} | {} |",
+                        m.theta1_tf_rad.to_degrees(),
+                        m.theta2_tf_rad.to_degrees(),
+                        m.residual_theta1_rad.to_degrees(),
+                        m.residual_theta2_rad.to_degrees(),
+                        if j.is_finite() { format!("{j:.4}") } else { "inf".into() }
+                    )?;
+                }
+                let period = model.orbit_period_s();
+                let series = [
+                    Series::from_trajectory("constant speed", &case.constant, model.l_m, period),
+                    Series::from_trajectory("optimal", &case.optimal, model.l_m, period),
+                ];
+                let png = args.out.join(format!("{name}_{dir}_tf{tf:.1}.png"));
+                plot_panels(
+                    &png,
+                    &format!("{name}, {dir}, tf = {tf} orbits (then 2 orbits parked)"),
+                    &series,
+                )?;
+                eprintln!(
+                    "{name} {dir} tf = {tf}: planned in {:.3} s, J = {:.5}",
+                    case.plan_wall_s, case.j_optimal
+                );
+            }
+        }
+    }
+    std::fs::write(args.out.join("table1.csv"), csv).context("cannot write table1.csv")?;
+    std::fs::write(args.out.join("table1.md"), md).context("cannot write table1.md")?;
+    println!(
+        "wrote {}/table1.md, table1.csv and 12 figures per model",
+        args.out.display()
+    );
+    Ok(())
+}
