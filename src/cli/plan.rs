@@ -34,7 +34,7 @@ pub struct PlanArgs {
     #[arg(long, value_enum, default_value = "paper")]
     terminal: Terminal,
     /// Weights w1,w2,w3,w4 on th1^2, th2^2, th1dot^2, th2dot^2 (SI at orbit scale).
-    #[arg(long, value_delimiter = ',', num_args = 4, default_values_t = PlanRequest::PAPER_WEIGHTS)]
+    #[arg(long, value_delimiter = ',', default_values_t = PlanRequest::PAPER_WEIGHTS, allow_negative_numbers = true)]
     weights: Vec<f64>,
     /// Path constraint T(t) >= X [N] (the reel string can only pull).
     #[arg(long)]

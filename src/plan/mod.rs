@@ -185,8 +185,8 @@ pub fn plan(model: &Model, req: &PlanRequest) -> Result<Plan, PlanError> {
             1 => f64::INFINITY,
             n => ((refinements[n - 1].1 - refinements[n - 2].1) / refinements[n - 1].1).abs(),
         };
-        if change < req.refine_tol || 2 * intervals > req.max_intervals {
-            if change >= req.refine_tol {
+        if change <= req.refine_tol || 2 * intervals > req.max_intervals {
+            if change > req.refine_tol {
                 return Err(PlanError::NotRefined { change, intervals });
             }
             return Ok(Plan {
@@ -292,4 +292,29 @@ fn substeps(model: &Model, tf_s: f64, intervals: usize) -> usize {
         .map(|m| m[1].w_radps)
         .fold(model.orbit_rate_radps * 10.0, f64::max);
     ((tf_s / intervals as f64) * w_max / 0.3).ceil().max(1.0) as usize
+}
+
+/// J and its gradient with respect to the control nodes u_k [m/s^2] on a
+/// grid of `intervals`, with the sensitivities the solver uses; for tests
+/// and diagnostics (e.g. against finite differences).
+pub fn cost_and_gradient(
+    model: &Model,
+    req: &PlanRequest,
+    intervals: usize,
+    u_mps2: &DVector<f64>,
+) -> (f64, DVector<f64>) {
+    let grid = Grid {
+        tf_s: req.tf_s,
+        intervals,
+        substeps: substeps(model, req.tf_s, intervals),
+    };
+    let problem = Problem::new(model, req, grid);
+    let lin = problem.linearise(&(u_mps2 / problem.u_ref), true);
+    (lin.j, lin.grad / problem.u_ref)
+}
+
+/// The initial guess of `req` on `intervals`, as control nodes [m/s^2].
+pub fn guess_controls(model: &Model, req: &PlanRequest, intervals: usize) -> DVector<f64> {
+    let (a, b) = req.direction.endpoints_m(model.l_m, model.e_m);
+    initial_guess(req, intervals) * ((b - a).abs() / (req.tf_s * req.tf_s))
 }

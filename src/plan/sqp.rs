@@ -106,9 +106,12 @@ fn line_search(
     p + d * alpha
 }
 
+/// A QP solution: the step, the equality multipliers, the tension multipliers.
+type QpSolution = (DVector<f64>, DVector<f64>, DVector<f64>);
+
 /// Solves the QP subproblem; returns the step and the multipliers of the
 /// equality and tension constraints.
-fn qp_step(lin: &Linearisation) -> Result<(DVector<f64>, DVector<f64>, DVector<f64>), PlanError> {
+fn qp_step(lin: &Linearisation) -> Result<QpSolution, PlanError> {
     let n = lin.grad.len();
     let m = lin.c.len();
     if lin.t_margin.is_empty() {
