@@ -139,7 +139,8 @@ fn bad_plan_requests_exit_non_zero_and_write_nothing() {
     let dir = tempfile::tempdir().expect("tempdir");
     let csv = dir.path().join("p.csv");
     let c = csv.to_str().expect("utf8");
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 5] = [
+        (&["--tf-orbits", "0.6", "--max-iterations", "2"], "did not converge"),
         (&["--tf-orbits", "0"], "tf-orbits"),
         (&["--tf-orbits", "0.6", "--weights", "25,-1,2.5e6,2.5e6"], "w2"),
         (&["--tf-orbits", "0.6", "--min-tension-n", "0.2"], "infeasible"),

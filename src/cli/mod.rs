@@ -7,7 +7,7 @@ mod simulate;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
 
 use tetherlab::dynamics::{linear, ModelKind, ModelParams};
 
@@ -37,13 +37,6 @@ enum Command {
     },
 }
 
-/// `--model` on the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum ModelArg {
-    Orbit,
-    Rig,
-}
-
 impl Cli {
     /// Runs the chosen subcommand.
     pub fn run(self) -> anyhow::Result<()> {
@@ -59,24 +52,21 @@ impl Cli {
 
 /// Resolves `--model` and `--params`: the file's `model` key must agree
 /// with `--model` when both are given; without a file, the paper preset.
-fn resolve_params(model: Option<ModelArg>, params: Option<&Path>) -> anyhow::Result<ModelParams> {
+fn resolve_params(model: Option<ModelKind>, params: Option<&Path>) -> anyhow::Result<ModelParams> {
     let loaded = match params {
         Some(path) => Some(ModelParams::load(path)?),
         None => None,
     };
-    let want = model.map(|m| match m {
-        ModelArg::Orbit => ModelKind::Orbit,
-        ModelArg::Rig => ModelKind::Rig,
-    });
+    let want = model;
     match (want, loaded) {
         (_, Some(p)) => {
-            let kind = kind_of(&p);
+            let kind = p.kind();
             if let Some(w) = want.filter(|&w| w != kind) {
                 bail!(
                     "--model {} disagrees with {}, which has model = \"{}\"",
-                    name(w),
+                    w.name(),
                     params.map(|p| p.display().to_string()).unwrap_or_default(),
-                    name(kind)
+                    kind.name()
                 );
             }
             Ok(p)
@@ -87,22 +77,8 @@ fn resolve_params(model: Option<ModelArg>, params: Option<&Path>) -> anyhow::Res
     }
 }
 
-fn kind_of(p: &ModelParams) -> ModelKind {
-    match p {
-        ModelParams::Orbit(_) => ModelKind::Orbit,
-        ModelParams::Rig(_) => ModelKind::Rig,
-    }
-}
-
-fn name(k: ModelKind) -> &'static str {
-    match k {
-        ModelKind::Orbit => "orbit",
-        ModelKind::Rig => "rig",
-    }
-}
-
 fn inclination(params: Option<&Path>) -> anyhow::Result<()> {
-    let p = match resolve_params(Some(ModelArg::Rig), params)? {
+    let p = match resolve_params(Some(ModelKind::Rig), params)? {
         ModelParams::Rig(p) => p,
         ModelParams::Orbit(_) => unreachable!("resolve_params checked the model"),
     };

@@ -8,19 +8,19 @@ use anyhow::{bail, Context};
 use clap::Args;
 
 use tetherlab::check::{check_profile, Limits, Violation};
-use tetherlab::dynamics::{Model, ModelParams};
+use tetherlab::dynamics::{Model, ModelKind, ModelParams};
 use tetherlab::plan::{plan, write_profile_csv, Guess, Plan, PlanReport, PlanRequest, Terminal, TerminalState};
 use tetherlab::plot::{plot_panels, Series};
 use tetherlab::profile::{ConstantSpeed, Direction, Profile, SampledProfile};
 use tetherlab::simulate::{simulate, SimOptions, Trajectory};
 
-use super::{resolve_params, ModelArg};
+use super::resolve_params;
 
 #[derive(Debug, Args)]
 pub struct PlanArgs {
     /// Model to plan on.
     #[arg(long, value_enum)]
-    model: Option<ModelArg>,
+    model: Option<ModelKind>,
     /// Parameter file (TOML); default: the paper preset of --model.
     #[arg(long)]
     params: Option<PathBuf>,
@@ -42,6 +42,9 @@ pub struct PlanArgs {
     /// Initial guess.
     #[arg(long, value_enum, default_value = "cubic")]
     guess: Guess,
+    /// SQP iteration limit per grid.
+    #[arg(long, default_value_t = 60)]
+    max_iterations: usize,
     /// Output profile CSV; profile.json is written beside it.
     #[arg(long)]
     out: PathBuf,
@@ -68,7 +71,7 @@ pub struct CheckArgs {
     file: PathBuf,
     /// Model to check on.
     #[arg(long, value_enum)]
-    model: Option<ModelArg>,
+    model: Option<ModelKind>,
     /// Parameter file with the reel's limits; default: the paper preset.
     #[arg(long)]
     params: Option<PathBuf>,
@@ -103,13 +106,14 @@ pub fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
         weights,
         min_tension_n: args.min_tension_n,
         guess: args.guess,
+        max_iterations: args.max_iterations,
         ..PlanRequest::new(args.direction, args.tf_orbits * model.orbit_period_s())
     };
     let plan = plan(&model, &req).context("planning failed")?;
 
     // The profile is written for the rig when --scale-to rig, otherwise for the planning model.
     let (target_params, profile) = if scale_to_rig {
-        let rig_params = resolve_params(Some(ModelArg::Rig), args.rig_params.as_deref())?;
+        let rig_params = resolve_params(Some(ModelKind::Rig), args.rig_params.as_deref())?;
         let rig = Model::new(&rig_params);
         let scaled = plan
             .profile()
@@ -192,9 +196,9 @@ fn report(
         |a, s| if s.t_n < a.0 { (s.t_n, s.t_s) } else { a },
     );
     PlanReport {
-        model: kind(target_params),
+        model: target_params.kind().name(),
         params: target_params.clone(),
-        planned_on: kind(params),
+        planned_on: params.kind().name(),
         request: req.clone(),
         tf_orbits,
         j: plan.j,
@@ -209,6 +213,7 @@ fn report(
         t_min_n: t_min.0,
         t_min_t_orbits: t_min.1 / target.orbit_period_s(),
         intervals: plan.grid.intervals,
+        substeps: plan.grid.substeps,
         refinements: plan.refinements.clone(),
         iterations: plan.iterations,
         kkt_residual: plan.kkt_residual,
@@ -216,13 +221,6 @@ fn report(
         tension_violation_n: plan.tension_violation_n,
         wall_s: plan.wall_s,
         violations,
-    }
-}
-
-fn kind(p: &ModelParams) -> &'static str {
-    match p {
-        ModelParams::Orbit(_) => "orbit",
-        ModelParams::Rig(_) => "rig",
     }
 }
 

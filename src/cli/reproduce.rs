@@ -6,18 +6,18 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use tetherlab::dynamics::{Model, ModelParams};
+use tetherlab::dynamics::{Model, ModelKind};
 use tetherlab::plot::{plot_panels, Series};
 use tetherlab::profile::Direction;
 use tetherlab::reproduce::{run_case, Metrics, PAPER_TF_ORBITS};
 
-use super::{resolve_params, ModelArg};
+use super::resolve_params;
 
 #[derive(Debug, Args)]
 pub struct ReproduceArgs {
     /// Model; default: both, the orbit and the rig.
     #[arg(long, value_enum)]
-    model: Option<ModelArg>,
+    model: Option<ModelKind>,
     /// Output directory.
     #[arg(long, default_value = "out/reproduce")]
     out: PathBuf,
@@ -26,7 +26,7 @@ pub struct ReproduceArgs {
 pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     let models = match args.model {
         Some(m) => vec![m],
-        None => vec![ModelArg::Orbit, ModelArg::Rig],
+        None => vec![ModelKind::Orbit, ModelKind::Rig],
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut csv = String::from(
@@ -39,10 +39,7 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     );
     for m in models {
         let params = resolve_params(Some(m), None)?;
-        let name = match params {
-            ModelParams::Orbit(_) => "orbit",
-            ModelParams::Rig(_) => "rig",
-        };
+        let name = params.kind().name();
         let model = Model::new(&params);
         for direction in [Direction::Descent, Direction::Ascent] {
             for tf in PAPER_TF_ORBITS {

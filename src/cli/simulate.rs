@@ -7,18 +7,18 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use clap::Args;
 
-use tetherlab::dynamics::{Model, ModelParams};
+use tetherlab::dynamics::{Model, ModelKind};
 use tetherlab::plot::{plot_panels, Series};
 use tetherlab::profile::{ConstantSpeed, Direction, Profile, SampledProfile};
 use tetherlab::simulate::{simulate, write_trajectory_csv, SimOptions, Summary, Tolerances};
 
-use super::{resolve_params, ModelArg};
+use super::resolve_params;
 
 #[derive(Debug, Args)]
 pub struct SimulateArgs {
     /// Which model to integrate.
     #[arg(long, value_enum)]
-    model: Option<ModelArg>,
+    model: Option<ModelKind>,
     /// Parameter file (TOML); default: the paper preset of --model.
     #[arg(long)]
     params: Option<PathBuf>,
@@ -92,10 +92,7 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
     let json_path = args.out.join("summary.json");
     std::fs::write(&json_path, &json).with_context(|| format!("cannot write {}", json_path.display()))?;
     let png_path = args.out.join("trajectory.png");
-    let kind = match params {
-        ModelParams::Orbit(_) => "orbit",
-        ModelParams::Rig(_) => "rig",
-    };
+    let kind = params.kind().name();
     let title = format!(
         "{kind} model, {} profile, tf = {:.3} orbits",
         args.profile,

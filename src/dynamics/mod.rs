@@ -20,13 +20,33 @@ pub use params::{ModelParams, OrbitParams, ParamError, RigParams};
 use nalgebra::Vector2;
 
 /// The two physical systems.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum ModelKind {
     /// Model A: a TSS on a circular orbit.
     Orbit,
     /// Model B: the inclined turntable rig.
     Rig,
+}
+
+impl ModelKind {
+    /// `orbit` or `rig`, as in parameter files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Orbit => "orbit",
+            Self::Rig => "rig",
+        }
+    }
+}
+
+impl ModelParams {
+    /// Which model these parameters describe.
+    pub fn kind(&self) -> ModelKind {
+        match self {
+            Self::Orbit(_) => ModelKind::Orbit,
+            Self::Rig(_) => ModelKind::Rig,
+        }
+    }
 }
 
 /// A ready-to-evaluate model: parameters reduced to what the equations use.

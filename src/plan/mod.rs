@@ -69,6 +69,8 @@ pub struct PlanRequest {
     pub max_intervals: usize,
     /// Relative change of J between grids that ends the refinement.
     pub refine_tol: f64,
+    /// SQP iteration limit per grid.
+    pub max_iterations: usize,
 }
 
 impl PlanRequest {
@@ -87,6 +89,7 @@ impl PlanRequest {
             initial_intervals: 25,
             max_intervals: 400,
             refine_tol: 1e-3,
+            max_iterations: 60,
         }
     }
 }

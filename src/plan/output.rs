@@ -64,6 +64,8 @@ pub struct PlanReport {
     pub t_min_t_orbits: f64,
     /// Control intervals of the final grid.
     pub intervals: usize,
+    /// Integration substeps per interval on that grid.
+    pub substeps: usize,
     /// `[intervals, J]` of every grid solved.
     pub refinements: Vec<(usize, f64)>,
     /// SQP iterations over all grids.

@@ -34,7 +34,6 @@ pub struct GridSolution {
     pub tension_violation_n: f64,
 }
 
-const MAX_ITER: usize = 60;
 const STEP_TOL: f64 = 1e-10;
 const KKT_TOL: f64 = 1e-6;
 const FEAS_TOL: f64 = 1e-11;
@@ -43,7 +42,7 @@ const FEAS_TOL: f64 = 1e-11;
 pub fn solve(problem: &Problem<'_>, p0: DVector<f64>) -> Result<GridSolution, PlanError> {
     let mut p = p0;
     let mut mu: f64 = 1.0;
-    for it in 0..MAX_ITER {
+    for it in 0..problem.req.max_iterations {
         let lin = problem.linearise(&p, true);
         let (d, lambda, nu) = qp_step(&lin)?;
         let stationarity = &lin.grad + lin.c_jac.transpose() * &lambda - lin.t_jac.transpose() * &nu;
@@ -76,7 +75,7 @@ pub fn solve(problem: &Problem<'_>, p0: DVector<f64>) -> Result<GridSolution, Pl
         p = line_search(problem, &p, &d, &lin, mu);
     }
     Err(PlanError::NotConverged {
-        iterations: MAX_ITER,
+        iterations: problem.req.max_iterations,
         intervals: problem.grid.intervals,
     })
 }
