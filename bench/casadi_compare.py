@@ -21,53 +21,28 @@ import subprocess
 import tempfile
 import time
 
+import sys
+
 import casadi as ca
 from scipy.integrate._ivp import dop853_coefficients as dop
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-ORBIT = dict(kind="orbit", mu=3.98613e14, R=6.6e6, L=1.0e5, m1=1000.0, m2=1000.0, e=1.0e4, c=0.0)
-ORBIT["Omega"] = math.sqrt(ORBIT["mu"] / ORBIT["R"] ** 3)
-ORBIT["period"] = 2 * math.pi / ORBIT["Omega"]
-RIG = dict(kind="rig", m1=0.09, m2=0.09, L=0.40, e=0.04, R=0.70, omega=math.pi / 3, g=9.8, phi=math.radians(12.0))
-RIG["c"] = 2 * 0.0197 * math.sqrt(RIG["g"] * math.sin(RIG["phi"]) / RIG["L"])
-RIG["period"] = 2 * math.pi / RIG["omega"]
+sys.path.insert(0, str(ROOT / "tests" / "data"))
+from tss_model import mass_rows, nonlinear, parameters  # noqa: E402  (the same equations as the SciPy reference)
+
+ORBIT, RIG = parameters()
 
 
 def accel(p, x, u):
     """th1dd, th2dd (symbolic) from rows 1-2 of M qdd + f = [0,0,-T] - c M qd (physics.md 2-3)."""
     th1, th2, th1d, th2d, L1, L1d = [x[i] for i in range(6)]
-    m1, m2, L = p["m1"], p["m2"], p["L"]
-    L2 = L - L1
-    s1, c1, s2, c2 = ca.sin(th1), ca.cos(th1), ca.sin(th2), ca.cos(th2)
-    s12, c12 = ca.sin(th1 - th2), ca.cos(th1 - th2)
-    M11, M12, M13 = (m1 + m2) * L1**2, m2 * L1 * L2 * c12, m2 * L1 * s12
-    M22, M23 = m2 * L2**2, m2 * L2 * s12
-    if p["kind"] == "orbit":
-        mu, R, Om = p["mu"], p["R"], p["Omega"]
-        a1, a2 = Om + th1d, Om + th2d
-        rho1 = ca.sqrt((R - L1 * c1) ** 2 + (L1 * s1) ** 2)
-        rho2 = ca.sqrt((R - L1 * c1 - L2 * c2) ** 2 + (L1 * s1 + L2 * s2) ** 2)
-        k1, k2 = mu / rho1**3, mu / rho2**3
-        f1 = (k1 * m1 * R * L1 * s1 + k2 * m2 * L1 * (R * s1 - L2 * s12) - (m1 + m2) * R * L1 * Om**2 * s1
-              + m2 * L1 * L2 * a2**2 * s12 + 2 * (m1 + m2) * L1 * L1d * a1 - 2 * m2 * L1 * L1d * a2 * c12)
-        f2 = (k2 * m2 * L2 * (R * s2 + L1 * s12) - m2 * L2 * R * Om**2 * s2 - m2 * L1 * L2 * a1**2 * s12
-              - 2 * m2 * L2 * L1d * Om + 2 * m2 * L2 * L1d * a1 * c12 - 2 * m2 * L2 * L1d * th2d)
-    else:
-        R, w, phi = p["R"], p["omega"], p["phi"]
-        G, W = p["g"] * math.sin(phi), w * math.cos(phi)
-        Wc2, Ws2 = (w * math.cos(phi)) ** 2, (w * math.sin(phi)) ** 2
-        a1, a2 = W + th1d, W + th2d
-        f1 = ((m1 + m2) * G * L1 * s1 - (m1 + m2) * R * L1 * Wc2 * s1 + m2 * L1 * L2 * a2**2 * s12
-              + 2 * (m1 + m2) * L1 * L1d * a1 - 2 * m2 * L1 * L1d * a2 * c12
-              - (m1 + m2) * L1**2 * Ws2 * c1 * s1 - m2 * L1 * L2 * Ws2 * c1 * s2)
-        f2 = (m2 * L2 * G * s2 - m2 * L2 * R * Wc2 * s2 - m2 * L1 * L2 * a1**2 * s12
-              - 2 * m2 * L2 * L1d * W + 2 * m2 * L2 * L1d * a1 * c12 - 2 * m2 * L2 * L1d * th2d
-              - m2 * L1 * L2 * Ws2 * s1 * c2 - m2 * L2**2 * Ws2 * s2 * c2)
+    M = mass_rows(p, th1, th2, L1, ca)
+    f1, f2, _ = nonlinear(p, th1, th2, L1, th1d, th2d, L1d, ca)
     c = p["c"]
-    b1 = -f1 - M13 * u - c * (M11 * th1d + M12 * th2d + M13 * L1d)
-    b2 = -f2 - M23 * u - c * (M12 * th1d + M22 * th2d + M23 * L1d)
-    D = M11 * M22 - M12**2
-    return (M22 * b1 - M12 * b2) / D, (M11 * b2 - M12 * b1) / D
+    b1 = -f1 - M[0][2] * u - c * (M[0][0] * th1d + M[0][1] * th2d + M[0][2] * L1d)
+    b2 = -f2 - M[1][2] * u - c * (M[1][0] * th1d + M[1][1] * th2d + M[1][2] * L1d)
+    D = M[0][0] * M[1][1] - M[0][1] ** 2
+    return (M[1][1] * b1 - M[0][1] * b2) / D, (M[0][0] * b2 - M[0][1] * b1) / D
 
 
 def rhs(p, x, u):

@@ -241,3 +241,16 @@ fn bad_requests_are_rejected_with_reasons() {
     wide.e_m = 0.5 * wide.l_m;
     assert!(err(&ok, &wide).contains("e must"));
 }
+
+#[test]
+fn rig_cost_uses_the_orbit_equivalent_scaling_of_physics_md_section_7() {
+    let (kt, kl) = tetherlab::plan::orbit_equivalent_scales(&common::rig(12.0, 0.0197));
+    assert!((kt - 889.34).abs() < 0.01, "kt = {kt}");
+    assert!((kl - 2.5e5).abs() < 1e-6, "kl = {kl}");
+    let control = kl * kl / kt.powi(3);
+    assert!((control - 88.853).abs() < 1e-3, "control factor {control}");
+    // Equivalently J = 88.853 x (rig-SI J with w1 = w2 = 0.28136, w3 = w4 = 0.035574).
+    assert!((25.0 / control - 0.28136).abs() < 1e-5);
+    assert!((2.5e6 / (kt * kt) / control - 0.035574).abs() < 1e-6);
+    assert_eq!(tetherlab::plan::orbit_equivalent_scales(&common::orbit()), (1.0, 1.0));
+}

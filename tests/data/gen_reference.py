@@ -17,80 +17,19 @@ import pathlib
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from tss_model import mass_rows, nonlinear, parameters
+
 HERE = pathlib.Path(__file__).resolve().parent
 SAMPLES = 201
 
-ORBIT = dict(kind="orbit", mu=3.98613e14, R=6.6e6, L=1.0e5, m1=1000.0, m2=1000.0, e=1.0e4, c=0.0)
-ORBIT["Omega"] = math.sqrt(ORBIT["mu"] / ORBIT["R"] ** 3)
-ORBIT["period"] = 2 * math.pi / ORBIT["Omega"]
-
-PHI = math.radians(12.0)
-RIG = dict(kind="rig", m1=0.09, m2=0.09, L=0.40, e=0.04, R=0.70, omega=math.pi / 3, g=9.8, phi=PHI)
-RIG["c"] = 2 * 0.0197 * math.sqrt(RIG["g"] * math.sin(PHI) / RIG["L"])
-RIG["period"] = 2 * math.pi / RIG["omega"]
-
-
-def mass(p, th1, th2, L1):
-    m1, m2, L = p["m1"], p["m2"], p["L"]
-    L2 = L - L1
-    s12, c12 = math.sin(th1 - th2), math.cos(th1 - th2)
-    return np.array([
-        [(m1 + m2) * L1**2, m2 * L1 * L2 * c12, m2 * L1 * s12],
-        [m2 * L1 * L2 * c12, m2 * L2**2, m2 * L2 * s12],
-        [m2 * L1 * s12, m2 * L2 * s12, m1 + 2 * m2 * (1 - c12)],
-    ])
-
-
-def f_orbit(p, th1, th2, L1, th1d, th2d, L1d):
-    mu, R, L, m1, m2, Om = p["mu"], p["R"], p["L"], p["m1"], p["m2"], p["Omega"]
-    L2 = L - L1
-    s1, c1, s2, c2 = math.sin(th1), math.cos(th1), math.sin(th2), math.cos(th2)
-    s12, c12 = math.sin(th1 - th2), math.cos(th1 - th2)
-    a1, a2 = Om + th1d, Om + th2d
-    rho1 = math.hypot(R - L1 * c1, L1 * s1)
-    rho2 = math.hypot(R - L1 * c1 - L2 * c2, L1 * s1 + L2 * s2)
-    k1, k2 = mu / rho1**3, mu / rho2**3
-    f1 = (k1 * m1 * R * L1 * s1 + k2 * m2 * L1 * (R * s1 - L2 * s12)
-          - (m1 + m2) * R * L1 * Om**2 * s1 + m2 * L1 * L2 * a2**2 * s12
-          + 2 * (m1 + m2) * L1 * L1d * a1 - 2 * m2 * L1 * L1d * a2 * c12)
-    f2 = (k2 * m2 * L2 * (R * s2 + L1 * s12)
-          - m2 * L2 * R * Om**2 * s2 - m2 * L1 * L2 * a1**2 * s12
-          - 2 * m2 * L2 * L1d * Om + 2 * m2 * L2 * L1d * a1 * c12 - 2 * m2 * L2 * L1d * th2d)
-    f3 = (k1 * m1 * (L1 - R * c1) + k2 * m2 * (R * (c2 - c1) + (2 * L1 - L) * (1 - c12))
-          + 2 * m2 * L1d * (th1d - th2d) * s12
-          - m1 * L1 * a1**2 - m2 * L1 * a1**2 * (1 - c12) + m2 * L2 * a2**2 * (1 - c12)
-          + (m1 + m2) * R * Om**2 * c1 - m2 * R * Om**2 * c2)
-    return np.array([f1, f2, f3])
-
-
-def f_rig(p, th1, th2, L1, th1d, th2d, L1d):
-    R, L, m1, m2, w, phi = p["R"], p["L"], p["m1"], p["m2"], p["omega"], p["phi"]
-    L2 = L - L1
-    G = p["g"] * math.sin(phi)
-    W = w * math.cos(phi)
-    Wc2, Ws2 = (w * math.cos(phi)) ** 2, (w * math.sin(phi)) ** 2
-    s1, c1, s2, c2 = math.sin(th1), math.cos(th1), math.sin(th2), math.cos(th2)
-    s12, c12 = math.sin(th1 - th2), math.cos(th1 - th2)
-    a1, a2 = W + th1d, W + th2d
-    f1 = ((m1 + m2) * G * L1 * s1 - (m1 + m2) * R * L1 * Wc2 * s1 + m2 * L1 * L2 * a2**2 * s12
-          + 2 * (m1 + m2) * L1 * L1d * a1 - 2 * m2 * L1 * L1d * a2 * c12
-          - (m1 + m2) * L1**2 * Ws2 * c1 * s1 - m2 * L1 * L2 * Ws2 * c1 * s2)
-    f2 = (m2 * L2 * G * s2 - m2 * L2 * R * Wc2 * s2 - m2 * L1 * L2 * a1**2 * s12
-          - 2 * m2 * L2 * L1d * W + 2 * m2 * L2 * L1d * a1 * c12 - 2 * m2 * L2 * L1d * th2d
-          - m2 * L1 * L2 * Ws2 * s1 * c2 - m2 * L2**2 * Ws2 * s2 * c2)
-    f3 = (-(m1 + m2) * G * c1 + m2 * G * c2
-          - m1 * L1 * a1**2 - m2 * L1 * a1**2 * (1 - c12) + m2 * L2 * a2**2 * (1 - c12)
-          + (m1 + m2) * R * Wc2 * c1 - m2 * R * Wc2 * c2
-          + 2 * m2 * L1d * (th1d - th2d) * s12
-          - (m1 + m2) * L1 * Ws2 * s1**2 + m2 * L2 * Ws2 * s2**2 + m2 * (L1 - L2) * Ws2 * s1 * s2)
-    return np.array([f1, f2, f3])
+ORBIT, RIG = parameters()
 
 
 def accel(p, x, prof):
     """thdd and T from rows 1-3 with L1, L1dot, L1ddot prescribed."""
     th1, th2, th1d, th2d, L1, L1d, L1dd = x
-    M = mass(p, th1, th2, L1)
-    f = (f_orbit if p["kind"] == "orbit" else f_rig)(p, th1, th2, L1, th1d, th2d, L1d)
+    M = np.array(mass_rows(p, th1, th2, L1, math))
+    f = np.array(nonlinear(p, th1, th2, L1, th1d, th2d, L1d, math))
     qd = np.array([th1d, th2d, L1d])
     rhs = -f - p["c"] * M @ qd
     b = rhs[:2] - M[:2, 2] * L1dd
