@@ -1,6 +1,38 @@
 //! Wire protocol between the tetherlab host and the rig's motion firmware.
 //!
-//! `#![no_std]` and allocation-free, so real firmware can link it. The
-//! framing, messages and fail-safes are not written yet; nothing in this
-//! crate is usable for motion until they are.
+//! `#![no_std]`, no allocator: the same code can run on the MCU. Three layers,
+//! specified for firmware authors in `firmware-protocol/README.md`:
+//!
+//! - [`frame`]: COBS-delimited frames `len | seq | ack | payload | crc16`, at most
+//!   [`MAX_FRAME`] bytes on the wire, CRC-16/MCRF4XX (Klipper's), and a
+//!   byte-at-a-time decoder that resynchronises after garbage;
+//! - [`message`]: the host and MCU messages, serialised with postcard;
+//! - [`link`]: reliable delivery: cumulative acks, go-back-N retransmission on
+//!   an RFC 6298 timer, a send window bounded by the peer's receive window,
+//!   duplicate suppression.
 #![no_std]
+
+pub mod frame;
+pub mod link;
+pub mod message;
+mod rto;
+
+pub use rto::RtoEstimator;
+
+/// Protocol version sent in the handshake; bump on any incompatible change.
+pub const PROTOCOL_VERSION: u16 = 1;
+
+/// Largest frame on the wire, delimiter included [bytes]: fits a small MCU receive buffer.
+pub const MAX_FRAME: usize = 128;
+
+/// Largest payload of one frame [bytes].
+pub const MAX_PAYLOAD: usize = 120;
+
+/// Header bytes before the payload: `len`, `seq`, `ack`.
+pub const HEADER_LEN: usize = 3;
+
+/// CRC bytes after the payload.
+pub const CRC_LEN: usize = 2;
+
+/// The CRC: CRC-16/MCRF4XX (poly 0x1021 reflected, init 0xFFFF, no final xor), as Klipper.
+pub const CRC: crc::Crc<u16> = crc::Crc::<u16>::new(&crc::CRC_16_MCRF4XX);

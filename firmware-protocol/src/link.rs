@@ -1,0 +1,236 @@
+//! Reliable, ordered delivery over frames (both ends run the same machine).
+//!
+//! Sender: data frames get consecutive sequence numbers; at most
+//! `min(W, peer window)` are unacknowledged; when the oldest has waited one
+//! RTO, every unacknowledged frame is sent again in order (go-back-N) and the
+//! RTO doubles. RTT samples come only from frames sent once (Karn).
+//! Receiver: a data frame is delivered only if its `seq` is the next expected
+//! one; duplicates and frames after a gap are dropped. Every data frame
+//! received schedules an acknowledgement, piggybacked on the next data frame
+//! or sent as a pure ack (`len = 0`).
+
+use crate::frame::{encode, Frame};
+use crate::{RtoEstimator, MAX_FRAME, MAX_PAYLOAD};
+
+/// What a received frame meant.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Received<'a> {
+    /// New data, in order: deliver it.
+    Data(&'a [u8]),
+    /// A pure acknowledgement.
+    AckOnly,
+    /// A frame already delivered (its ack was lost): dropped, re-acked.
+    Duplicate,
+    /// A frame after a gap (an earlier one was lost): dropped, re-acked.
+    OutOfOrder,
+}
+
+/// The link cannot go on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkError {
+    /// The send window is full: wait for acknowledgements.
+    WindowFull,
+    /// The oldest frame went unacknowledged through `max_retries` timeouts: the peer is gone.
+    Timeout,
+}
+
+/// Counters for diagnostics and tests.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// New data frames sent.
+    pub sent: u32,
+    /// Data frames sent again.
+    pub retransmitted: u32,
+    /// Data frames delivered.
+    pub delivered: u32,
+    /// Duplicates dropped.
+    pub duplicates: u32,
+    /// Frames after a gap dropped.
+    pub out_of_order: u32,
+}
+
+#[derive(Debug, Clone)]
+struct Pending {
+    seq: u8,
+    payload: heapless::Vec<u8, MAX_PAYLOAD>,
+    sent_us: u64,
+    retransmitted: bool,
+}
+
+/// One end of the link, with room for `W` unacknowledged frames (W < 128).
+#[derive(Debug, Clone)]
+pub struct Link<const W: usize> {
+    next_seq: u8,
+    unacked: heapless::Deque<Pending, W>,
+    peer_window: usize,
+    expected: u8,
+    ack_due: bool,
+    rto: RtoEstimator,
+    timer_start_us: Option<u64>,
+    resend_cursor: Option<usize>,
+    retries: u8,
+    max_retries: u8,
+    stats: LinkStats,
+}
+
+impl<const W: usize> Default for Link<W> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const W: usize> Link<W> {
+    /// A fresh link: sequence numbers start at 0, window W, 8 retries.
+    pub const fn new() -> Self {
+        Self {
+            next_seq: 0,
+            unacked: heapless::Deque::new(),
+            peer_window: W,
+            expected: 0,
+            ack_due: false,
+            rto: RtoEstimator::DEFAULT,
+            timer_start_us: None,
+            resend_cursor: None,
+            retries: 0,
+            max_retries: 8,
+            stats: LinkStats {
+                sent: 0,
+                retransmitted: 0,
+                delivered: 0,
+                duplicates: 0,
+                out_of_order: 0,
+            },
+        }
+    }
+
+    /// Limits the window to what the peer can buffer (from the handshake).
+    pub fn set_peer_window(&mut self, frames: u8) {
+        self.peer_window = usize::from(frames).clamp(1, W);
+    }
+
+    /// Data frames sent and not yet acknowledged.
+    pub fn in_flight(&self) -> usize {
+        self.unacked.len()
+    }
+
+    /// A new data frame may be sent now.
+    pub fn can_send(&self) -> bool {
+        self.unacked.len() < self.peer_window
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> LinkStats {
+        self.stats
+    }
+
+    /// The retransmission timer.
+    pub fn rto(&self) -> &RtoEstimator {
+        &self.rto
+    }
+
+    /// Sends `payload` (1..=MAX_PAYLOAD bytes) as a new data frame into `out`;
+    /// returns the frame length.
+    pub fn send(&mut self, payload: &[u8], now_us: u64, out: &mut [u8; MAX_FRAME]) -> Result<usize, LinkError> {
+        if !self.can_send() {
+            return Err(LinkError::WindowFull);
+        }
+        let payload = heapless::Vec::from_slice(payload).map_err(|_| LinkError::WindowFull)?;
+        let n = encode(self.next_seq, self.expected, &payload, out);
+        let pending = Pending {
+            seq: self.next_seq,
+            payload,
+            sent_us: now_us,
+            retransmitted: false,
+        };
+        if self.unacked.push_back(pending).is_err() {
+            return Err(LinkError::WindowFull);
+        }
+        self.next_seq = self.next_seq.wrapping_add(1);
+        self.timer_start_us.get_or_insert(now_us);
+        self.ack_due = false;
+        self.stats.sent += 1;
+        Ok(n)
+    }
+
+    /// Processes an intact frame from the peer.
+    pub fn receive<'a>(&mut self, frame: &'a Frame, now_us: u64) -> Received<'a> {
+        self.take_ack(frame.ack, now_us);
+        if frame.payload.is_empty() {
+            return Received::AckOnly;
+        }
+        self.ack_due = true;
+        let ahead = frame.seq.wrapping_sub(self.expected) as i8;
+        match ahead {
+            0 => {
+                self.expected = self.expected.wrapping_add(1);
+                self.stats.delivered += 1;
+                Received::Data(&frame.payload)
+            }
+            d if d < 0 => {
+                self.stats.duplicates += 1;
+                Received::Duplicate
+            }
+            _ => {
+                self.stats.out_of_order += 1;
+                Received::OutOfOrder
+            }
+        }
+    }
+
+    /// Call often: writes the next frame that must go out (a retransmission
+    /// or a pure ack) into `out` and returns its length, or `None`.
+    pub fn poll(&mut self, now_us: u64, out: &mut [u8; MAX_FRAME]) -> Result<Option<usize>, LinkError> {
+        if let Some(start) = self.timer_start_us {
+            if self.resend_cursor.is_none() && now_us >= start + u64::from(self.rto.rto_us()) {
+                if self.retries >= self.max_retries {
+                    return Err(LinkError::Timeout);
+                }
+                self.retries += 1;
+                self.rto.backoff();
+                self.resend_cursor = Some(0);
+                self.timer_start_us = Some(now_us);
+            }
+        }
+        if let Some(i) = self.resend_cursor {
+            if let Some(p) = self.unacked.iter_mut().nth(i) {
+                p.retransmitted = true;
+                p.sent_us = now_us;
+                let n = encode(p.seq, self.expected, &p.payload, out);
+                self.stats.retransmitted += 1;
+                self.ack_due = false;
+                self.resend_cursor = if i + 1 < self.unacked.len() { Some(i + 1) } else { None };
+                return Ok(Some(n));
+            }
+            self.resend_cursor = None;
+        }
+        if self.ack_due {
+            self.ack_due = false;
+            return Ok(Some(encode(self.next_seq, self.expected, &[], out)));
+        }
+        Ok(None)
+    }
+
+    fn take_ack(&mut self, ack: u8, now_us: u64) {
+        let mut progressed = false;
+        while let Some(front) = self.unacked.front() {
+            let distance = usize::from(ack.wrapping_sub(front.seq));
+            if distance == 0 || distance > self.unacked.len() {
+                break;
+            }
+            if !front.retransmitted {
+                let rtt = now_us.saturating_sub(front.sent_us).min(u64::from(u32::MAX)) as u32;
+                self.rto.sample(rtt);
+            }
+            self.unacked.pop_front();
+            self.resend_cursor = self.resend_cursor.map(|c| c.saturating_sub(1));
+            progressed = true;
+        }
+        if progressed {
+            self.retries = 0;
+            self.timer_start_us = if self.unacked.is_empty() { None } else { Some(now_us) };
+            if self.resend_cursor.is_some_and(|c| c >= self.unacked.len()) {
+                self.resend_cursor = None;
+            }
+        }
+    }
+}
