@@ -80,6 +80,8 @@ pub enum HostMessage {
         count: u16,
         /// Change of the interval from one step to the next [ticks].
         add: i32,
+        /// More segments follow: running out of segments after this one is an underrun.
+        more: bool,
     },
     /// Power the stepper drivers on or off (all axes).
     EnableDrivers {

@@ -27,7 +27,7 @@ pub fn examples() -> Vec<(&'static str, String, String)> {
         &message::encode(&HostMessage::Heartbeat).expect("message fits"),
     );
     push(
-        "host QueueStep { Reel, Forward, interval 1000, count 200, add -3 }, seq 7, ack 4",
+        "host QueueStep { Reel, Forward, interval 1000, count 200, add -3, more }, seq 7, ack 4",
         7,
         4,
         &message::encode(&HostMessage::QueueStep {
@@ -36,6 +36,7 @@ pub fn examples() -> Vec<(&'static str, String, String)> {
             interval: 1000,
             count: 200,
             add: -3,
+            more: true,
         })
         .expect("message fits"),
     );

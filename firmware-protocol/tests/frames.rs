@@ -34,6 +34,7 @@ fn sample_frames() -> Vec<Vec<u8>> {
                 interval: 123_456,
                 count: 65_535,
                 add: -77,
+                more: false,
             })
             .expect("message fits"),
         ),
@@ -144,6 +145,7 @@ fn every_message_round_trips() {
             interval: u32::MAX,
             count: 1,
             add: i32::MIN,
+            more: true,
         },
         HostMessage::EnableDrivers { on: true },
         HostMessage::Clamp { hold: false },
@@ -213,7 +215,7 @@ proptest! {
     fn queue_step_round_trips(interval in any::<u32>(), count in any::<u16>(), add in any::<i32>(), axis in 0usize..3, fwd in any::<bool>()) {
         let axis = [Axis::Reel, Axis::MainShaft, Axis::Slider][axis];
         let dir = if fwd { Direction::Forward } else { Direction::Backward };
-        let m = HostMessage::QueueStep { axis, dir, interval, count, add };
+        let m = HostMessage::QueueStep { axis, dir, interval, count, add, more: fwd };
         let p = message::encode(&m).expect("fits");
         prop_assert_eq!(message::decode::<HostMessage>(&p), Ok(m));
     }
