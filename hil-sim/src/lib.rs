@@ -1,3 +1,7 @@
-//! The software rig: simulated firmware and physics that a dry run talks to
-//! over a real pseudo-terminal. Not written yet; it will build on the shared
-//! dynamics in `tetherlab::dynamics`.
+//! The software rig: an emulation of the motion firmware that implements
+//! `firmware-protocol/README.md` step-exactly on its own MCU clock, with its
+//! fail-safes. The pseudo-terminal transport, the coupling to the rig
+//! dynamics of `tetherlab::dynamics` and fault injection are not written yet.
+
+pub mod axis;
+pub mod firmware;
