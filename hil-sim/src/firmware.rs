@@ -43,6 +43,9 @@ pub struct Firmware {
     out: Vec<u8>,
     /// Shutdowns so far, with their MCU clock.
     pub shutdowns: Vec<(ShutdownReason, u64)>,
+    /// Probability that a reel step is lost (fault injection).
+    pub stall_rate: f64,
+    stall_rng: u64,
 }
 
 impl Firmware {
@@ -62,6 +65,8 @@ impl Firmware {
             pending: VecDeque::new(),
             out: Vec::new(),
             shutdowns: Vec::new(),
+            stall_rate: 0.0,
+            stall_rng: 0x9E37_79B9_7F4A_7C15,
         };
         fw.shut_down(ShutdownReason::Reset, now);
         fw
@@ -70,6 +75,11 @@ impl Firmware {
     /// Why the MCU is shut down, if it is.
     pub fn shutdown_reason(&self) -> Option<ShutdownReason> {
         self.shutdown
+    }
+
+    /// MCU clock of the last intact host frame.
+    pub fn last_host_frame(&self) -> u64 {
+        self.last_host_frame
     }
 
     /// An axis, for inspection (position, step log).
@@ -110,11 +120,27 @@ impl Firmware {
             let timeout = u64::from(self.cfg.heartbeat_timeout_ms) * u64::from(self.cfg.clock_hz) / 1000;
             // Steps due before the watchdog fired still happen; none after.
             let horizon = now.min(self.last_host_frame + timeout);
-            for i in 0..AXES {
-                if let Err(reason) = self.axes[i].advance(horizon, &mut || false) {
-                    self.shut_down(reason, horizon);
+            let (rate, rng) = (self.stall_rate, &mut self.stall_rng);
+            let mut stall = || {
+                *rng ^= *rng << 13;
+                *rng ^= *rng >> 7;
+                *rng ^= *rng << 17;
+                rate > 0.0 && ((*rng >> 11) as f64 / (1u64 << 53) as f64) < rate
+            };
+            let mut failed = None;
+            for (i, axis) in self.axes.iter_mut().enumerate() {
+                let result = if i == 0 {
+                    axis.advance(horizon, &mut stall)
+                } else {
+                    axis.advance(horizon, &mut || false)
+                };
+                if let Err(reason) = result {
+                    failed = Some(reason);
                     break;
                 }
+            }
+            if let Some(reason) = failed {
+                self.shut_down(reason, horizon);
             }
             if self.shutdown.is_none() && now > self.last_host_frame + timeout {
                 self.shut_down(ShutdownReason::HeartbeatTimeout, self.last_host_frame + timeout);

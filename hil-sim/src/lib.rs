@@ -5,3 +5,4 @@
 
 pub mod axis;
 pub mod firmware;
+pub mod runtime;

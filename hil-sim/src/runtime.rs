@@ -1,0 +1,266 @@
+//! The simulated rig behind a real pseudo-terminal: a thread runs the
+//! emulated firmware on a wall-clock MCU clock, moves bytes between it and the
+//! pty master, and injects faults on the way.
+
+use std::collections::VecDeque;
+use std::fs::File;
+use std::io::{ErrorKind, Read, Write};
+use std::os::fd::OwnedFd;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use firmware_protocol::message::ShutdownReason;
+use nix::fcntl::{fcntl, FcntlArg, OFlag};
+use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
+
+use crate::firmware::{Firmware, FirmwareConfig};
+
+/// Faults to inject, all off by default.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Faults {
+    /// Probability that a byte is corrupted (one bit flipped), each direction.
+    pub corrupt_rate: f64,
+    /// Probability that a whole frame is dropped, each direction.
+    pub drop_rate: f64,
+    /// Added one-way latency [ms].
+    pub latency_ms: f64,
+    /// Uniform extra latency up to this [ms].
+    pub jitter_ms: f64,
+    /// Pull the cable at this MCU time [s]: no more bytes either way, pty master closed.
+    pub disconnect_at_s: Option<f64>,
+    /// Reboot the MCU at this time [s].
+    pub reset_at_s: Option<f64>,
+    /// Probability that a reel step is lost (the motor stalls).
+    pub stall_rate: f64,
+    /// Seed of the fault generator.
+    pub seed: u64,
+}
+
+/// What the simulator has seen, for tests and reports.
+#[derive(Debug, Clone, Default)]
+pub struct Record {
+    /// Executed steps per axis `(MCU clock, position)`.
+    pub steps: [Vec<(u64, i32)>; 3],
+    /// Shutdowns `(reason, MCU clock)`.
+    pub shutdowns: Vec<(ShutdownReason, u64)>,
+    /// MCU clock of the last intact host frame.
+    pub last_host_frame: u64,
+    /// The MCU clock now.
+    pub now: u64,
+    /// The cable was pulled.
+    pub disconnected: bool,
+    /// The MCU rebooted.
+    pub resets: u32,
+}
+
+/// A running simulated rig.
+#[derive(Debug)]
+pub struct Sim {
+    /// Device path the host opens (the pty slave).
+    pub device: PathBuf,
+    record: Arc<Mutex<Record>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+    _slave: OwnedFd,
+}
+
+impl Sim {
+    /// Opens a pty and starts the firmware thread.
+    pub fn start(cfg: FirmwareConfig, faults: Faults) -> std::io::Result<Self> {
+        let pty = nix::pty::openpty(None, None).map_err(std::io::Error::from)?;
+        let mut t = tcgetattr(&pty.slave).map_err(std::io::Error::from)?;
+        cfmakeraw(&mut t);
+        tcsetattr(&pty.slave, SetArg::TCSANOW, &t).map_err(std::io::Error::from)?;
+        let device = nix::unistd::ttyname(&pty.slave).map_err(std::io::Error::from)?;
+        fcntl(&pty.master, FcntlArg::F_SETFL(OFlag::O_NONBLOCK)).map_err(std::io::Error::from)?;
+        let record = Arc::new(Mutex::new(Record::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let master = File::from(pty.master);
+        let (r, s) = (record.clone(), stop.clone());
+        let thread = std::thread::Builder::new()
+            .name("hil-sim".into())
+            .spawn(move || run(master, cfg, faults, &r, &s))?;
+        // The slave stays open here so the master never sees EIO while the host reconnects.
+        Ok(Self {
+            device,
+            record,
+            stop,
+            thread: Some(thread),
+            _slave: pty.slave,
+        })
+    }
+
+    /// A copy of what has been recorded so far.
+    pub fn record(&self) -> Record {
+        self.record.lock().map(|r| r.clone()).unwrap_or_default()
+    }
+
+    /// Stops the thread and returns the record.
+    pub fn stop(mut self) -> Record {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        self.record()
+    }
+}
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Rng(u64);
+
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// One direction of the faulty wire: frames waiting for their delivery time.
+struct Wire {
+    partial: Vec<u8>,
+    queue: VecDeque<(u64, Vec<u8>)>,
+}
+
+impl Wire {
+    fn new() -> Self {
+        Self {
+            partial: Vec::new(),
+            queue: VecDeque::new(),
+        }
+    }
+
+    /// Cuts bytes into frames at delimiters, then drops, corrupts and delays each.
+    fn push(&mut self, bytes: &[u8], now_us: u64, f: &Faults, rng: &mut Rng) {
+        for &b in bytes {
+            self.partial.push(b);
+            if b != 0 {
+                continue;
+            }
+            let mut frame = std::mem::take(&mut self.partial);
+            if rng.uniform() < f.drop_rate {
+                continue;
+            }
+            for x in frame.iter_mut() {
+                if rng.uniform() < f.corrupt_rate {
+                    *x ^= 1 << ((rng.uniform() * 8.0) as u32 & 7);
+                }
+            }
+            let delay_us = ((f.latency_ms + f.jitter_ms * rng.uniform()) * 1000.0) as u64;
+            let at = (now_us + delay_us).max(self.queue.back().map_or(0, |q| q.0));
+            self.queue.push_back((at, frame));
+        }
+    }
+
+    fn due(&mut self, now_us: u64) -> Vec<u8> {
+        let mut out = Vec::new();
+        while self.queue.front().is_some_and(|q| q.0 <= now_us) {
+            out.extend(self.queue.pop_front().map(|q| q.1).unwrap_or_default());
+        }
+        out
+    }
+}
+
+fn run(master: File, cfg: FirmwareConfig, faults: Faults, record: &Mutex<Record>, stop: &AtomicBool) {
+    let start = Instant::now();
+    let ticks = |t: Duration| (t.as_nanos() * u128::from(cfg.clock_hz) / 1_000_000_000) as u64;
+    let mut master = Some(master);
+    let mut fw = Firmware::boot(cfg, 0);
+    for i in 0..3 {
+        fw.axis_mut(i).log = Some(Vec::new());
+    }
+    let mut rng = Rng(faults.seed.max(1));
+    let (mut to_fw, mut to_host) = (Wire::new(), Wire::new());
+    let mut buf = [0u8; 4096];
+    let mut reset_done = false;
+    let mut base = [0i32; 3];
+    while !stop.load(Ordering::SeqCst) {
+        let elapsed = start.elapsed();
+        let now = ticks(elapsed);
+        let now_us = elapsed.as_micros() as u64;
+        let t_s = elapsed.as_secs_f64();
+        if faults.disconnect_at_s.is_some_and(|d| t_s >= d) && master.is_some() {
+            master = None;
+            if let Ok(mut r) = record.lock() {
+                r.disconnected = true;
+            }
+        }
+        if !reset_done && faults.reset_at_s.is_some_and(|r| t_s >= r) {
+            reset_done = true;
+            let keep = collect_steps(&fw, &base);
+            base = std::array::from_fn(|i| keep[i].last().map_or(base[i], |s| s.1));
+            push_steps(record, &keep);
+            fw = Firmware::boot(cfg, now);
+            for i in 0..3 {
+                fw.axis_mut(i).log = Some(Vec::new());
+            }
+            if let Ok(mut r) = record.lock() {
+                r.resets += 1;
+            }
+        }
+        if let Some(m) = master.as_mut() {
+            match m.read(&mut buf) {
+                Ok(n) if n > 0 => to_fw.push(&buf[..n], now_us, &faults, &mut rng),
+                Ok(_) => {}
+                Err(e) if e.kind() == ErrorKind::WouldBlock || e.kind() == ErrorKind::Interrupted => {}
+                Err(_) => {}
+            }
+        }
+        let incoming = to_fw.due(now_us);
+        if !incoming.is_empty() {
+            fw.receive(&incoming, now);
+        }
+        fw.advance(now);
+        let out = fw.take_output();
+        to_host.push(&out, now_us, &faults, &mut rng);
+        let ready = to_host.due(now_us);
+        if let Some(m) = master.as_mut() {
+            if !ready.is_empty() {
+                let _ = m.write_all(&ready);
+            }
+        }
+        let steps = collect_steps(&fw, &base);
+        if let Ok(mut r) = record.lock() {
+            r.now = now;
+            r.last_host_frame = fw.last_host_frame();
+            r.shutdowns = fw.shutdowns.clone();
+        }
+        push_steps(record, &steps);
+        for i in 0..3 {
+            if let Some(log) = fw.axis_mut(i).log.as_mut() {
+                log.clear();
+            }
+        }
+        std::thread::sleep(Duration::from_micros(100));
+    }
+}
+
+fn collect_steps(fw: &Firmware, base: &[i32; 3]) -> [Vec<(u64, i32)>; 3] {
+    std::array::from_fn(|i| {
+        fw.axis(i)
+            .log
+            .as_ref()
+            .map(|l| l.iter().map(|&(t, p)| (t, p + base[i])).collect())
+            .unwrap_or_default()
+    })
+}
+
+fn push_steps(record: &Mutex<Record>, steps: &[Vec<(u64, i32)>; 3]) {
+    if let Ok(mut r) = record.lock() {
+        for i in 0..3 {
+            r.steps[i].extend_from_slice(&steps[i]);
+        }
+    }
+}

@@ -1,0 +1,84 @@
+//! Host/MCU clock sync: a least-squares line `mcu = a + b host` through the
+//! recent (host time, MCU clock) samples, as Klipper's `clocksync` does. Each
+//! sample takes the midpoint of the request's send and receive times.
+
+use std::collections::VecDeque;
+
+/// Fits MCU ticks against host seconds.
+#[derive(Debug, Clone)]
+pub struct ClockSync {
+    samples: VecDeque<(f64, f64)>,
+    capacity: usize,
+    nominal_hz: f64,
+}
+
+impl ClockSync {
+    /// Keeps the last `capacity` samples; `nominal_hz` is the MCU's declared rate.
+    pub fn new(nominal_hz: f64, capacity: usize) -> Self {
+        Self {
+            samples: VecDeque::new(),
+            capacity: capacity.max(2),
+            nominal_hz,
+        }
+    }
+
+    /// Adds a sample: request sent at `sent_s`, reply read at `received_s`, MCU clock `mcu`.
+    pub fn add(&mut self, sent_s: f64, received_s: f64, mcu: u64) {
+        if self.samples.len() == self.capacity {
+            self.samples.pop_front();
+        }
+        self.samples.push_back((0.5 * (sent_s + received_s), mcu as f64));
+    }
+
+    /// `(a, b)` of `mcu = a + b host`: the nominal rate with one sample.
+    pub fn fit(&self) -> Option<(f64, f64)> {
+        let n = self.samples.len() as f64;
+        let (&(x0, y0), _) = (self.samples.front()?, ());
+        if self.samples.len() < 2 {
+            return Some((y0 - self.nominal_hz * x0, self.nominal_hz));
+        }
+        let (mx, my) = self
+            .samples
+            .iter()
+            .fold((0.0, 0.0), |(a, b), &(x, y)| (a + (x - x0), b + (y - y0)));
+        let (mx, my) = (mx / n, my / n);
+        let (sxx, sxy) = self.samples.iter().fold((0.0, 0.0), |(a, b), &(x, y)| {
+            let (dx, dy) = (x - x0 - mx, y - y0 - my);
+            (a + dx * dx, b + dx * dy)
+        });
+        let b = if sxx > 0.0 { sxy / sxx } else { self.nominal_hz };
+        Some((y0 + my - b * (x0 + mx), b))
+    }
+
+    /// Estimated MCU clock at host time `host_s`.
+    pub fn mcu_at(&self, host_s: f64) -> Option<f64> {
+        self.fit().map(|(a, b)| a + b * host_s)
+    }
+
+    /// Estimated host time of MCU clock `mcu`.
+    pub fn host_at(&self, mcu: f64) -> Option<f64> {
+        self.fit().map(|(a, b)| (mcu - a) / b)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recovers_offset_and_drift_from_noisy_samples() {
+        // MCU runs 50 ppm fast and started 3.2 s before the host's epoch.
+        let (hz, offset) = (1e6 * (1.0 + 50e-6), 3.2e6);
+        let mut c = ClockSync::new(1e6, 64);
+        for k in 0..64 {
+            let t = 0.05 * f64::from(k);
+            let rtt = 1e-4 + 1e-5 * f64::from(k % 7);
+            c.add(t, t + rtt, (offset + hz * (t + rtt / 2.0)) as u64);
+        }
+        let (a, b) = c.fit().expect("fit");
+        assert!((b / hz - 1.0).abs() < 1e-6, "rate {b}");
+        assert!((a - offset).abs() < 5.0, "offset {a}");
+        let t = c.host_at(c.mcu_at(1.234).expect("mcu")).expect("host");
+        assert!((t - 1.234).abs() < 1e-9);
+    }
+}
