@@ -70,6 +70,8 @@ pub struct Link<const W: usize> {
     resend_cursor: Option<usize>,
     retries: u8,
     max_retries: u8,
+    dup_acks: u8,
+    recovering: bool,
     stats: LinkStats,
 }
 
@@ -93,6 +95,8 @@ impl<const W: usize> Link<W> {
             resend_cursor: None,
             retries: 0,
             max_retries: 8,
+            dup_acks: 0,
+            recovering: false,
             stats: LinkStats {
                 sent: 0,
                 retransmitted: 0,
@@ -101,6 +105,21 @@ impl<const W: usize> Link<W> {
                 out_of_order: 0,
             },
         }
+    }
+
+    /// A fresh link with its own retransmission timer bounds.
+    pub const fn with_rto(rto: RtoEstimator) -> Self {
+        let mut link = Self::new();
+        link.rto = rto;
+        link
+    }
+
+    /// A pure acknowledgement frame (`len = 0`) into `out`: it consumes no
+    /// sequence number and no window, so it can keep the peer's watchdog fed
+    /// while the window is full.
+    pub fn keepalive(&mut self, out: &mut [u8; MAX_FRAME]) -> usize {
+        self.ack_due = false;
+        encode(self.next_seq, self.expected, &[], out)
     }
 
     /// Limits the window to what the peer can buffer (from the handshake).
@@ -154,7 +173,7 @@ impl<const W: usize> Link<W> {
 
     /// Processes an intact frame from the peer.
     pub fn receive<'a>(&mut self, frame: &'a Frame, now_us: u64) -> Received<'a> {
-        self.take_ack(frame.ack, now_us);
+        self.take_ack(frame.ack, now_us, frame.payload.is_empty());
         if frame.payload.is_empty() {
             return Received::AckOnly;
         }
@@ -199,6 +218,10 @@ impl<const W: usize> Link<W> {
                 self.stats.retransmitted += 1;
                 self.ack_due = false;
                 self.resend_cursor = if i + 1 < self.unacked.len() { Some(i + 1) } else { None };
+                if self.resend_cursor.is_none() {
+                    // The whole batch is out: further duplicate acks may start another.
+                    self.recovering = false;
+                }
                 return Ok(Some(n));
             }
             self.resend_cursor = None;
@@ -210,7 +233,7 @@ impl<const W: usize> Link<W> {
         Ok(None)
     }
 
-    fn take_ack(&mut self, ack: u8, now_us: u64) {
+    fn take_ack(&mut self, ack: u8, now_us: u64, pure_ack: bool) {
         let mut progressed = false;
         while let Some(front) = self.unacked.front() {
             let distance = usize::from(ack.wrapping_sub(front.seq));
@@ -225,8 +248,20 @@ impl<const W: usize> Link<W> {
             self.resend_cursor = self.resend_cursor.map(|c| c.saturating_sub(1));
             progressed = true;
         }
+        if pure_ack && !progressed && !self.unacked.is_empty() && !self.recovering {
+            // The peer acks every frame it drops: two pure acks that do not
+            // move mean a frame was lost. Resend now instead of waiting for the RTO.
+            self.dup_acks = self.dup_acks.saturating_add(1);
+            if self.dup_acks >= 2 && self.resend_cursor.is_none() {
+                self.resend_cursor = Some(0);
+                self.recovering = true;
+                self.dup_acks = 0;
+            }
+        }
         if progressed {
             self.retries = 0;
+            self.dup_acks = 0;
+            self.recovering = false;
             self.timer_start_us = if self.unacked.is_empty() { None } else { Some(now_us) };
             if self.resend_cursor.is_some_and(|c| c >= self.unacked.len()) {
                 self.resend_cursor = None;

@@ -11,7 +11,7 @@ use firmware_protocol::{MAX_FRAME, PROTOCOL_VERSION};
 use crate::axis::Axis;
 
 /// Frames the emulated MCU buffers from the host (its advertised window).
-pub const RECEIVE_WINDOW: u8 = 8;
+pub const RECEIVE_WINDOW: u8 = 16;
 
 /// What the emulated MCU is.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,6 +24,41 @@ pub struct FirmwareConfig {
     pub firmware_version: u16,
     /// Axes: reel, main shaft, slider.
     pub axes: [AxisCaps; AXES],
+}
+
+impl FirmwareConfig {
+    /// The paper's rig as emulated by default: a 1 MHz MCU clock; the reel at
+    /// 40000 steps/m over +-0.5 m; the main shaft at 32000 steps/rev; no slider.
+    pub fn paper_rig() -> Self {
+        let reel = AxisCaps {
+            present: true,
+            steps_per_unit: 40_000.0,
+            max_step_rate_hz: 20_000,
+            queue_capacity: 128,
+            min_position: -20_000,
+            max_position: 20_000,
+        };
+        let shaft = AxisCaps {
+            steps_per_unit: 32_000.0,
+            min_position: i32::MIN,
+            max_position: i32::MAX,
+            ..reel
+        };
+        let slider = AxisCaps {
+            present: false,
+            steps_per_unit: 1.0,
+            max_step_rate_hz: 1,
+            queue_capacity: 1,
+            min_position: 0,
+            max_position: 0,
+        };
+        Self {
+            clock_hz: 1_000_000,
+            heartbeat_timeout_ms: 250,
+            firmware_version: 1,
+            axes: [reel, shaft, slider],
+        }
+    }
 }
 
 /// The emulated MCU.
@@ -53,7 +88,8 @@ impl Firmware {
     pub fn boot(cfg: FirmwareConfig, now: u64) -> Self {
         let mut fw = Self {
             cfg,
-            link: Link::new(),
+            // Retransmit within the host's patience: backoff capped at 200 ms.
+            link: Link::with_rto(firmware_protocol::RtoEstimator::new(100_000, 25_000, 200_000)),
             decoder: Decoder::new(),
             axes: cfg.axes.map(|c| Axis::new(c, cfg.clock_hz)),
             shutdown: None,

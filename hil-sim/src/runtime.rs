@@ -178,6 +178,7 @@ fn run(master: File, cfg: FirmwareConfig, faults: Faults, record: &Mutex<Record>
     let ticks = |t: Duration| (t.as_nanos() * u128::from(cfg.clock_hz) / 1_000_000_000) as u64;
     let mut master = Some(master);
     let mut fw = Firmware::boot(cfg, 0);
+    fw.stall_rate = faults.stall_rate;
     for i in 0..3 {
         fw.axis_mut(i).log = Some(Vec::new());
     }
@@ -203,6 +204,7 @@ fn run(master: File, cfg: FirmwareConfig, faults: Faults, record: &Mutex<Record>
             base = std::array::from_fn(|i| keep[i].last().map_or(base[i], |s| s.1));
             push_steps(record, &keep);
             fw = Firmware::boot(cfg, now);
+            fw.stall_rate = faults.stall_rate;
             for i in 0..3 {
                 fw.axis_mut(i).log = Some(Vec::new());
             }
@@ -259,8 +261,8 @@ fn collect_steps(fw: &Firmware, base: &[i32; 3]) -> [Vec<(u64, i32)>; 3] {
 
 fn push_steps(record: &Mutex<Record>, steps: &[Vec<(u64, i32)>; 3]) {
     if let Ok(mut r) = record.lock() {
-        for i in 0..3 {
-            r.steps[i].extend_from_slice(&steps[i]);
+        for (log, new) in r.steps.iter_mut().zip(steps) {
+            log.extend_from_slice(new);
         }
     }
 }

@@ -10,6 +10,7 @@ pub struct ClockSync {
     samples: VecDeque<(f64, f64)>,
     capacity: usize,
     nominal_hz: f64,
+    min_rtt_s: f64,
 }
 
 impl ClockSync {
@@ -19,11 +20,19 @@ impl ClockSync {
             samples: VecDeque::new(),
             capacity: capacity.max(2),
             nominal_hz,
+            min_rtt_s: f64::INFINITY,
         }
     }
 
     /// Adds a sample: request sent at `sent_s`, reply read at `received_s`, MCU clock `mcu`.
+    /// A sample whose round trip is much longer than the best seen (a
+    /// retransmission, a busy host) is ignored: its midpoint is not when the MCU read its clock.
     pub fn add(&mut self, sent_s: f64, received_s: f64, mcu: u64) {
+        let rtt = received_s - sent_s;
+        self.min_rtt_s = self.min_rtt_s.min(rtt);
+        if rtt > 2.0 * self.min_rtt_s + 0.002 {
+            return;
+        }
         if self.samples.len() == self.capacity {
             self.samples.pop_front();
         }

@@ -1,6 +1,62 @@
 //! The host side of the rig link: turning motion into step segments, keeping
-//! the host and MCU clocks in step, and (over a serial device) the protocol
-//! of `firmware-protocol/README.md`.
+//! the host and MCU clocks in step, and the protocol of
+//! `firmware-protocol/README.md` over a serial device.
+//!
+//! The hardware boundary is [`MotionLink`]: the session code depends only on
+//! it; [`serial::SerialLink`] implements it for a real device (the simulated
+//! rig's pty included).
 
 pub mod clock;
+pub mod serial;
+pub mod session;
 pub mod steps;
+
+use std::time::Instant;
+
+use firmware_protocol::message::{HostMessage, McuMessage, ShutdownReason};
+
+/// Why the link or a run over it stopped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LinkError {
+    /// The device could not be opened.
+    #[error("cannot open {device}: {reason}")]
+    Open {
+        /// Device path.
+        device: String,
+        /// The OS's reason.
+        reason: String,
+    },
+    /// The device went away or stopped acknowledging; never silently reconnected.
+    #[error("rig disconnected: {0}")]
+    Disconnected(String),
+    /// The MCU sent something that does not parse.
+    #[error("protocol error: {0}")]
+    Protocol(String),
+    /// No answer in time.
+    #[error("timed out waiting for {0}")]
+    Timeout(&'static str),
+    /// The MCU shut down.
+    #[error("the MCU shut down: {reason:?} at MCU clock {clock}")]
+    Shutdown {
+        /// Its reason.
+        reason: ShutdownReason,
+        /// When.
+        clock: u64,
+    },
+    /// The MCU rebooted during the session.
+    #[error("the MCU was reset during the run")]
+    Reset,
+    /// The motion does not fit the axis limits; nothing was moved.
+    #[error("refused before any motion: {0}")]
+    Limits(String),
+}
+
+/// A link to the motion firmware: send host messages, receive MCU messages
+/// with their arrival time. Implemented by the serial device and test doubles.
+#[allow(async_fn_in_trait)]
+pub trait MotionLink {
+    /// Queues one message for reliable, ordered delivery.
+    async fn send(&mut self, msg: HostMessage) -> Result<(), LinkError>;
+    /// The next message from the MCU and when it arrived.
+    async fn recv(&mut self) -> Result<(McuMessage, Instant), LinkError>;
+}

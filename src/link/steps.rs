@@ -79,25 +79,29 @@ pub fn segments(times: &[(f64, i8)], start_clock: u64, clock_hz: f64) -> StepPla
             .take_while(|t| t.1 == dir)
             .count()
             .min(usize::from(u16::MAX));
-        // Largest count whose fitted progression stays within tolerance:
-        // grow by doubling, then bisect between the last good and first bad.
-        let mut good = 1;
-        let mut m = 2;
-        while m <= run && fit(&ticks, j, m, last).is_some() {
-            good = m;
-            m *= 2;
-        }
-        let mut bad = m.min(run + 1);
-        while bad - good > 1 {
-            let mid = (good + bad) / 2;
-            if fit(&ticks, j, mid, last).is_some() {
-                good = mid;
-            } else {
-                bad = mid;
+        // Either continue from the predicted time of the previous step, or
+        // first put one step exactly on its ideal time so the progression
+        // that follows starts without an offset; take whichever covers more.
+        let from_last = longest(&ticks, j, run, last);
+        let realigned = if run > 1 && from_last.1 < run {
+            Some(longest(&ticks, j + 1, run - 1, ticks[j]))
+        } else {
+            None
+        };
+        let (good, (interval, add, end)) = match realigned {
+            Some((fit_b, m)) if m + 1 > 2 * from_last.1 => {
+                let single = ticks[j].saturating_sub(last).max(1);
+                segs.push(StepSegment {
+                    dir,
+                    interval: single.min(u64::from(u32::MAX)) as u32,
+                    count: 1,
+                    add: 0,
+                });
+                j += 1;
+                (m, fit_b)
             }
-        }
-        let (interval, add, end) =
-            fit(&ticks, j, good, last).unwrap_or((ticks[j].saturating_sub(last).max(1), 0, ticks[j]));
+            _ => (from_last.1, from_last.0),
+        };
         segs.push(StepSegment {
             dir,
             interval: interval.min(u64::from(u32::MAX)) as u32,
@@ -114,10 +118,43 @@ pub fn segments(times: &[(f64, i8)], start_clock: u64, clock_hz: f64) -> StepPla
     }
 }
 
+/// The longest run of at most `run` steps from `j` that one segment can cover
+/// starting at `last`, and its fit.
+fn longest(ticks: &[u64], j: usize, run: usize, last: u64) -> ((u64, i64, u64), usize) {
+    let single = (
+        ticks[j].saturating_sub(last).max(1),
+        0,
+        last + ticks[j].saturating_sub(last).max(1),
+    );
+    let mut good = (single, 1);
+    let mut m = 2;
+    while m <= run {
+        match fit(ticks, j, m, last) {
+            Some(f) => good = (f, m),
+            None => break,
+        }
+        m *= 2;
+    }
+    let mut bad = m.min(run + 1);
+    while bad - good.1 > 1 {
+        let mid = (good.1 + bad) / 2;
+        match fit(ticks, j, mid, last) {
+            Some(f) => good = (f, mid),
+            None => bad = mid,
+        }
+    }
+    good
+}
+
 /// Interval and add of a progression from `last` through `ticks[j]` and
 /// `ticks[j + m - 1]`, if all `m` predicted steps are within 0.45 of the local
 /// step spacing of their ideal times; also returns the last predicted time.
 fn fit(ticks: &[u64], j: usize, m: usize, last: u64) -> Option<(u64, i64, u64)> {
+    fit_endpoints(ticks, j, m, last).or_else(|| fit_least_squares(ticks, j, m, last))
+}
+
+/// Progression through the first and the last step exactly.
+fn fit_endpoints(ticks: &[u64], j: usize, m: usize, last: u64) -> Option<(u64, i64, u64)> {
     let interval = ticks[j].checked_sub(last)?.max(1);
     let add = if m < 2 {
         0
@@ -125,6 +162,45 @@ fn fit(ticks: &[u64], j: usize, m: usize, last: u64) -> Option<(u64, i64, u64)> 
         let span = ticks[j + m - 1] as i64 - last as i64 - (m as i64) * interval as i64;
         (2.0 * span as f64 / (m as f64 * (m as f64 - 1.0))).round() as i64
     };
+    check(ticks, j, m, last, interval, add)
+}
+
+/// Progression fitted to all steps by least squares.
+fn fit_least_squares(ticks: &[u64], j: usize, m: usize, last: u64) -> Option<(u64, i64, u64)> {
+    // Least squares for t_i - last = i I + add i (i - 1) / 2, i = 1..=m.
+    let (mut s11, mut s12, mut s22, mut r1, mut r2) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for i in 1..=m {
+        let (x1, x2) = (i as f64, (i * (i - 1)) as f64 / 2.0);
+        let y = ticks[j + i - 1] as f64 - last as f64;
+        s11 += x1 * x1;
+        s12 += x1 * x2;
+        s22 += x2 * x2;
+        r1 += x1 * y;
+        r2 += x2 * y;
+    }
+    let det = s11 * s22 - s12 * s12;
+    let (interval, add) = if m < 3 || det.abs() < 1e-9 {
+        let i0 = (ticks[j] as f64 - last as f64).max(1.0);
+        let add = if m == 2 {
+            (ticks[j + 1] as f64 - ticks[j] as f64) - i0
+        } else {
+            0.0
+        };
+        (i0.round(), add.round())
+    } else {
+        (
+            ((s22 * r1 - s12 * r2) / det).round(),
+            ((s11 * r2 - s12 * r1) / det).round(),
+        )
+    };
+    if interval < 1.0 {
+        return None;
+    }
+    check(ticks, j, m, last, interval as u64, add as i64)
+}
+
+/// The progression's step times, if each is within 0.45 of the local spacing of its ideal time.
+fn check(ticks: &[u64], j: usize, m: usize, last: u64, interval: u64, add: i64) -> Option<(u64, i64, u64)> {
     let mut t = last as i64;
     let mut step = interval as i64;
     for i in 0..m {

@@ -1,0 +1,219 @@
+//! The host link against the simulated firmware over a real pseudo-terminal,
+//! through the serialport crate: clean and lossy runs, disconnect, reset, limits.
+
+use firmware_protocol::message::{AxisCaps, ShutdownReason};
+use hil_sim::firmware::FirmwareConfig;
+use hil_sim::runtime::{Faults, Record, Sim};
+use tetherlab::link::serial::SerialLink;
+use tetherlab::link::session::{Rig, StreamConfig, StreamReport};
+use tetherlab::link::LinkError;
+use tetherlab::profile::{Profile, SampledProfile};
+
+const HZ: u32 = 1_000_000;
+const REEL_STEPS_PER_M: f32 = 40_000.0;
+const SHAFT_STEPS_PER_REV: f32 = 32_000.0;
+
+fn config(reel_max: i32) -> FirmwareConfig {
+    let reel = AxisCaps {
+        present: true,
+        steps_per_unit: REEL_STEPS_PER_M,
+        max_step_rate_hz: 20_000,
+        queue_capacity: 128,
+        min_position: -reel_max,
+        max_position: reel_max,
+    };
+    let shaft = AxisCaps {
+        present: true,
+        steps_per_unit: SHAFT_STEPS_PER_REV,
+        max_step_rate_hz: 20_000,
+        queue_capacity: 128,
+        min_position: i32::MIN,
+        max_position: i32::MAX,
+    };
+    let slider = AxisCaps {
+        present: false,
+        steps_per_unit: 1.0,
+        max_step_rate_hz: 1,
+        queue_capacity: 1,
+        min_position: 0,
+        max_position: 0,
+    };
+    FirmwareConfig {
+        clock_hz: HZ,
+        heartbeat_timeout_ms: 250,
+        firmware_version: 1,
+        axes: [reel, shaft, slider],
+    }
+}
+
+/// A rest-to-rest cubic descent of the paper's rig, 0.04 -> 0.36 m in `tf_s`.
+fn profile(tf_s: f64) -> SampledProfile {
+    let t: Vec<f64> = (0..=60).map(|i| tf_s * f64::from(i) / 60.0).collect();
+    let l1 = t
+        .iter()
+        .map(|&t| {
+            let s = t / tf_s;
+            0.04 + 0.32 * (3.0 * s * s - 2.0 * s * s * s)
+        })
+        .collect();
+    SampledProfile::from_knots(t, l1, None, None)
+}
+
+fn stream_config() -> StreamConfig {
+    StreamConfig {
+        spin_up_s: 1.0,
+        settle_s: 0.5,
+        observe_s: 0.5,
+        ..StreamConfig::default()
+    }
+}
+
+async fn run(sim: &Sim, p: &SampledProfile) -> Result<StreamReport, LinkError> {
+    let link = SerialLink::open(&sim.device)?;
+    let mut rig = Rig::connect(link).await?;
+    rig.stream(p, &stream_config()).await
+}
+
+/// Largest |executed - commanded| reel error in steps, before and after every step.
+fn reel_error(rec: &Record, report: &StreamReport, p: &SampledProfile) -> f64 {
+    let l0 = p.at(0.0).l1_m;
+    let commanded = |clock: u64| {
+        let t = (clock as f64 - report.reel.start_clock as f64) / f64::from(HZ);
+        (p.at(t.clamp(0.0, p.duration_s())).l1_m - l0) * f64::from(REEL_STEPS_PER_M)
+    };
+    let mut worst: f64 = 0.0;
+    let mut before = 0;
+    for &(clock, pos) in &rec.steps[0] {
+        let c = commanded(clock);
+        worst = worst.max((f64::from(before) - c).abs()).max((f64::from(pos) - c).abs());
+        before = pos;
+    }
+    worst
+}
+
+/// Table rate over 0.5 s windows after spin-up, relative to omega.
+fn worst_rate_error(rec: &Record, report: &StreamReport, cfg: &StreamConfig) -> f64 {
+    let want = cfg.omega_radps / std::f64::consts::TAU * f64::from(SHAFT_STEPS_PER_REV) / f64::from(HZ);
+    let from = report.shaft.start_clock + ((cfg.spin_up_s + 0.05) * f64::from(HZ)) as u64;
+    let steps: Vec<u64> = rec.steps[1].iter().map(|s| s.0).filter(|&t| t >= from).collect();
+    let window = (0.5 * f64::from(HZ)) as u64;
+    let mut worst: f64 = 0.0;
+    let mut i = 0;
+    while i < steps.len() {
+        let j = steps[i..]
+            .iter()
+            .position(|&t| t > steps[i] + window)
+            .map_or(steps.len() - 1, |k| i + k - 1);
+        if j > i + 100 {
+            let rate = (j - i) as f64 / (steps[j] - steps[i]) as f64;
+            worst = worst.max((rate / want - 1.0).abs());
+        }
+        i = j + 1;
+    }
+    worst
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn clean_run_tracks_the_profile_within_one_step() {
+    let sim = Sim::start(config(20_000), Faults::default()).expect("pty");
+    let p = profile(6.0);
+    let report = run(&sim, &p).await.expect("streams");
+    let rec = sim.stop();
+    assert!(
+        rec.shutdowns.iter().all(|s| s.0 == ShutdownReason::Reset),
+        "no fault shutdown: {:?}",
+        rec.shutdowns
+    );
+    let final_pos = rec.steps[0].last().map(|s| s.1).expect("reel moved");
+    assert_eq!(final_pos, 12_800, "0.32 m at 40000 steps/m");
+    let worst = reel_error(&rec, &report, &p);
+    assert!(worst <= 1.0, "executed reel position off by {worst} steps");
+    let rate = worst_rate_error(&rec, &report, &stream_config());
+    assert!(rate < 1e-3, "table rate off by {rate:e} relative");
+    eprintln!("clean run: {} reel segments, {} shaft segments, worst reel error {worst:.3} steps, table rate within {rate:.1e}", report.reel.segments.len(), report.shaft.segments.len());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lossy_link_executes_identical_motion() {
+    let faults = Faults {
+        corrupt_rate: 0.01,
+        drop_rate: 0.01,
+        latency_ms: 1.0,
+        jitter_ms: 1.0,
+        seed: 99,
+        ..Faults::default()
+    };
+    let sim = Sim::start(config(20_000), faults).expect("pty");
+    let p = profile(6.0);
+    let report = run(&sim, &p).await.expect("streams through the noise");
+    let rec = sim.stop();
+    // Identical motion: the executed steps are exactly the plan's, none lost or doubled.
+    let planned: Vec<u64> = tetherlab::link::steps::execute(&report.reel)
+        .iter()
+        .map(|s| s.0)
+        .collect();
+    let executed: Vec<u64> = rec.steps[0].iter().map(|s| s.0).collect();
+    assert_eq!(executed, planned);
+    assert!(reel_error(&rec, &report, &p) <= 1.0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn disconnect_stops_every_axis_and_the_host_reports_it() {
+    let sim = Sim::start(
+        config(20_000),
+        Faults {
+            disconnect_at_s: Some(3.0),
+            ..Faults::default()
+        },
+    )
+    .expect("pty");
+    let err = run(&sim, &profile(6.0)).await.expect_err("the run must abort");
+    assert!(matches!(err, LinkError::Disconnected(_)), "{err}");
+    std::thread::sleep(std::time::Duration::from_millis(600));
+    let rec = sim.stop();
+    assert!(rec.disconnected);
+    assert!(
+        rec.shutdowns.iter().any(|s| s.0 == ShutdownReason::HeartbeatTimeout),
+        "{:?}",
+        rec.shutdowns
+    );
+    let last_step = rec
+        .steps
+        .iter()
+        .filter_map(|s| s.last())
+        .map(|s| s.0)
+        .max()
+        .expect("moved");
+    assert!(
+        last_step <= rec.last_host_frame + 250_000,
+        "a step {} us after the last host frame",
+        last_step - rec.last_host_frame
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mcu_reset_mid_run_is_reported() {
+    let sim = Sim::start(
+        config(20_000),
+        Faults {
+            reset_at_s: Some(3.0),
+            ..Faults::default()
+        },
+    )
+    .expect("pty");
+    let err = run(&sim, &profile(6.0)).await.expect_err("the run must abort");
+    assert!(matches!(err, LinkError::Reset | LinkError::Disconnected(_)), "{err}");
+    assert_eq!(err, LinkError::Reset, "the reset itself must be recognised");
+    drop(sim);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn profile_outside_the_limits_is_refused_before_any_motion() {
+    // The reel may travel only 0.2 m; the profile needs 0.32 m.
+    let sim = Sim::start(config(8_000), Faults::default()).expect("pty");
+    let err = run(&sim, &profile(6.0)).await.expect_err("refused");
+    assert!(matches!(err, LinkError::Limits(_)), "{err}");
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    let rec = sim.stop();
+    assert!(rec.steps.iter().all(Vec::is_empty), "nothing moved");
+}
