@@ -113,6 +113,11 @@ impl Firmware {
         self.shutdown
     }
 
+    /// The clamp holds the subsatellite.
+    pub fn clamp_hold(&self) -> bool {
+        self.clamp_hold
+    }
+
     /// MCU clock of the last intact host frame.
     pub fn last_host_frame(&self) -> u64 {
         self.last_host_frame

@@ -1,8 +1,10 @@
 //! The software rig: an emulation of the motion firmware that implements
 //! `firmware-protocol/README.md` step-exactly on its own MCU clock, with its
-//! fail-safes. The pseudo-terminal transport, the coupling to the rig
-//! dynamics of `tetherlab::dynamics` and fault injection are not written yet.
+//! fail-safes ([`firmware`]); a pseudo-terminal transport with fault
+//! injection ([`runtime`]); and the rig dynamics of `tetherlab::dynamics`
+//! driven by the executed reel steps, which give the true th1, th2 ([`physics`]).
 
 pub mod axis;
 pub mod firmware;
+pub mod physics;
 pub mod runtime;

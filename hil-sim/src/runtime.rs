@@ -17,6 +17,7 @@ use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
 use crate::firmware::{Firmware, FirmwareConfig};
+use crate::physics::{Physics, Truth};
 
 /// Faults to inject, all off by default.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -54,6 +55,8 @@ pub struct Record {
     pub disconnected: bool,
     /// The MCU rebooted.
     pub resets: u32,
+    /// True rig state from the physics, every 10 ms after the clamp released.
+    pub truth: Vec<Truth>,
 }
 
 /// A running simulated rig.
@@ -68,8 +71,13 @@ pub struct Sim {
 }
 
 impl Sim {
-    /// Opens a pty and starts the firmware thread.
+    /// Opens a pty and starts the firmware thread (no physics).
     pub fn start(cfg: FirmwareConfig, faults: Faults) -> std::io::Result<Self> {
+        Self::start_with_physics(cfg, faults, None)
+    }
+
+    /// As [`Sim::start`], with the rig physics coupled to the executed reel steps.
+    pub fn start_with_physics(cfg: FirmwareConfig, faults: Faults, physics: Option<Physics>) -> std::io::Result<Self> {
         let pty = nix::pty::openpty(None, None).map_err(std::io::Error::from)?;
         let mut t = tcgetattr(&pty.slave).map_err(std::io::Error::from)?;
         cfmakeraw(&mut t);
@@ -82,7 +90,7 @@ impl Sim {
         let (r, s) = (record.clone(), stop.clone());
         let thread = std::thread::Builder::new()
             .name("hil-sim".into())
-            .spawn(move || run(master, cfg, faults, &r, &s))?;
+            .spawn(move || run(master, cfg, faults, physics, &r, &s))?;
         // The slave stays open here so the master never sees EIO while the host reconnects.
         Ok(Self {
             device,
@@ -173,7 +181,14 @@ impl Wire {
     }
 }
 
-fn run(master: File, cfg: FirmwareConfig, faults: Faults, record: &Mutex<Record>, stop: &AtomicBool) {
+fn run(
+    master: File,
+    cfg: FirmwareConfig,
+    faults: Faults,
+    mut physics: Option<Physics>,
+    record: &Mutex<Record>,
+    stop: &AtomicBool,
+) {
     let start = Instant::now();
     let ticks = |t: Duration| (t.as_nanos() * u128::from(cfg.clock_hz) / 1_000_000_000) as u64;
     let mut master = Some(master);
@@ -234,7 +249,18 @@ fn run(master: File, cfg: FirmwareConfig, faults: Faults, record: &Mutex<Record>
             }
         }
         let steps = collect_steps(&fw, &base);
+        let mut new_truth = Vec::new();
+        if let Some(ph) = physics.as_mut() {
+            let hz = f64::from(cfg.clock_hz);
+            ph.add_steps(steps[0].iter().map(|&(t, p)| (t as f64 / hz, p)));
+            if !fw.clamp_hold() {
+                ph.release(now as f64 / hz);
+            }
+            ph.advance(now as f64 / hz);
+            new_truth = std::mem::take(&mut ph.truth);
+        }
         if let Ok(mut r) = record.lock() {
+            r.truth.extend(new_truth);
             r.now = now;
             r.last_host_frame = fw.last_host_frame();
             r.shutdowns = fw.shutdowns.clone();

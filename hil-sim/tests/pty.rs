@@ -217,3 +217,76 @@ async fn profile_outside_the_limits_is_refused_before_any_motion() {
     let rec = sim.stop();
     assert!(rec.steps.iter().all(Vec::is_empty), "nothing moved");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn physics_follows_the_executed_reel_motion() {
+    use tetherlab::dynamics::{Model, ModelParams};
+    use tetherlab::simulate::{simulate, SimOptions};
+    let model = Model::new(&ModelParams::preset("rig-paper").expect("preset"));
+    let p = profile(6.0);
+    let physics = hil_sim::physics::Physics::new(model.clone(), p.at(0.0).l1_m, f64::from(REEL_STEPS_PER_M));
+    let sim = Sim::start_with_physics(config(20_000), Faults::default(), Some(physics)).expect("pty");
+    let report = run(&sim, &p).await.expect("streams");
+    let rec = sim.stop();
+    let reference = simulate(
+        &model,
+        &p,
+        &SimOptions {
+            samples: 6001,
+            ..SimOptions::default()
+        },
+    )
+    .expect("integrates");
+    let t0 = report.reel.start_clock as f64 / f64::from(HZ);
+    let (mut worst, mut peak, mut compared) = (0.0_f64, 0.0_f64, 0);
+    for truth in &rec.truth {
+        let t = truth.t_s - t0;
+        if !(0.0..=6.0).contains(&t) {
+            continue;
+        }
+        let k = ((t / 6.0) * 6000.0).round() as usize;
+        let r = &reference.samples[k];
+        let dt = t - r.t_s;
+        let th1 = r.angles[0] + r.angles[2] * dt;
+        let th2 = r.angles[1] + r.angles[3] * dt;
+        worst = worst
+            .max((truth.theta1_rad - th1).abs())
+            .max((truth.theta2_rad - th2).abs());
+        peak = peak.max(th1.abs()).max(th2.abs());
+        assert!(
+            (truth.l1_m - r.profile.l1_m).abs() < 1e-4,
+            "L1 at {t:.3} s: {} vs {}",
+            truth.l1_m,
+            r.profile.l1_m
+        );
+        compared += 1;
+    }
+    assert!(compared > 500, "{compared} truth samples in the transit");
+    assert!(peak > 0.02, "the transit excites a real libration: {peak}");
+    assert!(
+        worst < 0.01 * peak,
+        "true angles off the ideal-profile simulation by {worst:.2e} rad (peak {peak:.3})"
+    );
+    eprintln!("physics: worst |truth - ideal| {worst:.2e} rad against a peak of {peak:.3} rad");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stalled_steps_are_lost_from_the_executed_motion() {
+    let sim = Sim::start(
+        config(20_000),
+        Faults {
+            stall_rate: 0.02,
+            seed: 5,
+            ..Faults::default()
+        },
+    )
+    .expect("pty");
+    let p = profile(3.0);
+    run(&sim, &p)
+        .await
+        .expect("streams: a stall is invisible to the host without an encoder");
+    let rec = sim.stop();
+    let final_pos = rec.steps[0].last().map(|s| s.1).expect("moved");
+    let lost = 12_800 - final_pos;
+    assert!((100..=400).contains(&lost), "about 2 % of 12800 steps lost, got {lost}");
+}

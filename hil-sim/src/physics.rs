@@ -1,0 +1,154 @@
+//! The rig's physics driven by the executed steps: once the clamp releases
+//! the subsatellite, th1 and th2 follow the rig model of `tetherlab::dynamics`
+//! (friction included) with L1(t) reconstructed from the reel's step times.
+//!
+//! L1, L1dot and L1ddot at time t come from a least-squares quadratic through
+//! the reel steps within +-20 ms of t, so the physics runs 20 ms behind the
+//! MCU clock. The table is assumed at its constant rate after release (the
+//! host releases the clamp only once the spin-up is over).
+
+use nalgebra::Vector3;
+use tetherlab::dynamics::{Model, State};
+
+/// Half-width of the step window used to reconstruct L1(t) [s].
+const WINDOW_S: f64 = 0.02;
+/// Integration step [s].
+const DT_S: f64 = 5e-4;
+
+/// One truth sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Truth {
+    /// MCU time [s].
+    pub t_s: f64,
+    /// Tether-1 length [m].
+    pub l1_m: f64,
+    /// th1 [rad].
+    pub theta1_rad: f64,
+    /// th2 [rad].
+    pub theta2_rad: f64,
+}
+
+/// The physics integrator.
+#[derive(Debug, Clone)]
+pub struct Physics {
+    model: Model,
+    l1_at_zero_m: f64,
+    steps_per_m: f64,
+    started_s: Option<f64>,
+    t_s: f64,
+    angles: [f64; 4],
+    /// Recent reel steps `(t [s], position)`.
+    steps: Vec<(f64, i32)>,
+    /// Truth samples, one per `every_s`.
+    pub truth: Vec<Truth>,
+    every_s: f64,
+    next_sample_s: f64,
+}
+
+impl Physics {
+    /// Physics of `model` with the reel's position 0 at `l1_at_zero_m` [m].
+    pub fn new(model: Model, l1_at_zero_m: f64, steps_per_m: f64) -> Self {
+        Self {
+            model,
+            l1_at_zero_m,
+            steps_per_m,
+            started_s: None,
+            t_s: 0.0,
+            angles: [0.0; 4],
+            steps: Vec::new(),
+            truth: Vec::new(),
+            every_s: 0.01,
+            next_sample_s: 0.0,
+        }
+    }
+
+    /// Records executed reel steps `(t [s], position after)`.
+    pub fn add_steps(&mut self, steps: impl IntoIterator<Item = (f64, i32)>) {
+        self.steps.extend(steps);
+    }
+
+    /// The clamp released at `t_s`: the angles start at rest there.
+    pub fn release(&mut self, t_s: f64) {
+        if self.started_s.is_none() {
+            self.started_s = Some(t_s);
+            self.t_s = t_s;
+            self.next_sample_s = t_s;
+        }
+    }
+
+    /// Integrates up to `now_s - WINDOW_S`.
+    pub fn advance(&mut self, now_s: f64) {
+        if self.started_s.is_none() {
+            return;
+        }
+        let until = now_s - WINDOW_S;
+        while self.t_s + DT_S <= until {
+            if self.t_s >= self.next_sample_s {
+                let (l1, _, _) = self.reel(self.t_s);
+                self.truth.push(Truth {
+                    t_s: self.t_s,
+                    l1_m: l1,
+                    theta1_rad: self.angles[0],
+                    theta2_rad: self.angles[1],
+                });
+                self.next_sample_s += self.every_s;
+            }
+            self.rk4_step();
+        }
+        // Steps older than the window are no longer needed.
+        let keep_from = self.t_s - 2.0 * WINDOW_S;
+        let drop = self.steps.partition_point(|s| s.0 < keep_from).saturating_sub(3);
+        self.steps.drain(..drop);
+    }
+
+    fn rk4_step(&mut self) {
+        let (t, h) = (self.t_s, DT_S);
+        let y = self.angles;
+        let k1 = self.rhs(t, &y);
+        let k2 = self.rhs(t + h / 2.0, &add(&y, &k1, h / 2.0));
+        let k3 = self.rhs(t + h / 2.0, &add(&y, &k2, h / 2.0));
+        let k4 = self.rhs(t + h, &add(&y, &k3, h));
+        for i in 0..4 {
+            self.angles[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+        self.t_s += h;
+    }
+
+    fn rhs(&self, t: f64, y: &[f64; 4]) -> [f64; 4] {
+        let (l1, v, a) = self.reel(t);
+        let s = State {
+            q: Vector3::new(y[0], y[1], l1),
+            qd: Vector3::new(y[2], y[3], v),
+        };
+        let thdd = self.model.prescribed(&s, a).thdd_radps2;
+        [y[2], y[3], thdd[0], thdd[1]]
+    }
+
+    /// L1, L1dot, L1ddot at `t` from a quadratic through the nearby steps.
+    fn reel(&self, t: f64) -> (f64, f64, f64) {
+        let lo = self.steps.partition_point(|s| s.0 < t - WINDOW_S);
+        let hi = self.steps.partition_point(|s| s.0 <= t + WINDOW_S);
+        let window = &self.steps[lo..hi];
+        let last_pos = self.steps[..lo].last().map_or(0, |s| s.1);
+        if window.len() < 3 {
+            let pos = self.steps[..hi].last().map_or(last_pos, |s| s.1);
+            return (self.l1_at_zero_m + f64::from(pos) / self.steps_per_m, 0.0, 0.0);
+        }
+        // Fit pos(t) = c0 + c1 dt + c2 dt^2 by least squares, dt = t_i - t.
+        let mut m = nalgebra::Matrix3::<f64>::zeros();
+        let mut r = Vector3::<f64>::zeros();
+        for &(ti, p) in window {
+            let d = ti - t;
+            let x = Vector3::new(1.0, d, d * d);
+            m += x * x.transpose();
+            r += x * f64::from(p);
+        }
+        let c = m.lu().solve(&r).unwrap_or_default();
+        let k = 1.0 / self.steps_per_m;
+        (self.l1_at_zero_m + c[0] * k, c[1] * k, 2.0 * c[2] * k)
+    }
+}
+
+fn add(y: &[f64; 4], k: &[f64; 4], h: f64) -> [f64; 4] {
+    std::array::from_fn(|i| y[i] + h * k[i])
+}
