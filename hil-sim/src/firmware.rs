@@ -80,6 +80,9 @@ pub struct Firmware {
     pub shutdowns: Vec<(ShutdownReason, u64)>,
     /// Probability that a reel step is lost (fault injection).
     pub stall_rate: f64,
+    /// Watchdog timeout in ticks, if not the configured milliseconds (fast mode
+    /// keeps the watchdog in wall time while the MCU clock runs faster).
+    pub watchdog_ticks: Option<u64>,
     stall_rng: u64,
 }
 
@@ -102,6 +105,7 @@ impl Firmware {
             out: Vec::new(),
             shutdowns: Vec::new(),
             stall_rate: 0.0,
+            watchdog_ticks: None,
             stall_rng: 0x9E37_79B9_7F4A_7C15,
         };
         fw.shut_down(ShutdownReason::Reset, now);
@@ -158,7 +162,9 @@ impl Firmware {
     /// Runs the MCU up to clock `now`: steps, watchdog, telemetry, retransmissions.
     pub fn advance(&mut self, now: u64) {
         if self.shutdown.is_none() {
-            let timeout = u64::from(self.cfg.heartbeat_timeout_ms) * u64::from(self.cfg.clock_hz) / 1000;
+            let timeout = self
+                .watchdog_ticks
+                .unwrap_or(u64::from(self.cfg.heartbeat_timeout_ms) * u64::from(self.cfg.clock_hz) / 1000);
             // Steps due before the watchdog fired still happen; none after.
             let horizon = now.min(self.last_host_frame + timeout);
             let (rate, rng) = (self.stall_rate, &mut self.stall_rng);

@@ -35,6 +35,9 @@ struct Args {
     /// Seed of the fault generator.
     #[arg(long, default_value_t = 1)]
     sim_seed: u64,
+    /// Fast mode: run the MCU clock this many times faster than real time.
+    #[arg(long)]
+    sim_time_scale: Option<f64>,
     /// Stop after this many seconds (default: run until killed).
     #[arg(long)]
     seconds: Option<f64>,
@@ -61,7 +64,11 @@ fn main() -> anyhow::Result<()> {
         reset_at_s: a.sim_reset_at_s,
         stall_rate: a.sim_stall_rate,
         seed: a.sim_seed,
+        time_scale: a.sim_time_scale,
     };
+    if let Some(s) = a.sim_time_scale {
+        anyhow::ensure!(s > 0.0 && s.is_finite(), "--sim-time-scale must be > 0, got {s}");
+    }
     let sim = Sim::start(FirmwareConfig::paper_rig(), faults).context("cannot open a pseudo-terminal")?;
     println!("{}", sim.device.display());
     let start = std::time::Instant::now();

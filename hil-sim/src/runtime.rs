@@ -38,6 +38,9 @@ pub struct Faults {
     pub stall_rate: f64,
     /// Seed of the fault generator.
     pub seed: u64,
+    /// Fast mode: the MCU clock runs this many times faster than the wall
+    /// clock (virtual time); the watchdog stays in wall time. `None`: real time.
+    pub time_scale: Option<f64>,
 }
 
 /// What the simulator has seen, for tests and reports.
@@ -190,10 +193,13 @@ fn run(
     stop: &AtomicBool,
 ) {
     let start = Instant::now();
-    let ticks = |t: Duration| (t.as_nanos() * u128::from(cfg.clock_hz) / 1_000_000_000) as u64;
+    let scale = faults.time_scale.unwrap_or(1.0).max(1e-3);
+    let ticks = |t: Duration| (t.as_secs_f64() * f64::from(cfg.clock_hz) * scale) as u64;
+    let watchdog = (f64::from(cfg.heartbeat_timeout_ms) * 1e-3 * f64::from(cfg.clock_hz) * scale) as u64;
     let mut master = Some(master);
     let mut fw = Firmware::boot(cfg, 0);
     fw.stall_rate = faults.stall_rate;
+    fw.watchdog_ticks = Some(watchdog);
     for i in 0..3 {
         fw.axis_mut(i).log = Some(Vec::new());
     }
@@ -206,7 +212,7 @@ fn run(
         let elapsed = start.elapsed();
         let now = ticks(elapsed);
         let now_us = elapsed.as_micros() as u64;
-        let t_s = elapsed.as_secs_f64();
+        let t_s = now as f64 / f64::from(cfg.clock_hz);
         if faults.disconnect_at_s.is_some_and(|d| t_s >= d) && master.is_some() {
             master = None;
             if let Ok(mut r) = record.lock() {
@@ -220,6 +226,7 @@ fn run(
             push_steps(record, &keep);
             fw = Firmware::boot(cfg, now);
             fw.stall_rate = faults.stall_rate;
+            fw.watchdog_ticks = Some(watchdog);
             for i in 0..3 {
                 fw.axis_mut(i).log = Some(Vec::new());
             }

@@ -290,3 +290,28 @@ async fn stalled_steps_are_lost_from_the_executed_motion() {
     let lost = 12_800 - final_pos;
     assert!((100..=400).contains(&lost), "about 2 % of 12800 steps lost, got {lost}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fast_mode_runs_the_same_motion_on_virtual_time() {
+    let sim = Sim::start(
+        config(20_000),
+        Faults {
+            time_scale: Some(8.0),
+            ..Faults::default()
+        },
+    )
+    .expect("pty");
+    let p = profile(6.0);
+    let wall = std::time::Instant::now();
+    let report = run(&sim, &p).await.expect("streams");
+    let wall_s = wall.elapsed().as_secs_f64();
+    let rec = sim.stop();
+    assert_eq!(rec.steps[0].last().map(|s| s.1), Some(12_800));
+    let worst = reel_error(&rec, &report, &p);
+    assert!(worst <= 1.0, "executed reel position off by {worst} steps");
+    assert!(worst_rate_error(&rec, &report, &stream_config()) < 1e-3);
+    eprintln!(
+        "fast mode x8: {:.1} s of rig time in {wall_s:.2} s",
+        rec.now as f64 / f64::from(HZ)
+    );
+}

@@ -1,0 +1,184 @@
+//! The session logic against a test double of the MotionLink trait (no pty):
+//! the same code the serial device runs, with every message inspected.
+
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use firmware_protocol::message::{AxisCaps, HostMessage, McuMessage, ShutdownReason};
+use tetherlab::link::session::{Rig, StreamConfig};
+use tetherlab::link::{LinkError, MotionLink};
+use tetherlab::profile::ConstantSpeed;
+
+/// An MCU double: a 1 MHz clock from the wall clock, answers Identify and
+/// GetClock, and records everything the host sends.
+struct FakeMcu {
+    start: Instant,
+    sent: Arc<Mutex<Vec<(u64, HostMessage)>>>,
+    replies: std::collections::VecDeque<McuMessage>,
+    caps: [AxisCaps; 3],
+}
+
+impl FakeMcu {
+    fn clock(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+}
+
+impl MotionLink for FakeMcu {
+    async fn send(&mut self, msg: HostMessage) -> Result<(), LinkError> {
+        let now = self.clock();
+        self.sent.lock().expect("lock").push((now, msg));
+        match msg {
+            HostMessage::Identify { .. } => {
+                self.replies.push_back(McuMessage::Shutdown {
+                    reason: ShutdownReason::Reset,
+                    clock: 0,
+                });
+                self.replies.push_back(McuMessage::Identify {
+                    protocol_version: 1,
+                    firmware_version: 1,
+                    clock_hz: 1_000_000,
+                    receive_window: 8,
+                    heartbeat_timeout_ms: 250,
+                    axes: self.caps,
+                });
+            }
+            HostMessage::GetClock => self.replies.push_back(McuMessage::Clock { clock: now }),
+            _ => {}
+        }
+        Ok(())
+    }
+
+    async fn recv(&mut self) -> Result<(McuMessage, Instant), LinkError> {
+        loop {
+            if let Some(m) = self.replies.pop_front() {
+                return Ok((m, Instant::now()));
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(1)).await;
+        }
+    }
+}
+
+fn caps(queue: u16, reel_max: i32) -> [AxisCaps; 3] {
+    let reel = AxisCaps {
+        present: true,
+        steps_per_unit: 40_000.0,
+        max_step_rate_hz: 20_000,
+        queue_capacity: queue,
+        min_position: -reel_max,
+        max_position: reel_max,
+    };
+    let shaft = AxisCaps {
+        steps_per_unit: 32_000.0,
+        min_position: i32::MIN,
+        max_position: i32::MAX,
+        ..reel
+    };
+    [reel, shaft, AxisCaps { present: false, ..reel }]
+}
+
+fn quick() -> StreamConfig {
+    StreamConfig {
+        spin_up_s: 0.3,
+        settle_s: 0.1,
+        observe_s: 0.1,
+        lead_s: 0.2,
+        ..StreamConfig::default()
+    }
+}
+
+#[tokio::test]
+async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
+    let sent = Arc::new(Mutex::new(Vec::new()));
+    let mcu = FakeMcu {
+        start: Instant::now(),
+        sent: sent.clone(),
+        replies: Default::default(),
+        caps: caps(16, 20_000),
+    };
+    let mut rig = Rig::connect(mcu).await.expect("handshake");
+    assert_eq!(rig.info.receive_window, 8);
+    let profile = ConstantSpeed {
+        l1_start_m: 0.04,
+        l1_end_m: 0.06,
+        duration_s: 0.5,
+    };
+    let report = rig.stream(&profile, &quick()).await.expect("streams");
+    let log = sent.lock().expect("lock").clone();
+
+    let reel: Vec<(u64, HostMessage)> = log
+        .iter()
+        .copied()
+        .filter(|(_, m)| {
+            matches!(
+                m,
+                HostMessage::QueueStep {
+                    axis: firmware_protocol::message::Axis::Reel,
+                    ..
+                }
+            )
+        })
+        .collect();
+    assert_eq!(reel.len(), report.reel.segments.len(), "every reel segment sent once");
+    for (k, ((_, m), s)) in reel.iter().zip(&report.reel.segments).enumerate() {
+        let HostMessage::QueueStep {
+            interval,
+            count,
+            add,
+            more,
+            ..
+        } = *m
+        else {
+            unreachable!()
+        };
+        assert_eq!((interval, count, add), (s.interval, s.count, s.add));
+        assert_eq!(more, k + 1 < reel.len(), "only the last segment says no more follow");
+    }
+    // Never more than capacity - 2 segments held at once, judged by their end times.
+    let mut ends = Vec::new();
+    let mut t = report.reel.start_clock;
+    for s in &report.reel.segments {
+        let c = i64::from(s.count);
+        t = (t as i64 + c * i64::from(s.interval) + i64::from(s.add) * c * (c - 1) / 2) as u64;
+        ends.push(t);
+    }
+    for (k, (sent_at, _)) in reel.iter().enumerate() {
+        let held = ends[..k].iter().filter(|&&e| e > *sent_at).count();
+        assert!(held < 16, "segment {k} sent while {held} were queued");
+    }
+    assert!(
+        log.iter().any(|(_, m)| *m == HostMessage::Clamp { hold: false }),
+        "the clamp releases for the transit"
+    );
+    assert_eq!(log.last().map(|l| l.1), Some(HostMessage::EnableDrivers { on: false }));
+}
+
+#[tokio::test]
+async fn limits_are_checked_before_anything_moves() {
+    let sent = Arc::new(Mutex::new(Vec::new()));
+    let mcu = FakeMcu {
+        start: Instant::now(),
+        sent: sent.clone(),
+        replies: Default::default(),
+        caps: caps(16, 500),
+    };
+    let mut rig = Rig::connect(mcu).await.expect("handshake");
+    let profile = ConstantSpeed {
+        l1_start_m: 0.04,
+        l1_end_m: 0.36,
+        duration_s: 4.0,
+    };
+    let err = rig
+        .stream(&profile, &quick())
+        .await
+        .expect_err("0.32 m is 12800 steps, the reel allows 500");
+    assert!(matches!(&err, LinkError::Limits(m) if m.contains("reel")), "{err}");
+    let log = sent.lock().expect("lock").clone();
+    assert!(
+        log.iter().all(|(_, m)| matches!(
+            m,
+            HostMessage::Identify { .. } | HostMessage::ClearShutdown | HostMessage::GetClock
+        )),
+        "{log:?}"
+    );
+}
