@@ -1,7 +1,7 @@
 //! The host link against the simulated firmware over a real pseudo-terminal,
 //! through the serialport crate: clean and lossy runs, disconnect, reset, limits.
 
-use firmware_protocol::message::{AxisCaps, ShutdownReason};
+use firmware_protocol::message::ShutdownReason;
 use hil_sim::firmware::FirmwareConfig;
 use hil_sim::runtime::{Faults, Record, Sim};
 use tetherlab::link::serial::SerialLink;
@@ -13,37 +13,13 @@ const HZ: u32 = 1_000_000;
 const REEL_STEPS_PER_M: f32 = 40_000.0;
 const SHAFT_STEPS_PER_REV: f32 = 32_000.0;
 
+/// The paper rig's emulated firmware with the reel limited to +-`reel_max` steps.
 fn config(reel_max: i32) -> FirmwareConfig {
-    let reel = AxisCaps {
-        present: true,
-        steps_per_unit: REEL_STEPS_PER_M,
-        max_step_rate_hz: 20_000,
-        queue_capacity: 128,
-        min_position: -reel_max,
-        max_position: reel_max,
-    };
-    let shaft = AxisCaps {
-        present: true,
-        steps_per_unit: SHAFT_STEPS_PER_REV,
-        max_step_rate_hz: 20_000,
-        queue_capacity: 128,
-        min_position: i32::MIN,
-        max_position: i32::MAX,
-    };
-    let slider = AxisCaps {
-        present: false,
-        steps_per_unit: 1.0,
-        max_step_rate_hz: 1,
-        queue_capacity: 1,
-        min_position: 0,
-        max_position: 0,
-    };
-    FirmwareConfig {
-        clock_hz: HZ,
-        heartbeat_timeout_ms: 250,
-        firmware_version: 1,
-        axes: [reel, shaft, slider],
-    }
+    let mut cfg = FirmwareConfig::paper_rig();
+    cfg.axes[0].min_position = -reel_max;
+    cfg.axes[0].max_position = reel_max;
+    assert_eq!((cfg.clock_hz, cfg.axes[0].steps_per_unit, cfg.axes[1].steps_per_unit), (HZ, REEL_STEPS_PER_M, SHAFT_STEPS_PER_REV));
+    cfg
 }
 
 /// A rest-to-rest cubic descent of the paper's rig, 0.04 -> 0.36 m in `tf_s`.
