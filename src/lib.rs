@@ -12,6 +12,7 @@
 
 pub mod check;
 pub mod dynamics;
+pub mod filter;
 pub mod link;
 pub mod ode;
 pub mod plan;

@@ -18,7 +18,10 @@ fn config(reel_max: i32) -> FirmwareConfig {
     let mut cfg = FirmwareConfig::paper_rig();
     cfg.axes[0].min_position = -reel_max;
     cfg.axes[0].max_position = reel_max;
-    assert_eq!((cfg.clock_hz, cfg.axes[0].steps_per_unit, cfg.axes[1].steps_per_unit), (HZ, REEL_STEPS_PER_M, SHAFT_STEPS_PER_REV));
+    assert_eq!(
+        (cfg.clock_hz, cfg.axes[0].steps_per_unit, cfg.axes[1].steps_per_unit),
+        (HZ, REEL_STEPS_PER_M, SHAFT_STEPS_PER_REV)
+    );
     cfg
 }
 
