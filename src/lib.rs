@@ -20,3 +20,4 @@ pub mod plot;
 pub mod profile;
 pub mod reproduce;
 pub mod simulate;
+pub mod vision;

@@ -106,3 +106,79 @@ fn draw(path: &Path, title: &str, series: &[Series]) -> DrawResult {
     root.present()?;
     Ok(())
 }
+
+/// Raw and filtered angles against time; gaps stay gaps.
+#[derive(Debug, Clone, Default)]
+pub struct AngleSeries {
+    /// Time [s].
+    pub t_s: Vec<f64>,
+    /// th1 raw, th1 filtered, th2 raw, th2 filtered [rad].
+    pub curves: [Vec<Option<f64>>; 4],
+}
+
+/// Two panels (th1, th2), raw and filtered, into a 900x700 PNG.
+pub fn plot_angles(path: &Path, title: &str, s: &AngleSeries) -> Result<(), PlotError> {
+    draw_angles(path, title, s).map_err(|e| PlotError {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+fn draw_angles(path: &Path, title: &str, s: &AngleSeries) -> DrawResult {
+    let root = BitMapBackend::new(path, (900, 700)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 20))?;
+    let panels = root.split_evenly((2, 1));
+    let (t0, t1) = (
+        s.t_s.first().copied().unwrap_or(0.0),
+        s.t_s.last().copied().unwrap_or(1.0).max(1e-9),
+    );
+    for (p, (name, (raw, filt))) in panels.iter().zip([
+        ("theta1 [deg]", (&s.curves[0], &s.curves[1])),
+        ("theta2 [deg]", (&s.curves[2], &s.curves[3])),
+    ]) {
+        let all = raw.iter().chain(filt.iter()).flatten().map(|v| v.to_degrees());
+        let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+        let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (-1.0, 1.0) };
+        let pad = ((hi - lo) * 0.08).max(1e-3);
+        let mut chart = ChartBuilder::on(p)
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(t0..t1, (lo - pad)..(hi + pad))?;
+        chart.configure_mesh().x_desc("t [s]").y_desc(name).draw()?;
+        for (curve, color, label) in [
+            (raw, RGBColor(170, 170, 170), "raw"),
+            (filt, RGBColor(200, 30, 30), "filtered"),
+        ] {
+            let mut first = true;
+            for run in split_runs(&s.t_s, curve) {
+                let series = chart.draw_series(LineSeries::new(run, color.stroke_width(2)))?;
+                if first {
+                    series
+                        .label(label)
+                        .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+                    first = false;
+                }
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn split_runs(t: &[f64], y: &[Option<f64>]) -> Vec<Vec<(f64, f64)>> {
+    let mut runs = vec![Vec::new()];
+    for (ti, yi) in t.iter().zip(y) {
+        match yi {
+            Some(v) => runs.last_mut().map(|r| r.push((*ti, v.to_degrees()))).unwrap_or(()),
+            None => runs.push(Vec::new()),
+        }
+    }
+    runs.into_iter().filter(|r| !r.is_empty()).collect()
+}

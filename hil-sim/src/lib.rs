@@ -2,9 +2,11 @@
 //! `firmware-protocol/README.md` step-exactly on its own MCU clock, with its
 //! fail-safes ([`firmware`]); a pseudo-terminal transport with fault
 //! injection ([`runtime`]); and the rig dynamics of `tetherlab::dynamics`
-//! driven by the executed reel steps, which give the true th1, th2 ([`physics`]).
+//! driven by the executed reel steps, which give the true th1, th2 ([`physics`]);
+//! and a synthetic camera that renders the markers through a calibration ([`camera`]).
 
 pub mod axis;
+pub mod camera;
 pub mod firmware;
 pub mod physics;
 pub mod runtime;

@@ -1,6 +1,7 @@
 //! Subcommands and the model/parameter selection they share.
 
 mod plan;
+mod replay;
 mod reproduce;
 mod simulate;
 
@@ -29,6 +30,8 @@ enum Command {
     CheckProfile(plan::CheckArgs),
     /// Plan and simulate the paper's 12 cases: Table 1 and the figure set.
     Reproduce(reproduce::ReproduceArgs),
+    /// Track the markers of a camera recording into th1, th2 time series.
+    Replay(replay::ReplayArgs),
     /// Print the table inclination that emulates the orbit (eq. 47).
     Inclination {
         /// Rig parameter file (TOML, `model = "rig"`); default: the paper's rig.
@@ -45,6 +48,7 @@ impl Cli {
             Command::Plan(args) => plan::run_plan(args),
             Command::CheckProfile(args) => plan::run_check(args),
             Command::Reproduce(args) => reproduce::run(args),
+            Command::Replay(args) => replay::run(args),
             Command::Inclination { params } => inclination(params.as_deref()),
         }
     }

@@ -1,0 +1,242 @@
+//! The synthetic camera: renders the true marker positions through a
+//! calibration (homography, intrinsics, lens distortion) into BGR frames:
+//! two red discs on a dark background, blurred, with sensor noise, and
+//! optional distractors, occlusions and dropped frames.
+
+use std::io::Write;
+use std::path::Path;
+
+use opencv::core::{self, Mat, Scalar, Size, CV_8UC3};
+use opencv::imgproc;
+use opencv::prelude::*;
+use opencv::videoio::VideoWriter;
+use tetherlab::vision::Calibration;
+
+/// Rendering options.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraOptions {
+    /// Marker disc radius on the table [m].
+    pub marker_radius_m: f64,
+    /// Gaussian blur sigma [px] (0: none).
+    pub blur_px: f64,
+    /// Sensor noise standard deviation [grey levels].
+    pub noise: f64,
+    /// Fixed reddish distractors: table position [m] and radius [m].
+    pub distractors: Vec<([f64; 2], f64)>,
+    /// Occlusions: `(t_from_s, t_to_s, marker)` with marker 0 = climber, 1 = subsatellite.
+    pub occlusions: Vec<(f64, f64, usize)>,
+    /// Frame numbers not written (dropped by the camera).
+    pub dropped: Vec<u64>,
+    /// Seed of the noise.
+    pub seed: u64,
+}
+
+impl Default for CameraOptions {
+    fn default() -> Self {
+        Self {
+            marker_radius_m: 0.008,
+            blur_px: 1.0,
+            noise: 3.0,
+            distractors: Vec::new(),
+            occlusions: Vec::new(),
+            dropped: Vec::new(),
+            seed: 1,
+        }
+    }
+}
+
+/// One true state to render: time and the two marker table positions [m].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MarkerTruth {
+    /// Time [s].
+    pub t_s: f64,
+    /// Climber [m].
+    pub climber_m: [f64; 2],
+    /// Subsatellite [m].
+    pub sub_m: [f64; 2],
+}
+
+/// Renders calibration-consistent frames.
+#[derive(Debug)]
+pub struct Camera {
+    cal: Calibration,
+    h_inv: nalgebra::Matrix3<f64>,
+    opts: CameraOptions,
+}
+
+impl Camera {
+    /// A camera for `cal`.
+    pub fn new(cal: &Calibration, opts: CameraOptions) -> Self {
+        let h = nalgebra::Matrix3::from_fn(|i, j| cal.table.pixel_to_table[i][j]);
+        Self {
+            cal: cal.clone(),
+            h_inv: h.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity),
+            opts,
+        }
+    }
+
+    /// The recorded (distorted) pixel of a table point.
+    pub fn project(&self, p: [f64; 2]) -> [f64; 2] {
+        let q = self.h_inv * nalgebra::Vector3::new(p[0], p[1], 1.0);
+        let (u, v) = (q[0] / q[2], q[1] / q[2]);
+        let c = &self.cal.camera;
+        let (Some(fx), Some(fy), Some(cx), Some(cy)) = (c.fx, c.fy, c.cx, c.cy) else {
+            return [u, v];
+        };
+        let [k1, k2, p1, p2, k3] = c.dist;
+        let (x, y) = ((u - cx) / fx, (v - cy) / fy);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2;
+        let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+        [cx + fx * xd, cy + fy * yd]
+    }
+
+    /// Renders frame `index` of state `s`.
+    pub fn render(&self, s: &MarkerTruth, index: u64) -> opencv::Result<Mat> {
+        let (w, h) = (self.cal.camera.width_px as i32, self.cal.camera.height_px as i32);
+        let mut coverage = vec![0.0f32; (w * h) as usize];
+        let mut discs: Vec<([f64; 2], f64)> = Vec::new();
+        for (i, m) in [s.climber_m, s.sub_m].iter().enumerate() {
+            let hidden = self
+                .opts
+                .occlusions
+                .iter()
+                .any(|&(a, b, k)| k == i && s.t_s >= a && s.t_s <= b);
+            if !hidden {
+                discs.push((*m, self.opts.marker_radius_m));
+            }
+        }
+        discs.extend(self.opts.distractors.iter().copied());
+        // Splat a fine grid of table points of each disc into the pixels (bilinear),
+        // so the image is the disc seen through the lens, edges included.
+        for (c, r) in discs {
+            let n = 120;
+            let mut samples = 0usize;
+            let mut acc: Vec<(i32, i32, f32)> = Vec::new();
+            for a in 0..2 * n {
+                for b in 0..2 * n {
+                    let (dx, dy) = ((a as f64 + 0.5) / n as f64 - 1.0, (b as f64 + 0.5) / n as f64 - 1.0);
+                    if dx * dx + dy * dy > 1.0 {
+                        continue;
+                    }
+                    samples += 1;
+                    let [u, v] = self.project([c[0] + r * dx, c[1] + r * dy]);
+                    let (u0, v0) = (u.floor(), v.floor());
+                    let (fu, fv) = ((u - u0) as f32, (v - v0) as f32);
+                    for (du, dv, wgt) in [
+                        (0, 0, (1.0 - fu) * (1.0 - fv)),
+                        (1, 0, fu * (1.0 - fv)),
+                        (0, 1, (1.0 - fu) * fv),
+                        (1, 1, fu * fv),
+                    ] {
+                        acc.push((u0 as i32 + du, v0 as i32 + dv, wgt));
+                    }
+                }
+            }
+            // Normalise: the disc's image area in pixels spread over its samples.
+            let area_px = self.image_area(c, r);
+            let per_sample = (area_px / samples.max(1) as f64) as f32;
+            for (x, y, wgt) in acc {
+                if x >= 0 && y >= 0 && x < w && y < h {
+                    coverage[(y * w + x) as usize] += wgt * per_sample;
+                }
+            }
+        }
+        let mut img = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::new(18.0, 18.0, 22.0, 0.0))?;
+        let data = img.data_bytes_mut()?;
+        for (k, cov) in coverage.iter().enumerate() {
+            let a = f64::from(cov.min(1.0));
+            let px = &mut data[3 * k..3 * k + 3];
+            px[0] = (18.0 * (1.0 - a) + 35.0 * a) as u8;
+            px[1] = (18.0 * (1.0 - a) + 30.0 * a) as u8;
+            px[2] = (22.0 * (1.0 - a) + 225.0 * a) as u8;
+        }
+        let mut out = Mat::default();
+        if self.opts.blur_px > 0.0 {
+            imgproc::gaussian_blur_def(&img, &mut out, Size::new(0, 0), self.opts.blur_px)?;
+        } else {
+            out = img;
+        }
+        if self.opts.noise > 0.0 {
+            let mut noise = Mat::new_rows_cols_with_default(h, w, core::CV_16SC3, Scalar::all(0.0))?;
+            core::set_rng_seed((self.opts.seed.wrapping_mul(1_000_003).wrapping_add(index) % i32::MAX as u64) as i32)?;
+            core::randn(&mut noise, &Scalar::all(0.0), &Scalar::all(self.opts.noise))?;
+            let mut wide = Mat::default();
+            out.convert_to_def(&mut wide, core::CV_16SC3)?;
+            let mut sum = Mat::default();
+            core::add_def(&wide, &noise, &mut sum)?;
+            sum.convert_to_def(&mut out, CV_8UC3)?;
+        }
+        Ok(out)
+    }
+
+    /// Area of a disc's image [px^2] (its boundary polygon, projected).
+    fn image_area(&self, c: [f64; 2], r: f64) -> f64 {
+        let pts: Vec<[f64; 2]> = (0..256)
+            .map(|k| {
+                let a = std::f64::consts::TAU * f64::from(k) / 256.0;
+                self.project([c[0] + r * a.cos(), c[1] + r * a.sin()])
+            })
+            .collect();
+        let mut area = 0.0;
+        for i in 0..pts.len() {
+            let (p, q) = (pts[i], pts[(i + 1) % pts.len()]);
+            area += p[0] * q[1] - q[0] * p[1];
+        }
+        0.5 * area.abs()
+    }
+
+    /// Writes `video.avi` (MJPG), `frame_times.csv` and `truth.csv` into `dir`.
+    pub fn write_recording(&self, dir: &Path, states: &[MarkerTruth], fps: f64) -> anyhow::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        let (w, h) = (self.cal.camera.width_px as i32, self.cal.camera.height_px as i32);
+        let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G')?;
+        let mut writer = VideoWriter::new(
+            dir.join("video.avi").display().to_string(),
+            fourcc,
+            fps,
+            Size::new(w, h),
+            true,
+        )?;
+        anyhow::ensure!(writer.is_opened()?, "OpenCV cannot write MJPG AVI here");
+        let mut times = std::io::BufWriter::new(std::fs::File::create(dir.join("frame_times.csv"))?);
+        let mut truth = std::io::BufWriter::new(std::fs::File::create(dir.join("truth.csv"))?);
+        writeln!(times, "frame,t_s")?;
+        writeln!(
+            truth,
+            "frame,t_s,climber_x_m,climber_y_m,sub_x_m,sub_y_m,climber_visible,sub_visible,recorded"
+        )?;
+        for (k, s) in states.iter().enumerate() {
+            let k = k as u64;
+            let recorded = !self.opts.dropped.contains(&k);
+            let visible = |i: usize| {
+                !self
+                    .opts
+                    .occlusions
+                    .iter()
+                    .any(|&(a, b, m)| m == i && s.t_s >= a && s.t_s <= b)
+            };
+            writeln!(
+                truth,
+                "{k},{},{},{},{},{},{},{},{}",
+                s.t_s,
+                s.climber_m[0],
+                s.climber_m[1],
+                s.sub_m[0],
+                s.sub_m[1],
+                u8::from(visible(0)),
+                u8::from(visible(1)),
+                u8::from(recorded)
+            )?;
+            if recorded {
+                writer.write(&self.render(s, k)?)?;
+                writeln!(times, "{k},{}", s.t_s)?;
+            }
+        }
+        writer.release()?;
+        times.flush()?;
+        truth.flush()?;
+        Ok(())
+    }
+}

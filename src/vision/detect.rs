@@ -1,0 +1,160 @@
+//! Red-marker detection with OpenCV: BGR to HSV, both red hue bands,
+//! morphological opening, connected components, then an intensity-weighted
+//! sub-pixel centroid of each blob (weights: the HSV value channel).
+
+use opencv::core::{self, Mat, Point, Rect, Scalar, Size};
+use opencv::imgproc;
+use opencv::prelude::*;
+
+use super::calibration::Markers;
+
+/// One blob that passed the colour and area tests.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Blob {
+    /// Centroid column [px] in the full (distorted) image.
+    pub u_px: f64,
+    /// Centroid row [px].
+    pub v_px: f64,
+    /// Area [px].
+    pub area_px: f64,
+}
+
+/// Reusable buffers of the detector.
+#[derive(Debug)]
+pub struct Detector {
+    markers: Markers,
+    hsv: Mat,
+    mask: Mat,
+    band: Mat,
+    clean: Mat,
+    labels: Mat,
+    stats: Mat,
+    centroids: Mat,
+    kernel: Mat,
+}
+
+impl Detector {
+    /// A detector for the calibration's marker settings.
+    pub fn new(markers: &Markers) -> opencv::Result<Self> {
+        Ok(Self {
+            markers: markers.clone(),
+            hsv: Mat::default(),
+            mask: Mat::default(),
+            band: Mat::default(),
+            clean: Mat::default(),
+            labels: Mat::default(),
+            stats: Mat::default(),
+            centroids: Mat::default(),
+            kernel: imgproc::get_structuring_element_def(imgproc::MORPH_ELLIPSE, Size::new(3, 3))?,
+        })
+    }
+
+    /// Blobs inside `roi` of a BGR frame (the whole frame if `roi` is `None`).
+    pub fn detect(&mut self, bgr: &Mat, roi: Option<Rect>) -> opencv::Result<Vec<Blob>> {
+        let full = Rect::new(0, 0, bgr.cols(), bgr.rows());
+        let r = roi.map_or(full, |r| r & full);
+        if r.width <= 0 || r.height <= 0 {
+            return Ok(Vec::new());
+        }
+        let view = Mat::roi(bgr, r)?;
+        imgproc::cvt_color_def(&view, &mut self.hsv, imgproc::COLOR_BGR2HSV)?;
+        for (i, range) in self.markers.hsv_ranges.iter().enumerate() {
+            let lo = Scalar::new(
+                f64::from(range[0][0]),
+                f64::from(range[0][1]),
+                f64::from(range[0][2]),
+                0.0,
+            );
+            let hi = Scalar::new(
+                f64::from(range[1][0]),
+                f64::from(range[1][1]),
+                f64::from(range[1][2]),
+                0.0,
+            );
+            if i == 0 {
+                core::in_range(&self.hsv, &lo, &hi, &mut self.mask)?;
+            } else {
+                core::in_range(&self.hsv, &lo, &hi, &mut self.band)?;
+                let prev = self.mask.clone();
+                core::bitwise_or_def(&prev, &self.band, &mut self.mask)?;
+            }
+        }
+        imgproc::morphology_ex_def(&self.mask, &mut self.clean, imgproc::MORPH_OPEN, &self.kernel)?;
+        let n = imgproc::connected_components_with_stats_def(
+            &self.clean,
+            &mut self.labels,
+            &mut self.stats,
+            &mut self.centroids,
+        )?;
+        let [min_area, max_area] = self.markers.area_px;
+        let mut out = Vec::new();
+        for label in 1..n {
+            let area = f64::from(*self.stats.at_2d::<i32>(label, imgproc::CC_STAT_AREA)?);
+            if area < min_area || area > max_area {
+                continue;
+            }
+            let left = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_LEFT)?;
+            let top = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_TOP)?;
+            let w = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_WIDTH)?;
+            let h = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_HEIGHT)?;
+            // Intensity-weighted moments over the blob grown by one pixel (the
+            // soft edge the threshold cut off still counts), weighted by redness
+            // R - max(G, B), which is zero on the dark, grey background.
+            let (mut m0, mut mu, mut mv) = (0.0, 0.0, 0.0);
+            for y in (top - 1).max(0)..(top + h + 1).min(r.height) {
+                for x in (left - 1).max(0)..(left + w + 1).min(r.width) {
+                    if !self.near_label(y, x, label, r) {
+                        continue;
+                    }
+                    let px = view.at_2d::<core::Vec3b>(y, x)?;
+                    let red = f64::from(px[2]) - f64::from(px[1].max(px[0]));
+                    if red <= 0.0 {
+                        continue;
+                    }
+                    m0 += red;
+                    mu += red * f64::from(x);
+                    mv += red * f64::from(y);
+                }
+            }
+            if m0 <= 0.0 {
+                continue;
+            }
+            out.push(Blob {
+                u_px: f64::from(r.x) + mu / m0,
+                v_px: f64::from(r.y) + mv / m0,
+                area_px: area,
+            });
+        }
+        Ok(out)
+    }
+}
+
+impl Detector {
+    fn near_label(&self, y: i32, x: i32, label: i32, r: Rect) -> bool {
+        (-1..=1).any(|dy: i32| {
+            (-1..=1).any(|dx: i32| {
+                let (yy, xx) = (y + dy, x + dx);
+                yy >= 0
+                    && xx >= 0
+                    && yy < r.height
+                    && xx < r.width
+                    && self.labels.at_2d::<i32>(yy, xx).is_ok_and(|l| *l == label)
+            })
+        })
+    }
+}
+
+/// A square region of half-size `half_px` around a point, clipped later to the frame.
+pub fn roi_around(u_px: f64, v_px: f64, half_px: i32) -> Rect {
+    Rect::new(
+        u_px.round() as i32 - half_px,
+        v_px.round() as i32 - half_px,
+        2 * half_px + 1,
+        2 * half_px + 1,
+    )
+}
+
+/// The blob's centre rounded to a pixel, for overlays.
+pub fn centre(b: &Blob) -> Point {
+    Point::new(b.u_px.round() as i32, b.v_px.round() as i32)
+}

@@ -1,0 +1,11 @@
+//! Marker tracking from the rig's camera: calibration files, OpenCV marker
+//! detection, two-marker tracking with identities and honest gaps, frame
+//! sources, and offline replay into angle time series.
+
+pub mod calibration;
+pub mod detect;
+pub mod replay;
+pub mod source;
+pub mod track;
+
+pub use calibration::{angles, Calibration, CalibrationError, Mounting};

@@ -1,0 +1,241 @@
+//! Offline replay: frames -> tracking -> raw angles -> zero-phase filtered
+//! angles, with gaps (lost markers, dropped frames) kept as gaps.
+
+use std::io::Write;
+
+use opencv::core::{Mat, Point, Scalar};
+use opencv::imgproc;
+use opencv::prelude::*;
+use serde::Serialize;
+
+use super::calibration::Calibration;
+use super::source::{FrameSource, SourceError};
+use super::track::{FrameTrack, Tracker};
+use crate::filter::LowPass;
+
+/// Header of `tracking.csv`.
+pub const TRACKING_HEADER: &str = "t_s,frame,climber_found,climber_u_px,climber_v_px,climber_x_m,climber_y_m,sub_found,sub_u_px,sub_v_px,sub_x_m,sub_y_m,theta1_raw_rad,theta2_raw_rad,theta1_rad,theta2_rad";
+
+/// Replay settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReplayOptions {
+    /// Low-pass cutoff [Hz].
+    pub cutoff_hz: f64,
+    /// Butterworth order (applied forward and backward).
+    pub order: usize,
+    /// Total tether length [m], to pick the markers among distractors.
+    pub tether_m: Option<f64>,
+}
+
+/// What `summary.json` says.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ReplaySummary {
+    /// Frames decoded.
+    pub frames_read: u64,
+    /// Frames missing from the recording (from frame numbers or times).
+    pub frames_missing: u64,
+    /// Gaps in the frame sequence `[after_frame, missing_count]`.
+    pub gaps: Vec<(u64, u64)>,
+    /// Climber found [% of frames read].
+    pub climber_found_pct: f64,
+    /// Subsatellite found [%].
+    pub sub_found_pct: f64,
+    /// Samples with filtered angles.
+    pub filtered_samples: usize,
+    /// Largest |th1|, |th2| filtered [rad].
+    pub theta_peak_rad: [Option<f64>; 2],
+    /// Last filtered th1, th2 [rad].
+    pub theta_final_rad: [Option<f64>; 2],
+    /// Filter: order, cutoff and sample rate.
+    pub filter_order: usize,
+    /// Cutoff [Hz].
+    pub filter_cutoff_hz: f64,
+    /// Sample rate used [Hz] (median frame spacing).
+    pub sample_rate_hz: f64,
+}
+
+/// One output row.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    /// Tracking of the frame.
+    pub track: FrameTrack,
+    /// Raw angles.
+    pub raw: Option<(f64, f64)>,
+    /// Filtered angles.
+    pub filtered: [Option<f64>; 2],
+}
+
+/// Replay failures.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// Reading frames failed.
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    /// OpenCV failed on a frame.
+    #[error("OpenCV: {0}")]
+    OpenCv(#[from] opencv::Error),
+    /// The recording does not match the calibration.
+    #[error("frame {frame} is {w}x{h} px but the calibration says camera.width_px x camera.height_px = {cw}x{ch}")]
+    Size {
+        /// Frame number.
+        frame: u64,
+        /// Width found.
+        w: i32,
+        /// Height found.
+        h: i32,
+        /// Calibrated width.
+        cw: u32,
+        /// Calibrated height.
+        ch: u32,
+    },
+    /// No frame at all.
+    #[error("the recording has no frames")]
+    Empty,
+    /// The filter could not be designed.
+    #[error(transparent)]
+    Filter(#[from] crate::filter::FilterError),
+}
+
+/// Tracks every frame of `source`, then filters. `on_frame` sees each frame
+/// and its tracking (for progress bars and annotated video).
+pub fn replay(
+    source: &mut dyn FrameSource,
+    cal: &Calibration,
+    opts: &ReplayOptions,
+    mut on_frame: impl FnMut(&Mat, &FrameTrack) -> Result<(), ReplayError>,
+) -> Result<(Vec<Row>, ReplaySummary), ReplayError> {
+    let mut tracker = Tracker::new(cal, opts.tether_m)?;
+    let mut tracks = Vec::new();
+    while let Some(f) = source.next_frame()? {
+        if f.image.cols() != cal.camera.width_px as i32 || f.image.rows() != cal.camera.height_px as i32 {
+            return Err(ReplayError::Size {
+                frame: f.index,
+                w: f.image.cols(),
+                h: f.image.rows(),
+                cw: cal.camera.width_px,
+                ch: cal.camera.height_px,
+            });
+        }
+        let t = tracker.track(&f.image, f.t_s, f.index)?;
+        on_frame(&f.image, &t)?;
+        tracks.push(t);
+    }
+    if tracks.is_empty() {
+        return Err(ReplayError::Empty);
+    }
+    // Frame spacing: the median interval; a jump in frame numbers is a gap.
+    let mut dts: Vec<f64> = tracks
+        .windows(2)
+        .map(|w| (w[1].t_s - w[0].t_s) / (w[1].frame - w[0].frame).max(1) as f64)
+        .collect();
+    dts.sort_by(f64::total_cmp);
+    let dt = dts.get(dts.len() / 2).copied().unwrap_or(1.0 / 30.0).max(1e-9);
+    let mut gaps = Vec::new();
+    for w in tracks.windows(2) {
+        let by_number = w[1].frame - w[0].frame - 1;
+        let by_time = ((w[1].t_s - w[0].t_s) / dt).round() as u64 - 1;
+        let missing = by_number.max(by_time);
+        if missing > 0 {
+            gaps.push((w[0].frame, missing));
+        }
+    }
+    // A uniform series with None for missing frames, so runs split at every gap.
+    // (index into tracks, raw angles); (None, None) for a missing frame.
+    type Sample = (Option<usize>, Option<(f64, f64)>);
+    let mut series: Vec<Sample> = Vec::new();
+    for (k, t) in tracks.iter().enumerate() {
+        if k > 0 {
+            if let Some(&(_, m)) = gaps.iter().find(|g| g.0 == tracks[k - 1].frame) {
+                series.extend((0..m).map(|_| (None, None)));
+            }
+        }
+        series.push((Some(k), t.angles(cal.table.reel_m)));
+    }
+    let filter = LowPass::butterworth(opts.order, opts.cutoff_hz, 1.0 / dt)?;
+    let out1 = filter.filter_gappy(&series.iter().map(|s| s.1.map(|a| a.0)).collect::<Vec<_>>());
+    let out2 = filter.filter_gappy(&series.iter().map(|s| s.1.map(|a| a.1)).collect::<Vec<_>>());
+    let mut rows = Vec::with_capacity(tracks.len());
+    for (i, s) in series.iter().enumerate() {
+        if let Some(k) = s.0 {
+            rows.push(Row {
+                track: tracks[k],
+                raw: s.1,
+                filtered: [out1.values[i], out2.values[i]],
+            });
+        }
+    }
+    let n = tracks.len() as f64;
+    let peak = |j: usize| {
+        rows.iter()
+            .filter_map(|r| r.filtered[j])
+            .map(f64::abs)
+            .fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))))
+    };
+    let last = |j: usize| rows.iter().rev().find_map(|r| r.filtered[j]);
+    let summary = ReplaySummary {
+        frames_read: tracks.len() as u64,
+        frames_missing: gaps.iter().map(|g| g.1).sum(),
+        gaps,
+        climber_found_pct: 100.0 * tracks.iter().filter(|t| t.climber.is_some()).count() as f64 / n,
+        sub_found_pct: 100.0 * tracks.iter().filter(|t| t.sub.is_some()).count() as f64 / n,
+        filtered_samples: rows.iter().filter(|r| r.filtered[0].is_some()).count(),
+        theta_peak_rad: [peak(0), peak(1)],
+        theta_final_rad: [last(0), last(1)],
+        filter_order: opts.order,
+        filter_cutoff_hz: opts.cutoff_hz,
+        sample_rate_hz: 1.0 / dt,
+    };
+    Ok((rows, summary))
+}
+
+/// Writes `tracking.csv` rows (empty cells where unknown).
+pub fn write_tracking_csv(mut out: impl Write, rows: &[Row]) -> std::io::Result<()> {
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    writeln!(out, "{TRACKING_HEADER}")?;
+    for r in rows {
+        let t = &r.track;
+        let m = |o: Option<super::track::Observation>| match o {
+            Some(o) => format!("1,{},{},{},{}", o.u_px, o.v_px, o.x_m, o.y_m),
+            None => "0,,,,".into(),
+        };
+        writeln!(
+            out,
+            "{},{},{},{},{},{},{},{}",
+            t.t_s,
+            t.frame,
+            m(t.climber),
+            m(t.sub),
+            opt(r.raw.map(|a| a.0)),
+            opt(r.raw.map(|a| a.1)),
+            opt(r.filtered[0]),
+            opt(r.filtered[1])
+        )?;
+    }
+    out.flush()
+}
+
+/// Draws the tracked markers and their identities on a copy of `frame`.
+pub fn annotate(frame: &Mat, t: &FrameTrack) -> opencv::Result<Mat> {
+    let mut img = frame.try_clone()?;
+    for (obs, name, color) in [
+        (t.climber, "climber", Scalar::new(255.0, 255.0, 0.0, 0.0)),
+        (t.sub, "sub", Scalar::new(0.0, 255.0, 0.0, 0.0)),
+    ] {
+        if let Some(o) = obs {
+            let c = Point::new(o.u_px.round() as i32, o.v_px.round() as i32);
+            imgproc::circle(&mut img, c, 14, color, 2, imgproc::LINE_AA, 0)?;
+            imgproc::put_text(
+                &mut img,
+                name,
+                Point::new(c.x + 16, c.y - 16),
+                imgproc::FONT_HERSHEY_SIMPLEX,
+                0.6,
+                color,
+                1,
+                imgproc::LINE_AA,
+                false,
+            )?;
+        }
+    }
+    Ok(img)
+}

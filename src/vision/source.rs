@@ -1,0 +1,183 @@
+//! Where frames come from: the hardware boundary for cameras. A recording
+//! (any file or image sequence OpenCV opens) implements it here; a live
+//! camera or the simulator's stream will implement the same trait.
+
+use std::path::{Path, PathBuf};
+
+use opencv::core::Mat;
+use opencv::prelude::*;
+use opencv::videoio::{self, VideoCapture};
+
+/// A frame and when it was taken.
+#[derive(Debug)]
+pub struct Frame {
+    /// BGR image.
+    pub image: Mat,
+    /// Frame number in the recording (gaps mean dropped frames).
+    pub index: u64,
+    /// Time [s].
+    pub t_s: f64,
+}
+
+/// A source of frames.
+pub trait FrameSource {
+    /// The next frame, or `None` at the end.
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError>;
+    /// Frames expected in total, if known (for progress).
+    fn len_hint(&self) -> Option<u64>;
+}
+
+/// A recording that cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    /// OpenCV could not open it.
+    #[error("cannot open video {0}: OpenCV found no readable stream")]
+    Open(String),
+    /// The timestamps sidecar is malformed.
+    #[error("{path}:{line}: {reason}")]
+    Timestamps {
+        /// The CSV.
+        path: String,
+        /// Line (1 = header).
+        line: u64,
+        /// Why.
+        reason: String,
+    },
+    /// OpenCV failed while reading.
+    #[error("reading {path}: {source}")]
+    Read {
+        /// The video.
+        path: String,
+        /// OpenCV's error.
+        source: opencv::Error,
+    },
+}
+
+/// A video file (MJPG AVI, MP4, an image sequence pattern such as `img_%04d.png`).
+#[derive(Debug)]
+pub struct VideoFile {
+    path: String,
+    cap: VideoCapture,
+    times: Option<Vec<(u64, f64)>>,
+    fps: f64,
+    read: u64,
+    count: Option<u64>,
+}
+
+impl VideoFile {
+    /// Opens `path`; timestamps from `timestamps` (a `frame,t_s` CSV), else
+    /// from `frame_times.csv` beside the video if present, else the container.
+    pub fn open(path: &Path, timestamps: Option<&Path>) -> Result<Self, SourceError> {
+        let name = path.display().to_string();
+        let cap = VideoCapture::from_file(&name, videoio::CAP_ANY).map_err(|e| SourceError::Read {
+            path: name.clone(),
+            source: e,
+        })?;
+        if !cap.is_opened().unwrap_or(false) {
+            return Err(SourceError::Open(name));
+        }
+        let sidecar: Option<PathBuf> = timestamps.map(Path::to_path_buf).or_else(|| {
+            let p = path.with_file_name("frame_times.csv");
+            p.exists().then_some(p)
+        });
+        let times = sidecar.map(|p| read_times(&p)).transpose()?;
+        let fps = cap.get(videoio::CAP_PROP_FPS).unwrap_or(0.0);
+        let count = cap
+            .get(videoio::CAP_PROP_FRAME_COUNT)
+            .ok()
+            .filter(|c| *c > 0.0)
+            .map(|c| c as u64);
+        Ok(Self {
+            path: name,
+            cap,
+            times,
+            fps,
+            read: 0,
+            count,
+        })
+    }
+
+    /// Frames per second the container declares (0 if unknown).
+    pub fn fps(&self) -> f64 {
+        self.fps
+    }
+}
+
+impl FrameSource for VideoFile {
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        let mut image = Mat::default();
+        let ok = self.cap.read(&mut image).map_err(|e| SourceError::Read {
+            path: self.path.clone(),
+            source: e,
+        })?;
+        if !ok || image.empty() {
+            return Ok(None);
+        }
+        let k = self.read;
+        self.read += 1;
+        let (index, t_s) = match &self.times {
+            Some(t) => match t.get(k as usize) {
+                Some(&(i, ts)) => (i, ts),
+                None => {
+                    return Err(SourceError::Timestamps {
+                        path: self.path.clone(),
+                        line: 0,
+                        reason: format!("the video has more frames than the timestamps ({})", t.len()),
+                    })
+                }
+            },
+            None => {
+                let ms = self.cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0);
+                let t = if ms > 0.0 || k == 0 {
+                    ms / 1000.0
+                } else {
+                    k as f64 / self.fps.max(1e-9)
+                };
+                (k, t)
+            }
+        };
+        Ok(Some(Frame { image, index, t_s }))
+    }
+
+    fn len_hint(&self) -> Option<u64> {
+        self.times.as_ref().map(|t| t.len() as u64).or(self.count)
+    }
+}
+
+fn read_times(path: &Path) -> Result<Vec<(u64, f64)>, SourceError> {
+    let name = path.display().to_string();
+    let bad = |line: u64, reason: String| SourceError::Timestamps {
+        path: name.clone(),
+        line,
+        reason,
+    };
+    let mut rdr = csv::Reader::from_path(path).map_err(|e| bad(0, e.to_string()))?;
+    let header = rdr.headers().map_err(|e| bad(1, e.to_string()))?.clone();
+    let col = |n: &str| {
+        header
+            .iter()
+            .position(|h| h == n)
+            .ok_or_else(|| bad(1, format!("missing column `{n}`")))
+    };
+    let (i_frame, i_t) = (col("frame")?, col("t_s")?);
+    let mut out: Vec<(u64, f64)> = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec.map_err(|e| bad(0, e.to_string()))?;
+        let line = rec.position().map_or(0, |p| p.line());
+        let frame: u64 = rec
+            .get(i_frame)
+            .unwrap_or("")
+            .parse()
+            .map_err(|_| bad(line, "`frame` is not a whole number".into()))?;
+        let t: f64 = rec
+            .get(i_t)
+            .unwrap_or("")
+            .parse()
+            .map_err(|_| bad(line, "`t_s` is not a number".into()))?;
+        if !t.is_finite() || out.last().is_some_and(|&(f, p)| frame <= f || t <= p) {
+            return Err(bad(line, "frames and times must increase".into()));
+        }
+        out.push((frame, t));
+    }
+    Ok(out)
+}
