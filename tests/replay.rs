@@ -1,0 +1,155 @@
+//! `tetherlab replay` on a recording made by an independent generator
+//! (OpenCV's camera model, `tests/data/gen_synthetic_video.py`), and its errors.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/cv_synthetic");
+
+fn tetherlab(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tetherlab"))
+        .args(args)
+        .output()
+        .expect("runs")
+}
+
+fn table(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let mut r = csv::Reader::from_path(path).expect("csv");
+    let h = r.headers().expect("header").iter().map(str::to_owned).collect();
+    (
+        h,
+        r.records()
+            .map(|x| x.expect("row").iter().map(str::to_owned).collect())
+            .collect(),
+    )
+}
+
+#[test]
+fn replay_of_an_independent_recording_is_accurate_and_honest() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_str().expect("utf8");
+    let run = tetherlab(&[
+        "replay",
+        &format!("{DATA}/video.avi"),
+        "--calibration",
+        &format!("{DATA}/calibration.toml"),
+        "--cutoff-hz",
+        "4",
+        "--annotate",
+        "--out",
+        out,
+    ]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let (h, rows) = table(&dir.path().join("tracking.csv"));
+    assert_eq!(h.join(","), tetherlab::vision::replay::TRACKING_HEADER);
+    let (_, truth) = table(&Path::new(DATA).join("truth.csv"));
+    let col = |name: &str| h.iter().position(|x| x == name).expect("column");
+    let (mut se, mut n) = (0.0, 0);
+    for r in &rows {
+        let frame: usize = r[col("frame")].parse().expect("frame");
+        let t = &truth[frame];
+        assert_eq!(t[6], "1", "frame {frame} was dropped and must not appear");
+        if t[5] == "0" {
+            assert_eq!(
+                r[col("sub_found")],
+                "0",
+                "frame {frame}: occluded subsatellite must be flagged"
+            );
+            assert!(
+                r[col("sub_x_m")].is_empty() && r[col("theta2_raw_rad")].is_empty(),
+                "frame {frame}: nothing invented"
+            );
+            continue;
+        }
+        assert_eq!(
+            (r[col("climber_found")].as_str(), r[col("sub_found")].as_str()),
+            ("1", "1"),
+            "frame {frame}"
+        );
+        let (a1, a2): (f64, f64) = (
+            r[col("theta1_raw_rad")].parse().expect("num"),
+            r[col("theta2_raw_rad")].parse().expect("num"),
+        );
+        let (t1, t2): (f64, f64) = (t[2].parse().expect("num"), t[3].parse().expect("num"));
+        assert!(
+            (a1 - t1).abs() < 0.02 && (a2 - t2).abs() < 0.02,
+            "frame {frame}: identities swapped or lost? {a1} {a2} vs {t1} {t2}"
+        );
+        se += (a1 - t1).powi(2) + (a2 - t2).powi(2);
+        n += 2;
+    }
+    let rms = (se / f64::from(n)).sqrt();
+    assert!(rms <= 3e-3, "raw RMS error {rms:e} rad");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(summary["frames_read"], 35);
+    assert_eq!(summary["frames_missing"], 1);
+    assert!(std::fs::metadata(dir.path().join("angles.png")).expect("plot").len() > 10_000);
+    assert!(
+        std::fs::metadata(dir.path().join("annotated.avi"))
+            .expect("annotated")
+            .len()
+            > 10_000
+    );
+    eprintln!(
+        "independent recording: raw RMS {:.2} mrad over {} frames",
+        rms * 1e3,
+        n / 2
+    );
+}
+
+#[test]
+fn bad_inputs_name_the_file_or_key_and_write_nothing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("out");
+    let o = out.to_str().expect("utf8");
+    let cal = format!("{DATA}/calibration.toml");
+    // Unreadable video.
+    let missing = dir.path().join("nope.avi");
+    let run = tetherlab(&[
+        "replay",
+        missing.to_str().expect("utf8"),
+        "--calibration",
+        &cal,
+        "--out",
+        o,
+    ]);
+    assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("nope.avi"));
+    // Missing calibration key.
+    let text = std::fs::read_to_string(&cal).expect("cal").replace("reel_m", "#reel_m");
+    let bad_cal = dir.path().join("bad.toml");
+    std::fs::write(&bad_cal, text).expect("write");
+    let run = tetherlab(&[
+        "replay",
+        &format!("{DATA}/video.avi"),
+        "--calibration",
+        bad_cal.to_str().expect("utf8"),
+        "--out",
+        o,
+    ]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && err.contains("bad.toml") && err.contains("reel_m"),
+        "{err}"
+    );
+    // Image size that does not match the calibration.
+    let text = std::fs::read_to_string(&cal)
+        .expect("cal")
+        .replace("width_px = 1280", "width_px = 640");
+    std::fs::write(&bad_cal, text).expect("write");
+    let run = tetherlab(&[
+        "replay",
+        &format!("{DATA}/video.avi"),
+        "--calibration",
+        bad_cal.to_str().expect("utf8"),
+        "--out",
+        o,
+    ]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && err.contains("width_px"), "{err}");
+    assert!(
+        !out.join("tracking.csv").exists(),
+        "no partial output presented as complete"
+    );
+}
