@@ -23,7 +23,15 @@ fn frame(k: usize) -> opencv::Result<Mat> {
     let c = Point::new((640.0 + 80.0 * (1.3 * t).sin()) as i32, 300);
     let s = Point::new((640.0 + 150.0 * (0.9 * t).sin()) as i32, 700);
     for p in [c, s] {
-        imgproc::circle(&mut img, p, 13, Scalar::new(40.0, 35.0, 220.0, 0.0), -1, imgproc::LINE_AA, 0)?;
+        imgproc::circle(
+            &mut img,
+            p,
+            13,
+            Scalar::new(40.0, 35.0, 220.0, 0.0),
+            -1,
+            imgproc::LINE_AA,
+            0,
+        )?;
     }
     let mut noisy = Mat::default();
     imgproc::gaussian_blur_def(&img, &mut noisy, Size::new(0, 0), 1.0)?;
@@ -39,7 +47,13 @@ fn main() -> anyhow::Result<()> {
     let frames: Vec<Mat> = (0..FRAMES).map(frame).collect::<opencv::Result<_>>()?;
     let dir = tempfile::tempdir()?;
     let video = dir.path().join("video.avi");
-    let mut w = VideoWriter::new(&video.display().to_string(), VideoWriter::fourcc('M', 'J', 'P', 'G')?, 60.0, Size::new(1280, 1024), true)?;
+    let mut w = VideoWriter::new(
+        video.display().to_string(),
+        VideoWriter::fourcc('M', 'J', 'P', 'G')?,
+        60.0,
+        Size::new(1280, 1024),
+        true,
+    )?;
     for f in &frames {
         w.write(f)?;
     }
@@ -60,7 +74,7 @@ fn main() -> anyhow::Result<()> {
     }
     let roi_fps = (FRAMES - 1) as f64 / t.elapsed().as_secs_f64();
 
-    let mut cap = VideoCapture::from_file(&video.display().to_string(), videoio::CAP_ANY)?;
+    let mut cap = VideoCapture::from_file(video.display().to_string().as_str(), videoio::CAP_ANY)?;
     let mut m = Mat::default();
     let t = Instant::now();
     let mut n = 0;
@@ -71,12 +85,27 @@ fn main() -> anyhow::Result<()> {
 
     let mut src = VideoFile::open(&video, None)?;
     let t = Instant::now();
-    let (rows, _) = replay(&mut src, &cal, &ReplayOptions { cutoff_hz: 5.0, order: 4, tether_m: None }, |_, _| Ok(()))?;
+    let (rows, _) = replay(
+        &mut src,
+        &cal,
+        &ReplayOptions {
+            cutoff_hz: 5.0,
+            order: 4,
+            tether_m: None,
+        },
+        |_, _| Ok(()),
+    )?;
     let replay_fps = rows.len() as f64 / t.elapsed().as_secs_f64();
 
     println!("full-frame detection (HSV + inRange + open + connected components): {full_fps:.0} fps");
-    println!("ROI tracker: {roi_fps:.0} fps ({:.1}x the full-frame pass)", roi_fps / full_fps);
+    println!(
+        "ROI tracker: {roi_fps:.0} fps ({:.1}x the full-frame pass)",
+        roi_fps / full_fps
+    );
     println!("decode only ({n} MJPG frames): {decode_fps:.0} fps");
-    println!("replay (decode + track + filter): {replay_fps:.0} fps = {:.0} % of decode-only", 100.0 * replay_fps / decode_fps);
+    println!(
+        "replay (decode + track + filter): {replay_fps:.0} fps = {:.0} % of decode-only",
+        100.0 * replay_fps / decode_fps
+    );
     Ok(())
 }

@@ -153,3 +153,76 @@ fn bad_inputs_name_the_file_or_key_and_write_nothing() {
         "no partial output presented as complete"
     );
 }
+
+#[test]
+fn calibrate_table_and_colors_write_the_calibration() {
+    use opencv::prelude::*;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cal = dir.path().join("cal.toml");
+    std::fs::write(
+        &cal,
+        "[camera]\nmounting = \"co-rotating\"\nwidth_px = 1280\nheight_px = 1024\n[table]\nreel_m = [0.70, 0.0]\n",
+    )
+    .expect("write");
+    // Correspondences from a known perspective homography.
+    let h = [[2e-6, -6e-4, 0.76], [-6e-4, 1e-6, 0.38], [1e-5, -2e-5, 1.0]];
+    let mut csv = String::from("u_px,v_px,x_m,y_m\n");
+    for (u, v) in [
+        (100.0, 100.0),
+        (1200.0, 90.0),
+        (1150.0, 950.0),
+        (80.0, 900.0),
+        (640.0, 512.0),
+        (300.0, 700.0),
+    ] {
+        let w = h[2][0] * u + h[2][1] * v + h[2][2];
+        csv.push_str(&format!(
+            "{u},{v},{},{}\n",
+            (h[0][0] * u + h[0][1] * v + h[0][2]) / w,
+            (h[1][0] * u + h[1][1] * v + h[1][2]) / w
+        ));
+    }
+    let points = dir.path().join("points.csv");
+    std::fs::write(&points, csv).expect("write");
+    let run = tetherlab(&[
+        "calibrate",
+        "table",
+        "--points",
+        points.to_str().expect("utf8"),
+        "--calibration",
+        cal.to_str().expect("utf8"),
+    ]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let out = String::from_utf8_lossy(&run.stdout);
+    assert_eq!(out.matches("residual").count(), 6, "{out}");
+    let loaded = tetherlab::vision::Calibration::load(&cal).expect("complete calibration now");
+    let got = loaded.pixel_to_table(400.0, 300.0);
+    let w = h[2][0] * 400.0 + h[2][1] * 300.0 + h[2][2];
+    let want = [
+        (h[0][0] * 400.0 + h[0][1] * 300.0 + h[0][2]) / w,
+        (h[1][0] * 400.0 + h[1][1] * 300.0 + h[1][2]) / w,
+    ];
+    assert!((got[0] - want[0]).hypot(got[1] - want[1]) < 1e-6, "{got:?} vs {want:?}");
+
+    let mut cap =
+        opencv::videoio::VideoCapture::from_file(format!("{DATA}/video.avi").as_str(), opencv::videoio::CAP_ANY)
+            .expect("video");
+    let mut frame = opencv::core::Mat::default();
+    assert!(cap.read(&mut frame).expect("read"));
+    let png = dir.path().join("frame.png");
+    opencv::imgcodecs::imwrite_def(png.display().to_string().as_str(), &frame).expect("png");
+    let run = tetherlab(&[
+        "calibrate",
+        "colors",
+        "--frame",
+        png.to_str().expect("utf8"),
+        "--calibration",
+        cal.to_str().expect("utf8"),
+    ]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let loaded = tetherlab::vision::Calibration::load(&cal).expect("still valid");
+    assert_eq!(loaded.markers.hsv_ranges.len(), 2);
+    // The suggested ranges still find both markers of that frame.
+    let mut det = tetherlab::vision::detect::Detector::new(&loaded.markers).expect("detector");
+    assert!(det.detect(&frame, None).expect("detect").len() >= 2);
+}

@@ -1,5 +1,6 @@
 //! Subcommands and the model/parameter selection they share.
 
+mod calibrate;
 mod plan;
 mod replay;
 mod reproduce;
@@ -30,6 +31,8 @@ enum Command {
     CheckProfile(plan::CheckArgs),
     /// Plan and simulate the paper's 12 cases: Table 1 and the figure set.
     Reproduce(reproduce::ReproduceArgs),
+    /// Calibrate the camera, the table homography or the marker colours.
+    Calibrate(calibrate::CalibrateArgs),
     /// Track the markers of a camera recording into th1, th2 time series.
     Replay(replay::ReplayArgs),
     /// Print the table inclination that emulates the orbit (eq. 47).
@@ -49,6 +52,7 @@ impl Cli {
             Command::CheckProfile(args) => plan::run_check(args),
             Command::Reproduce(args) => reproduce::run(args),
             Command::Replay(args) => replay::run(args),
+            Command::Calibrate(args) => calibrate::run(args),
             Command::Inclination { params } => inclination(params.as_deref()),
         }
     }

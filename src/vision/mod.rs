@@ -2,6 +2,7 @@
 //! detection, two-marker tracking with identities and honest gaps, frame
 //! sources, and offline replay into angle time series.
 
+pub mod calibrate;
 pub mod calibration;
 pub mod detect;
 pub mod replay;
