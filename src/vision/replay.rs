@@ -91,6 +91,9 @@ pub enum ReplayError {
     /// No frame at all.
     #[error("the recording has no frames")]
     Empty,
+    /// A fixed camera needs each frame's table angle, which replay cannot know yet.
+    #[error("calibration camera.mounting = \"fixed\" needs each frame's table angle (main-shaft telemetry or a fiducial); replay supports only \"co-rotating\" so far")]
+    FixedMounting,
     /// The filter could not be designed.
     #[error(transparent)]
     Filter(#[from] crate::filter::FilterError),
@@ -104,6 +107,9 @@ pub fn replay(
     opts: &ReplayOptions,
     mut on_frame: impl FnMut(&Mat, &FrameTrack) -> Result<(), ReplayError>,
 ) -> Result<(Vec<Row>, ReplaySummary), ReplayError> {
+    if cal.camera.mounting == super::calibration::Mounting::Fixed {
+        return Err(ReplayError::FixedMounting);
+    }
     let mut tracker = Tracker::new(cal, opts.tether_m)?;
     let mut tracks = Vec::new();
     while let Some(f) = source.next_frame()? {
