@@ -116,38 +116,29 @@ fn bad_inputs_name_the_file_or_key_and_write_nothing() {
         o,
     ]);
     assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("nope.avi"));
-    // Missing calibration key.
-    let text = std::fs::read_to_string(&cal).expect("cal").replace("reel_m", "#reel_m");
+    // A calibration edited by `edit` must be refused with a message containing `want`.
     let bad_cal = dir.path().join("bad.toml");
-    std::fs::write(&bad_cal, text).expect("write");
-    let run = tetherlab(&[
-        "replay",
-        &format!("{DATA}/video.avi"),
-        "--calibration",
-        bad_cal.to_str().expect("utf8"),
-        "--out",
-        o,
-    ]);
-    let err = String::from_utf8_lossy(&run.stderr);
-    assert!(
-        !run.status.success() && err.contains("bad.toml") && err.contains("reel_m"),
-        "{err}"
-    );
-    // Image size that does not match the calibration.
-    let text = std::fs::read_to_string(&cal)
-        .expect("cal")
-        .replace("width_px = 1280", "width_px = 640");
-    std::fs::write(&bad_cal, text).expect("write");
-    let run = tetherlab(&[
-        "replay",
-        &format!("{DATA}/video.avi"),
-        "--calibration",
-        bad_cal.to_str().expect("utf8"),
-        "--out",
-        o,
-    ]);
-    let err = String::from_utf8_lossy(&run.stderr);
-    assert!(!run.status.success() && err.contains("width_px"), "{err}");
+    let refused = |edit: &dyn Fn(String) -> String, want: &[&str]| {
+        std::fs::write(&bad_cal, edit(std::fs::read_to_string(&cal).expect("cal"))).expect("write");
+        let video = format!("{DATA}/video.avi");
+        let run = tetherlab(&[
+            "replay",
+            &video,
+            "--calibration",
+            bad_cal.to_str().expect("utf8"),
+            "--out",
+            o,
+        ]);
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(
+            !run.status.success() && want.iter().all(|w| err.contains(w)),
+            "expected {want:?} in: {err}"
+        );
+    };
+    refused(&|t| t.replace("reel_m", "#reel_m"), &["bad.toml", "reel_m"]);
+    refused(&|t| t.replace("width_px = 1280", "width_px = 640"), &["width_px"]);
+    // A fixed camera is refused rather than mapped with the wrong table angle.
+    refused(&|t| t.replace("co-rotating", "fixed"), &["mounting"]);
     assert!(
         !out.join("tracking.csv").exists(),
         "no partial output presented as complete"
