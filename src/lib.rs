@@ -19,5 +19,6 @@ pub mod plan;
 pub mod plot;
 pub mod profile;
 pub mod reproduce;
+pub mod rig_config;
 pub mod simulate;
 pub mod vision;

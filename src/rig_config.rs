@@ -1,0 +1,331 @@
+//! The rig configuration file (`calibration/rig.example.toml` documents every
+//! key): serial port, axes, table rate and ramp, clamp, camera, filter and the
+//! safety limits. Paths inside are relative to the file's own directory.
+//! Every invalid field is reported with the file, the field and what was expected.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// A rig configuration.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigConfig {
+    /// The motion controller's serial device.
+    pub serial: Serial,
+    /// The reel axis.
+    pub reel: Reel,
+    /// The main shaft (table rotation).
+    pub main_shaft: MainShaft,
+    /// The optional slider (orbital radius R).
+    #[serde(default)]
+    pub slider: Slider,
+    /// The subsatellite clamp servo.
+    #[serde(default)]
+    pub clamp: Clamp,
+    /// The camera.
+    pub camera: CameraConfig,
+    /// The zero-phase filter of the final estimate.
+    #[serde(default)]
+    pub filter: FilterConfig,
+    /// Safety limits.
+    #[serde(default)]
+    pub safety: Safety,
+    /// Rig model parameters (TOML of `tetherlab simulate --params`); default: the paper's rig.
+    #[serde(default)]
+    pub model_params: Option<PathBuf>,
+}
+
+/// `[serial]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Serial {
+    /// Device path, e.g. `/dev/ttyACM0`.
+    pub port: PathBuf,
+}
+
+/// `[reel]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reel {
+    /// Steps per metre of tether-1.
+    pub steps_per_m: f64,
+    /// Largest speed [m/s].
+    pub max_speed_mps: f64,
+    /// Largest acceleration [m/s^2].
+    pub max_accel_mps2: f64,
+}
+
+/// `[main_shaft]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MainShaft {
+    /// Steps per table revolution.
+    pub steps_per_rev: f64,
+    /// Table rate omega [rad/s].
+    pub omega_radps: f64,
+    /// Spin-up ramp [s].
+    pub spin_up_s: f64,
+    /// Time at omega before the transit [s].
+    pub settle_s: f64,
+}
+
+/// `[slider]`.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Slider {
+    /// Fitted and used.
+    pub enabled: bool,
+    /// Steps per metre.
+    pub steps_per_m: f64,
+    /// Radius to move to before the run [m].
+    pub r_m: f64,
+}
+
+/// `[clamp]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Clamp {
+    /// Release this long before the transit starts [s].
+    pub release_lead_s: f64,
+}
+
+impl Default for Clamp {
+    fn default() -> Self {
+        Self { release_lead_s: 0.05 }
+    }
+}
+
+/// `[camera]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// A device index (`0`) or a path/URL OpenCV opens.
+    pub device: CameraDevice,
+    /// Frame width [px].
+    pub width_px: u32,
+    /// Frame height [px].
+    pub height_px: u32,
+    /// Frames per second.
+    pub fps: f64,
+    /// Calibration file (schema: `calibration/README.md`).
+    pub calibration: PathBuf,
+}
+
+/// A camera by index or by path/URL.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum CameraDevice {
+    /// `/dev/videoN` as OpenCV's index N.
+    Index(u32),
+    /// A path or URL.
+    Path(String),
+}
+
+/// `[filter]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FilterConfig {
+    /// Cutoff [Hz].
+    pub cutoff_hz: f64,
+    /// Butterworth order.
+    pub order: usize,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        Self {
+            cutoff_hz: 2.0,
+            order: 4,
+        }
+    }
+}
+
+/// `[safety]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Safety {
+    /// Smallest reel-string tension [N].
+    pub min_tension_n: f64,
+    /// L1 must stay this far from both tether ends [m].
+    pub reel_margin_m: f64,
+    /// Orbits observed after the transit.
+    pub observe_orbits: f64,
+}
+
+impl Default for Safety {
+    fn default() -> Self {
+        Self {
+            min_tension_n: 0.0,
+            reel_margin_m: 0.04,
+            observe_orbits: 2.0,
+        }
+    }
+}
+
+/// A configuration that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum RigConfigError {
+    /// Unreadable file.
+    #[error("cannot read rig config {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Bad TOML, a missing or unknown key.
+    #[error("rig config {path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// The parser's message (names the key and line).
+        message: String,
+    },
+    /// A value out of range.
+    #[error("rig config {path}: `{field}` = {value}: expected {expected}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// The field, e.g. `reel.steps_per_m`.
+        field: &'static str,
+        /// The value found.
+        value: String,
+        /// What was expected.
+        expected: &'static str,
+    },
+}
+
+impl RigConfig {
+    /// Reads, checks, and resolves relative paths against the file's directory.
+    pub fn load(path: &Path) -> Result<Self, RigConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| RigConfigError::Io {
+            path: name.clone(),
+            source,
+        })?;
+        let mut cfg = Self::from_toml_str(&text, &name)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let resolve = |p: &PathBuf| if p.is_relative() { base.join(p) } else { p.clone() };
+        cfg.camera.calibration = resolve(&cfg.camera.calibration);
+        cfg.model_params = cfg.model_params.as_ref().map(resolve);
+        Ok(cfg)
+    }
+
+    /// Parses and checks TOML; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, RigConfigError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| RigConfigError::Parse {
+            path: origin.into(),
+            message: e.to_string(),
+        })?;
+        let bad = |field: &'static str, value: f64, expected: &'static str| {
+            Err(RigConfigError::Invalid {
+                path: origin.into(),
+                field,
+                value: value.to_string(),
+                expected,
+            })
+        };
+        let positive = [
+            ("reel.steps_per_m", cfg.reel.steps_per_m),
+            ("reel.max_speed_mps", cfg.reel.max_speed_mps),
+            ("reel.max_accel_mps2", cfg.reel.max_accel_mps2),
+            ("main_shaft.steps_per_rev", cfg.main_shaft.steps_per_rev),
+            ("main_shaft.omega_radps", cfg.main_shaft.omega_radps),
+            ("main_shaft.spin_up_s", cfg.main_shaft.spin_up_s),
+            ("camera.fps", cfg.camera.fps),
+            ("filter.cutoff_hz", cfg.filter.cutoff_hz),
+            ("safety.reel_margin_m", cfg.safety.reel_margin_m),
+        ];
+        for (field, v) in positive {
+            if !(v > 0.0 && v.is_finite()) {
+                return bad(field, v, "a finite number > 0");
+            }
+        }
+        let non_negative = [
+            ("main_shaft.settle_s", cfg.main_shaft.settle_s),
+            ("clamp.release_lead_s", cfg.clamp.release_lead_s),
+            ("safety.observe_orbits", cfg.safety.observe_orbits),
+            ("safety.min_tension_n", cfg.safety.min_tension_n),
+        ];
+        for (field, v) in non_negative {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(field, v, "a finite number >= 0");
+            }
+        }
+        if cfg.filter.cutoff_hz >= 0.5 * cfg.camera.fps {
+            return bad(
+                "filter.cutoff_hz",
+                cfg.filter.cutoff_hz,
+                "below half the camera's fps (the Nyquist frequency)",
+            );
+        }
+        if !(1..=12).contains(&cfg.filter.order) {
+            return bad("filter.order", cfg.filter.order as f64, "an order from 1 to 12");
+        }
+        if cfg.slider.enabled && !(cfg.slider.steps_per_m > 0.0 && cfg.slider.r_m > 0.0) {
+            return bad(
+                "slider.steps_per_m",
+                cfg.slider.steps_per_m,
+                "steps_per_m > 0 and r_m > 0 when the slider is enabled",
+            );
+        }
+        if cfg.camera.width_px == 0 || cfg.camera.height_px == 0 {
+            return bad("camera.width_px", f64::from(cfg.camera.width_px), "an image size > 0");
+        }
+        Ok(cfg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example() -> String {
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/calibration/rig.example.toml")).expect("example")
+    }
+
+    #[test]
+    fn example_loads_and_resolves_paths_beside_it() {
+        let cfg = RigConfig::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/calibration/rig.example.toml"
+        )))
+        .expect("valid");
+        assert!(cfg.camera.calibration.ends_with("calibration/example.toml"));
+        assert!(cfg.camera.calibration.exists(), "{}", cfg.camera.calibration.display());
+        assert_eq!(cfg.camera.device, CameraDevice::Index(0));
+        assert_eq!(cfg.serial.port, PathBuf::from("/dev/ttyACM0"));
+    }
+
+    #[test]
+    fn every_invalid_field_is_named_with_what_was_expected() {
+        let cases = [
+            ("steps_per_m = 40000.0", "steps_per_m = -1.0", "reel.steps_per_m"),
+            (
+                "omega_radps = 1.0471975511965976",
+                "omega_radps = 0.0",
+                "main_shaft.omega_radps",
+            ),
+            ("cutoff_hz = 2.0", "cutoff_hz = 40.0", "filter.cutoff_hz"),
+            ("observe_orbits = 2.0", "observe_orbits = -1.0", "safety.observe_orbits"),
+            ("fps = 60.0", "fps = 0.0", "camera.fps"),
+        ];
+        for (from, to, field) in cases {
+            let text = example();
+            assert!(text.contains(from), "example lacks `{from}`");
+            let err = RigConfig::from_toml_str(&text.replacen(from, to, 1), "rig.toml").expect_err(field);
+            let msg = err.to_string();
+            assert!(
+                msg.contains("rig.toml") && msg.contains(field) && msg.contains("expected"),
+                "{msg}"
+            );
+        }
+        let err = RigConfig::from_toml_str(&example().replace("[serial]", "[serial]\nbaud = 9600"), "rig.toml")
+            .expect_err("unknown key");
+        assert!(err.to_string().contains("baud"), "{err}");
+        let err =
+            RigConfig::from_toml_str(&example().replace("port = ", "# port = "), "rig.toml").expect_err("missing key");
+        assert!(err.to_string().contains("port"), "{err}");
+    }
+}
