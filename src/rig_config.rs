@@ -206,9 +206,8 @@ impl RigConfig {
         })?;
         let mut cfg = Self::from_toml_str(&text, &name)?;
         let base = path.parent().unwrap_or(Path::new("."));
-        let resolve = |p: &PathBuf| if p.is_relative() { base.join(p) } else { p.clone() };
-        cfg.camera.calibration = resolve(&cfg.camera.calibration);
-        cfg.model_params = cfg.model_params.as_ref().map(resolve);
+        cfg.camera.calibration = beside(base, &cfg.camera.calibration);
+        cfg.model_params = cfg.model_params.as_ref().map(|p| beside(base, p));
         Ok(cfg)
     }
 
@@ -274,6 +273,15 @@ impl RigConfig {
             return bad("camera.width_px", f64::from(cfg.camera.width_px), "an image size > 0");
         }
         Ok(cfg)
+    }
+}
+
+/// `p` relative to `base` unless it is absolute.
+fn beside(base: &Path, p: &Path) -> PathBuf {
+    if p.is_relative() {
+        base.join(p)
+    } else {
+        p.to_path_buf()
     }
 }
 
