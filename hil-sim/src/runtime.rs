@@ -238,6 +238,7 @@ fn run(
             match m.read(&mut buf) {
                 Ok(n) if n > 0 => to_fw.push(&buf[..n], now_us, &faults, &mut rng),
                 Ok(_) => {}
+                // Nothing to read. (EIO, "no slave open", cannot happen: this side keeps the slave open.)
                 Err(e) if e.kind() == ErrorKind::WouldBlock || e.kind() == ErrorKind::Interrupted => {}
                 Err(_) => {}
             }
