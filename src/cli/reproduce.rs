@@ -87,7 +87,7 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     std::fs::write(args.out.join("table1.csv"), csv).context("cannot write table1.csv")?;
     std::fs::write(args.out.join("table1.md"), md).context("cannot write table1.md")?;
     println!(
-        "wrote {}/table1.md, table1.csv and 12 figures per model",
+        "wrote {}/table1.md, table1.csv and one figure per case",
         args.out.display()
     );
     Ok(())
