@@ -138,8 +138,7 @@ async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
     let mut ends = Vec::new();
     let mut t = report.reel.start_clock;
     for s in &report.reel.segments {
-        let c = i64::from(s.count);
-        t = (t as i64 + c * i64::from(s.interval) + i64::from(s.add) * c * (c - 1) / 2) as u64;
+        t = (t as i64 + s.duration_ticks()) as u64;
         ends.push(t);
     }
     for (k, (sent_at, _)) in reel.iter().enumerate() {

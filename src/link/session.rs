@@ -263,8 +263,7 @@ impl AxisStream {
         let n = plan.segments.len();
         for (i, s) in plan.segments.iter().enumerate() {
             let begin = t;
-            let count = i64::from(s.count);
-            t = (t as i64 + count * i64::from(s.interval) + i64::from(s.add) * count * (count - 1) / 2) as u64;
+            t = (t as i64 + s.duration_ticks()) as u64;
             let dir = if s.dir > 0 {
                 Direction::Forward
             } else {

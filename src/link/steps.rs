@@ -20,6 +20,15 @@ pub struct StepSegment {
     pub add: i32,
 }
 
+impl StepSegment {
+    /// Ticks from the step before the segment to its last step:
+    /// `count interval + add count (count - 1) / 2`.
+    pub fn duration_ticks(&self) -> i64 {
+        let c = i64::from(self.count);
+        c * i64::from(self.interval) + i64::from(self.add) * c * (c - 1) / 2
+    }
+}
+
 /// Segments with the clock of the step before the first (for `ResetStepClock`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepPlan {
