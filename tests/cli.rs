@@ -2,17 +2,13 @@
 //! agreement with the independent SciPy reference, the output files, and
 //! clear errors on bad input.
 
+mod common;
+
+use common::tetherlab;
+
 use std::path::Path;
-use std::process::{Command, Output};
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data");
-
-fn tetherlab(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tetherlab"))
-        .args(args)
-        .output()
-        .expect("runs")
-}
 
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     let mut rdr = csv::Reader::from_path(path).expect("csv opens");

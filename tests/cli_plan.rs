@@ -1,13 +1,10 @@
 //! `tetherlab plan`, `check-profile` and `reproduce` as a user runs them.
 
-use std::process::{Command, Output};
+mod common;
 
-fn tetherlab(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tetherlab"))
-        .args(args)
-        .output()
-        .expect("runs")
-}
+use common::tetherlab;
+
+use std::process::Output;
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()

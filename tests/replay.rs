@@ -1,17 +1,13 @@
 //! `tetherlab replay` on a recording made by an independent generator
 //! (OpenCV's camera model, `tests/data/gen_synthetic_video.py`), and its errors.
 
+mod common;
+
+use common::tetherlab;
+
 use std::path::Path;
-use std::process::{Command, Output};
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/cv_synthetic");
-
-fn tetherlab(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tetherlab"))
-        .args(args)
-        .output()
-        .expect("runs")
-}
 
 fn table(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let mut r = csv::Reader::from_path(path).expect("csv");

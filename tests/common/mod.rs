@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+use std::process::{Command, Output};
+
 use tetherlab::dynamics::{Model, ModelParams, OrbitParams, RigParams};
 
 /// The paper's orbit.
@@ -45,4 +47,12 @@ pub fn maxima(t: &[f64], x: &[f64]) -> Vec<(f64, f64)> {
             (t[k] + off * dt, b - 0.25 * (a - c) * off)
         })
         .collect()
+}
+
+/// Runs the `tetherlab` binary with `args` and collects its output.
+pub fn tetherlab(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tetherlab"))
+        .args(args)
+        .output()
+        .expect("runs")
 }
