@@ -36,16 +36,14 @@ struct Kinematics {
 impl Model {
     /// Mass matrix `M(q) = sum_i m_i J_i^T J_i` [kg m^2, kg m, kg].
     pub fn mass_matrix(&self, q: &Vector3<f64>) -> Matrix3<f64> {
-        let k = self.kinematics(q);
-        self.m1_kg * k.jac[0].transpose() * k.jac[0] + self.m2_kg * k.jac[1].transpose() * k.jac[1]
+        self.mass_of(&self.kinematics(q))
     }
 
     /// Nonlinear vector `f(q, qd) = sum_i m_i J_i^T (sigma_i + cor_i - g(r_i))`
     /// (Coriolis, centripetal, gravity and centrifugal terms; no drag).
     pub fn nonlinear(&self, s: &State) -> Vector3<f64> {
         let k = self.kinematics(&s.q);
-        let acc = self.bias_accels(s, &k);
-        self.m1_kg * k.jac[0].transpose() * acc[0] + self.m2_kg * k.jac[1].transpose() * acc[1]
+        self.generalized(&k, &self.bias_accels(s, &k))
     }
 
     /// Angular accelerations, reel force and tether-2 tension when L1(t) is
@@ -53,9 +51,9 @@ impl Model {
     /// (physics.md section 3). `l1dd_mps2` is the commanded L1ddot.
     pub fn prescribed(&self, s: &State, l1dd_mps2: f64) -> Prescribed {
         let k = self.kinematics(&s.q);
-        let mass = self.m1_kg * k.jac[0].transpose() * k.jac[0] + self.m2_kg * k.jac[1].transpose() * k.jac[1];
+        let mass = self.mass_of(&k);
         let acc = self.bias_accels(s, &k);
-        let f = self.m1_kg * k.jac[0].transpose() * acc[0] + self.m2_kg * k.jac[1].transpose() * acc[1];
+        let f = self.generalized(&k, &acc);
         let rhs = -f - self.c_per_s * (mass * s.qd);
 
         let m_aa = mass.fixed_view::<2, 2>(0, 0).into_owned();
@@ -111,6 +109,16 @@ impl Model {
         let (l1, l2) = (q[2], self.l_m - q[2]);
         let d1 = Vector2::new(-l1 * c1, -l1 * s1);
         [d1, d1 + Vector2::new(-l2 * c2, -l2 * s2)]
+    }
+
+    /// `sum_i m_i J_i^T J_i`.
+    fn mass_of(&self, k: &Kinematics) -> Matrix3<f64> {
+        self.m1_kg * k.jac[0].transpose() * k.jac[0] + self.m2_kg * k.jac[1].transpose() * k.jac[1]
+    }
+
+    /// Generalized force of per-unit-mass accelerations: `sum_i m_i J_i^T a_i`.
+    fn generalized(&self, k: &Kinematics, a: &[Vector2<f64>; 2]) -> Vector3<f64> {
+        self.m1_kg * k.jac[0].transpose() * a[0] + self.m2_kg * k.jac[1].transpose() * a[1]
     }
 
     fn kinematics(&self, q: &Vector3<f64>) -> Kinematics {
