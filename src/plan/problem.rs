@@ -4,7 +4,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::transcription::{evaluate, gradient_xu, reel_force, Evaluation, Grid, X};
+use super::transcription::{chain_rule, evaluate, gradient_xu, reel_force, Evaluation, Grid, X};
 use super::{PlanRequest, Terminal};
 use crate::dynamics::{Model, ModelKind, ModelParams, OrbitParams};
 use crate::profile::Direction;
@@ -206,12 +206,7 @@ impl<'a> Problem<'a> {
         if derivatives {
             for k in 0..nv {
                 let g = gradient_xu(force, &eval.nodes[k], u[k], &self.fd_scale);
-                let s = &eval.node_sens[k];
-                let mut row = s.row(0) * g[0];
-                for (i, gi) in g.iter().enumerate().take(6).skip(1) {
-                    row += s.row(i) * *gi;
-                }
-                row[k] += g[6];
+                let row = chain_rule(&eval.node_sens[k], &g, &[(k, 1.0)]);
                 jac.row_mut(k).copy_from(&(row * self.u_ref));
             }
         }

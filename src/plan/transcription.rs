@@ -9,7 +9,7 @@
 //! Gauss-Newton converges and finite differences agree with the gradient;
 //! `tetherlab simulate` re-integrates the result adaptively as a check.
 
-use nalgebra::{DMatrix, DVector, SVector, Vector3};
+use nalgebra::{DMatrix, DVector, RowDVector, SVector, Vector3};
 
 use crate::dynamics::{Model, State};
 use crate::ode::tableau::{A, B, C, N_STAGES};
@@ -106,6 +106,20 @@ pub fn jacobian_xu<const R: usize>(
     jac
 }
 
+/// Derivative with respect to the controls p of `g(x(p), u(p))`, from the
+/// gradient `g_xu` of g in `[x; u]`, the state sensitivity `sens = dx/dp`
+/// (6 x P) and the nonzero entries `(j, du/dp_j)` of the control's derivative.
+pub fn chain_rule(sens: &DMatrix<f64>, g_xu: &[f64; 7], du: &[(usize, f64)]) -> RowDVector<f64> {
+    let mut row = sens.row(0) * g_xu[0];
+    for (i, gi) in g_xu.iter().enumerate().take(6).skip(1) {
+        row += sens.row(i) * *gi;
+    }
+    for &(j, d) in du {
+        row[j] += g_xu[6] * d;
+    }
+    row
+}
+
 /// Integrates from `x0` with control nodes `u` (N + 1 values), returning node
 /// states and (`with_sens`) `dx/du`; `keep_node_sens` keeps it at every node.
 pub fn evaluate(
@@ -166,13 +180,8 @@ pub fn evaluate(
                 };
                 let jac = jacobian_xu(accel, &xs, us, scale);
                 for (row, g) in jac.iter().enumerate() {
-                    let mut out = dxs.row(0) * g[0];
-                    for (i, gi) in g.iter().enumerate().take(6).skip(1) {
-                        out += dxs.row(i) * *gi;
-                    }
-                    out[k] += g[6] * (1.0 - s);
-                    out[k + 1] += g[6] * s;
-                    ks.row_mut(2 + row).copy_from(&out);
+                    ks.row_mut(2 + row)
+                        .copy_from(&chain_rule(&dxs, g, &[(k, 1.0 - s), (k + 1, s)]));
                 }
             }
             for st in 0..N_STAGES {
