@@ -83,6 +83,12 @@ impl MotionLink for SerialLink {
     }
 }
 
+/// Writes bytes to the device; a failed write means the device is gone.
+fn send(port: &mut Box<dyn serialport::SerialPort>, bytes: &[u8]) -> Result<(), LinkError> {
+    port.write_all(bytes)
+        .map_err(|e| LinkError::Disconnected(format!("write failed: {e}")))
+}
+
 fn io_thread(
     mut port: Box<dyn serialport::SerialPort>,
     mut out: mpsc::Receiver<HostMessage>,
@@ -101,8 +107,8 @@ fn io_thread(
         let _ = events.blocking_send(Event::Closed(e));
     };
     // Flush a receiver that may have started mid-frame.
-    if let Err(e) = port.write_all(&[0]) {
-        return close(LinkError::Disconnected(format!("write failed: {e}")));
+    if let Err(e) = send(&mut port, &[0]) {
+        return close(e);
     }
     loop {
         loop {
@@ -118,8 +124,8 @@ fn io_thread(
             } else {
                 // Window full (acks lost): a pure ack still feeds the MCU's watchdog.
                 let n = link.keepalive(&mut frame);
-                if let Err(e) = port.write_all(&frame[..n]) {
-                    return close(LinkError::Disconnected(format!("write failed: {e}")));
+                if let Err(e) = send(&mut port, &frame[..n]) {
+                    return close(e);
                 }
                 last_sent = Instant::now();
             }
@@ -129,8 +135,8 @@ fn io_thread(
             let Ok(payload) = message::encode(&m) else { continue };
             match link.send(&payload, now_us(), &mut frame) {
                 Ok(n) => {
-                    if let Err(e) = port.write_all(&frame[..n]) {
-                        return close(LinkError::Disconnected(format!("write failed: {e}")));
+                    if let Err(e) = send(&mut port, &frame[..n]) {
+                        return close(e);
                     }
                     last_sent = Instant::now();
                 }
@@ -142,8 +148,8 @@ fn io_thread(
         }
         match link.poll(now_us(), &mut frame) {
             Ok(Some(n)) => {
-                if let Err(e) = port.write_all(&frame[..n]) {
-                    return close(LinkError::Disconnected(format!("write failed: {e}")));
+                if let Err(e) = send(&mut port, &frame[..n]) {
+                    return close(e);
                 }
             }
             Ok(None) => {}
