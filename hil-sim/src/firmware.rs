@@ -13,6 +13,20 @@ use crate::axis::Axis;
 /// Frames the emulated MCU buffers from the host (its advertised window).
 pub const RECEIVE_WINDOW: u8 = 16;
 
+/// The fault generator of the simulator: xorshift64, uniform in [0, 1).
+#[derive(Debug, Clone)]
+pub struct Rng(pub u64);
+
+impl Rng {
+    /// The next uniform number in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 /// What the emulated MCU is.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FirmwareConfig {
@@ -83,7 +97,7 @@ pub struct Firmware {
     /// Watchdog timeout in ticks, if not the configured milliseconds (fast mode
     /// keeps the watchdog in wall time while the MCU clock runs faster).
     pub watchdog_ticks: Option<u64>,
-    stall_rng: u64,
+    stall_rng: Rng,
 }
 
 impl Firmware {
@@ -106,7 +120,7 @@ impl Firmware {
             shutdowns: Vec::new(),
             stall_rate: 0.0,
             watchdog_ticks: None,
-            stall_rng: 0x9E37_79B9_7F4A_7C15,
+            stall_rng: Rng(0x9E37_79B9_7F4A_7C15),
         };
         fw.shut_down(ShutdownReason::Reset, now);
         fw
@@ -168,12 +182,7 @@ impl Firmware {
             // Steps due before the watchdog fired still happen; none after.
             let horizon = now.min(self.last_host_frame + timeout);
             let (rate, rng) = (self.stall_rate, &mut self.stall_rng);
-            let mut stall = || {
-                *rng ^= *rng << 13;
-                *rng ^= *rng >> 7;
-                *rng ^= *rng << 17;
-                rate > 0.0 && ((*rng >> 11) as f64 / (1u64 << 53) as f64) < rate
-            };
+            let mut stall = || rate > 0.0 && rng.uniform() < rate;
             let mut failed = None;
             for (i, axis) in self.axes.iter_mut().enumerate() {
                 let result = if i == 0 {

@@ -16,7 +16,7 @@ use firmware_protocol::message::ShutdownReason;
 use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
-use crate::firmware::{Firmware, FirmwareConfig};
+use crate::firmware::{Firmware, FirmwareConfig, Rng};
 use crate::physics::{Physics, Truth};
 
 /// Faults to inject, all off by default.
@@ -125,17 +125,6 @@ impl Drop for Sim {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
-    }
-}
-
-struct Rng(u64);
-
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
     }
 }
 
