@@ -102,6 +102,14 @@ pub enum HostMessage {
         /// Period [ticks].
         period_ticks: u32,
     },
+    /// Controlled stop of one axis: cancel its queued and running segments
+    /// after the last executed step; drivers, position and the other axes are
+    /// untouched, no shutdown. (The reel stops at once on Ctrl-C; the main
+    /// shaft instead gets a ramp-down queued behind its segments.)
+    Halt {
+        /// Axis.
+        axis: Axis,
+    },
 }
 
 /// MCU to host.

@@ -261,6 +261,7 @@ impl Firmware {
                 }
             }
             HostMessage::EnableDrivers { on } => self.drivers_on = on,
+            HostMessage::Halt { axis } => self.axes[axis as usize].stop(),
             HostMessage::Clamp { hold } => self.clamp_hold = hold,
         }
     }

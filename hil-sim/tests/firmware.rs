@@ -319,3 +319,54 @@ fn queue_overflow_is_refused() {
     }
     assert_eq!(fw.shutdown_reason(), Some(ShutdownReason::QueueOverflow));
 }
+
+#[test]
+fn halt_stops_one_axis_at_its_last_step_without_a_shutdown() {
+    let (mut fw, mut host) = started();
+    fw.axis_mut(0).log = Some(Vec::new());
+    fw.axis_mut(1).log = Some(Vec::new());
+    for axis in [Axis::Reel, Axis::MainShaft] {
+        host.send(&mut fw, HostMessage::ResetStepClock { axis, clock: 1_000 }, 30);
+        host.send(
+            &mut fw,
+            HostMessage::QueueStep {
+                axis,
+                dir: Direction::Forward,
+                interval: 1_000,
+                count: 100,
+                add: 0,
+                more: true,
+            },
+            40,
+        );
+    }
+    host.advance(&mut fw, 10_500);
+    host.send(&mut fw, HostMessage::Halt { axis: Axis::Reel }, 10_600);
+    for t in (10_700..60_000).step_by(5_000) {
+        host.send(&mut fw, HostMessage::Heartbeat, t);
+    }
+    host.advance(&mut fw, 60_000);
+    let reel = fw.axis(0).log.clone().expect("log");
+    let shaft = fw.axis(1).log.clone().expect("log");
+    assert_eq!(reel.last(), Some(&(10_000, 9)), "the reel stops at its last executed step");
+    assert_eq!(fw.axis(0).queue_depth(), 0);
+    assert_eq!(shaft.len(), 59, "the shaft keeps stepping");
+    assert_eq!(fw.shutdown_reason(), None, "a halt is not a shutdown");
+    // The halted axis takes new segments from its last step time.
+    host.send(&mut fw, HostMessage::ResetStepClock { axis: Axis::Reel, clock: 61_000 }, 60_100);
+    host.send(
+        &mut fw,
+        HostMessage::QueueStep {
+            axis: Axis::Reel,
+            dir: Direction::Backward,
+            interval: 1_000,
+            count: 2,
+            add: 0,
+            more: false,
+        },
+        60_200,
+    );
+    host.advance(&mut fw, 70_000);
+    let reel = fw.axis(0).log.clone().expect("log");
+    assert_eq!(&reel[reel.len() - 2..], &[(62_000, 8), (63_000, 7)]);
+}
