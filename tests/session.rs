@@ -83,6 +83,8 @@ fn quick() -> StreamConfig {
         settle_s: 0.1,
         observe_s: 0.1,
         lead_s: 0.2,
+        // The double sends no telemetry.
+        steady_tolerance: None,
         ..StreamConfig::default()
     }
 }

@@ -348,12 +348,23 @@ fn halt_stops_one_axis_at_its_last_step_without_a_shutdown() {
     host.advance(&mut fw, 60_000);
     let reel = fw.axis(0).log.clone().expect("log");
     let shaft = fw.axis(1).log.clone().expect("log");
-    assert_eq!(reel.last(), Some(&(10_000, 9)), "the reel stops at its last executed step");
+    assert_eq!(
+        reel.last(),
+        Some(&(10_000, 9)),
+        "the reel stops at its last executed step"
+    );
     assert_eq!(fw.axis(0).queue_depth(), 0);
     assert_eq!(shaft.len(), 59, "the shaft keeps stepping");
     assert_eq!(fw.shutdown_reason(), None, "a halt is not a shutdown");
     // The halted axis takes new segments from its last step time.
-    host.send(&mut fw, HostMessage::ResetStepClock { axis: Axis::Reel, clock: 61_000 }, 60_100);
+    host.send(
+        &mut fw,
+        HostMessage::ResetStepClock {
+            axis: Axis::Reel,
+            clock: 61_000,
+        },
+        60_100,
+    );
     host.send(
         &mut fw,
         HostMessage::QueueStep {

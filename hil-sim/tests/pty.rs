@@ -74,7 +74,12 @@ fn reel_error(rec: &Record, report: &StreamReport, p: &SampledProfile) -> f64 {
 fn worst_rate_error(rec: &Record, report: &StreamReport, cfg: &StreamConfig) -> f64 {
     let want = cfg.omega_radps / std::f64::consts::TAU * f64::from(SHAFT_STEPS_PER_REV) / f64::from(HZ);
     let from = report.shaft.start_clock + ((cfg.spin_up_s + 0.05) * f64::from(HZ)) as u64;
-    let steps: Vec<u64> = rec.steps[1].iter().map(|s| s.0).filter(|&t| t >= from).collect();
+    let to = report.shaft.start_clock + (report.motion.hold_until_s * f64::from(HZ)) as u64;
+    let steps: Vec<u64> = rec.steps[1]
+        .iter()
+        .map(|s| s.0)
+        .filter(|&t| t >= from && t <= to)
+        .collect();
     let window = (0.5 * f64::from(HZ)) as u64;
     let mut worst: f64 = 0.0;
     let mut i = 0;
@@ -292,5 +297,65 @@ async fn fast_mode_runs_the_same_motion_on_virtual_time() {
     eprintln!(
         "fast mode x8: {:.1} s of rig time in {wall_s:.2} s",
         rec.now as f64 / f64::from(HZ)
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stop_request_halts_the_reel_and_ramps_the_shaft_down_without_a_shutdown() {
+    use tetherlab::link::session::{Phase, StreamEnd, StreamEvent};
+    let sim = Sim::start(config(20_000), Faults::default()).expect("pty");
+    let p = profile(6.0);
+    let link = SerialLink::open(&sim.device).expect("open");
+    let mut rig = Rig::connect(link).await.expect("handshake");
+    let (stop_tx, stop) = tokio::sync::watch::channel(false);
+    let mut phases = Vec::new();
+    let stopper = tokio::spawn(async move {
+        // spin-up 1 s + settle 0.5 s + lead 0.5 s, then 2 s into the transit.
+        tokio::time::sleep(std::time::Duration::from_secs(4)).await;
+        let _ = stop_tx.send(true);
+        stop_tx
+    });
+    let (report, end, stats) = rig
+        .stream_with(&p, &stream_config(), stop, &mut |e| {
+            if let StreamEvent::Phase { phase, .. } = e {
+                phases.push(phase);
+            }
+        })
+        .await
+        .expect("a controlled stop is not an error");
+    drop(stopper.await);
+    let rec = sim.stop();
+    assert_eq!(end, StreamEnd::Stopped);
+    assert_eq!(
+        phases,
+        [Phase::SpinUp, Phase::Release, Phase::Transit, Phase::Stop],
+        "stopped during the transit"
+    );
+    assert!(
+        rec.shutdowns.iter().all(|s| s.0 == ShutdownReason::Reset),
+        "no shutdown: {:?}",
+        rec.shutdowns
+    );
+    let reel_final = rec.steps[0].last().map(|s| s.1).expect("reel moved");
+    assert!(
+        reel_final > 0 && reel_final < 12_800,
+        "reel halted mid-transit at {reel_final}"
+    );
+    // The shaft decelerates to rest: step spacing grows over its last steps.
+    let shaft = &rec.steps[1];
+    let gaps: Vec<u64> = shaft.windows(2).map(|w| w[1].0 - w[0].0).collect();
+    let n = gaps.len();
+    assert!(
+        gaps[n - 1] > 4 * gaps[n / 2],
+        "last gap {} vs mid {}",
+        gaps[n - 1],
+        gaps[n / 2]
+    );
+    let stop_clock = shaft.last().expect("steps").0;
+    let planned_end = report.shaft.start_clock + (report.motion.duration_s() * f64::from(HZ)) as u64;
+    assert!(stop_clock < planned_end, "stopped before the planned end");
+    assert!(
+        stats.min_lead_s > 0.0,
+        "every segment reached the MCU before its first step"
     );
 }

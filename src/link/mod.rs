@@ -6,7 +6,9 @@
 //! it; [`serial::SerialLink`] implements it for a real device (the simulated
 //! rig's pty included).
 
+pub mod axes;
 pub mod clock;
+pub mod events;
 pub mod serial;
 pub mod session;
 pub mod steps;
@@ -46,6 +48,9 @@ pub enum LinkError {
     /// The MCU rebooted during the session.
     #[error("the MCU was reset during the run")]
     Reset,
+    /// The host stopped the run: a check failed while it ran.
+    #[error("fault: {0}")]
+    Fault(String),
     /// The motion does not fit the axis limits; nothing was moved.
     #[error("refused before any motion: {0}")]
     Limits(String),

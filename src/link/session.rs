@@ -4,10 +4,12 @@
 
 use std::time::{Duration, Instant};
 
-use firmware_protocol::message::{Axis, AxisCaps, Direction, HostMessage, McuMessage, ShutdownReason, AXES};
+use firmware_protocol::message::{Axis, AxisCaps, HostMessage, McuMessage, ShutdownReason, AXES};
 use firmware_protocol::PROTOCOL_VERSION;
 
+use super::axes::{check_limits, spin_down_plan, AxisStream, ShaftMotion, STEP_DT_S};
 use super::clock::ClockSync;
+pub use super::events::{Phase, StreamEnd, StreamEvent, StreamStats, Telemetry};
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
 use crate::profile::Profile;
@@ -40,6 +42,12 @@ pub struct StreamConfig {
     pub lead_s: f64,
     /// How far ahead of the MCU clock segments are sent [s].
     pub lookahead_s: f64,
+    /// Release the clamp this long before the transit [s].
+    pub release_lead_s: f64,
+    /// Telemetry period on the MCU clock [s].
+    pub telemetry_period_s: f64,
+    /// Largest relative error of the measured table rate at release; `None`: not checked.
+    pub steady_tolerance: Option<f64>,
 }
 
 impl Default for StreamConfig {
@@ -51,6 +59,9 @@ impl Default for StreamConfig {
             observe_s: 1.0,
             lead_s: 0.5,
             lookahead_s: 1.0,
+            release_lead_s: 0.05,
+            telemetry_period_s: 0.02,
+            steady_tolerance: Some(0.01),
         }
     }
 }
@@ -64,6 +75,17 @@ pub struct StreamReport {
     pub reel: StepPlan,
     /// MCU clock rate.
     pub clock_hz: u32,
+    /// The table's planned rotation (times from `shaft.start_clock`).
+    pub motion: ShaftMotion,
+    /// Transit duration [s].
+    pub transit_s: f64,
+}
+
+impl StreamReport {
+    /// Seconds from the transit start (profile t = 0) of an MCU clock value.
+    pub fn run_time_s(&self, clock: f64) -> f64 {
+        (clock - self.reel.start_clock as f64) / f64::from(self.clock_hz)
+    }
 }
 
 /// A connected rig.
@@ -75,9 +97,6 @@ pub struct Rig<L> {
     sync: ClockSync,
     epoch: Instant,
 }
-
-/// Sample spacing used to place steps [s].
-const STEP_DT_S: f64 = 2e-5;
 
 impl<L: MotionLink> Rig<L> {
     /// Handshake and initial clock sync.
@@ -151,6 +170,31 @@ impl<L: MotionLink> Rig<L> {
         self.sync.mcu_at(self.epoch.elapsed().as_secs_f64()).unwrap_or(0.0)
     }
 
+    /// Host seconds since the link was opened (the run's host clock).
+    pub fn host_s(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
+    }
+
+    /// The host clock's origin.
+    pub fn epoch(&self) -> Instant {
+        self.epoch
+    }
+
+    /// The current clock fit `mcu = a + b host_s`.
+    pub fn clock_fit(&self) -> Option<(f64, f64)> {
+        self.sync.fit()
+    }
+
+    /// The shaft motion for `cfg` around a transit of `tf_s`.
+    pub fn shaft_motion(cfg: &StreamConfig, tf_s: f64) -> ShaftMotion {
+        let ramp = cfg.spin_up_s.max(1e-3);
+        ShaftMotion {
+            omega_radps: cfg.omega_radps,
+            ramp_s: ramp,
+            hold_until_s: ramp + cfg.settle_s + tf_s + cfg.observe_s,
+        }
+    }
+
     /// Converts both motions to step plans and checks them against the MCU's
     /// limits, without sending anything.
     pub fn plan(&self, profile: &dyn Profile, cfg: &StreamConfig, start_clock: u64) -> Result<StreamReport, LinkError> {
@@ -161,40 +205,56 @@ impl<L: MotionLink> Rig<L> {
         let spm = f64::from(reel_caps.steps_per_unit);
         let reel_n = |t: f64| (profile.at(t.clamp(0.0, tf)).l1_m - l0) * spm;
         let spr = f64::from(shaft_caps.steps_per_unit);
-        let (w, ramp) = (cfg.omega_radps, cfg.spin_up_s.max(1e-3));
-        let shaft_n = |t: f64| {
-            let angle = if t < ramp {
-                0.5 * w * t * t / ramp
-            } else {
-                w * (t - 0.5 * ramp)
-            };
-            angle / std::f64::consts::TAU * spr
-        };
-        let shaft_duration = ramp + cfg.settle_s + tf + cfg.observe_s;
-        let reel_start = start_clock + ((ramp + cfg.settle_s) * hz) as u64;
+        let shaft = Self::shaft_motion(cfg, tf);
+        let shaft_n = |t: f64| shaft.angle_rad(t) / std::f64::consts::TAU * spr;
+        let reel_start = start_clock + ((shaft.ramp_s + cfg.settle_s) * hz) as u64;
         let report = StreamReport {
-            shaft: segments(&step_times(shaft_n, shaft_duration, STEP_DT_S), start_clock, hz),
+            shaft: segments(&step_times(shaft_n, shaft.duration_s(), STEP_DT_S), start_clock, hz),
             reel: segments(&step_times(reel_n, tf, STEP_DT_S), reel_start, hz),
             clock_hz: self.info.clock_hz,
+            motion: shaft,
+            transit_s: tf,
         };
         check_limits("reel", &report.reel, &reel_caps, hz)?;
         check_limits("main shaft", &report.shaft, &shaft_caps, hz)?;
         Ok(report)
     }
 
-    /// Spins the table up, runs the reel profile, keeps spinning for the
-    /// observation time. Refuses (before any motion) a profile outside the limits.
+    /// [`Rig::stream_with`] without events or a stop request.
     pub async fn stream(&mut self, profile: &dyn Profile, cfg: &StreamConfig) -> Result<StreamReport, LinkError> {
+        let (_keep, stop) = tokio::sync::watch::channel(false);
+        self.stream_with(profile, cfg, stop, &mut |_| {}).await.map(|r| r.0)
+    }
+
+    /// Spins the table up, checks its rate, releases the clamp, runs the reel
+    /// profile, observes, and spins down; every phase change, telemetry sample
+    /// and clock fit goes to `on_event` (which must not block). Refuses
+    /// (before any motion) a profile outside the limits. When `stop` turns
+    /// true: the reel halts at once and the shaft ramps down behind its
+    /// queued segments (a controlled stop, [`StreamEnd::Stopped`]).
+    pub async fn stream_with(
+        &mut self,
+        profile: &dyn Profile,
+        cfg: &StreamConfig,
+        mut stop: tokio::sync::watch::Receiver<bool>,
+        on_event: &mut dyn FnMut(StreamEvent),
+    ) -> Result<(StreamReport, StreamEnd, StreamStats), LinkError> {
         let hz = f64::from(self.info.clock_hz);
         let start_clock = (self.mcu_now() + cfg.lead_s * hz) as u64;
         let report = self.plan(profile, cfg, start_clock)?;
+        on_event(StreamEvent::Planned(report.clone()));
+        if let Some(fit) = self.sync.fit() {
+            on_event(StreamEvent::ClockFit(fit));
+        }
         self.link.send(HostMessage::Clamp { hold: true }).await?;
+        let period = ((cfg.telemetry_period_s * hz) as u32).max(1);
+        self.link
+            .send(HostMessage::ConfigureTelemetry { period_ticks: period })
+            .await?;
         self.link.send(HostMessage::EnableDrivers { on: true }).await?;
-        let mut axes = [
-            AxisStream::new(Axis::MainShaft, &report.shaft, self.info.axes[1].queue_capacity),
-            AxisStream::new(Axis::Reel, &report.reel, self.info.axes[0].queue_capacity),
-        ];
-        for a in &axes {
+        let mut shaft = AxisStream::new(Axis::MainShaft, &report.shaft, self.info.axes[1].queue_capacity);
+        let mut reel = AxisStream::new(Axis::Reel, &report.reel, self.info.axes[0].queue_capacity);
+        for a in [&shaft, &reel] {
             self.link
                 .send(HostMessage::ResetStepClock {
                     axis: a.axis,
@@ -202,22 +262,80 @@ impl<L: MotionLink> Rig<L> {
                 })
                 .await?;
         }
-        let mut released = false;
+        let release_at = report.reel.start_clock as f64 - cfg.release_lead_s * hz;
+        let reel_end = reel.end_clock() as f64;
+        let observe_end = report.shaft.start_clock as f64 + report.motion.hold_until_s * hz;
+        let mut phase = Phase::SpinUp;
+        on_event(StreamEvent::Phase {
+            phase,
+            clock: start_clock,
+        });
+        let mut end_kind = StreamEnd::Completed;
+        let mut stats = StreamStats::default();
+        let mut shaft_log: std::collections::VecDeque<(u64, i32)> = Default::default();
         let mut last_sync = Instant::now();
         let mut clock_request: Option<f64> = None;
-        let end = axes.iter().map(|a| a.end_clock()).max().unwrap_or(start_clock);
+        let mut tick = tokio::time::interval(Duration::from_millis(2));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
             let now = self.mcu_now();
-            if !released && now >= report.reel.start_clock as f64 - 0.05 * hz {
-                self.link.send(HostMessage::Clamp { hold: false }).await?;
-                released = true;
+            let next = match phase {
+                Phase::SpinUp if now >= release_at => Some(Phase::Release),
+                Phase::Release if now >= report.reel.start_clock as f64 => Some(Phase::Transit),
+                Phase::Transit if now >= reel_end => Some(Phase::Observe),
+                Phase::Observe if now >= observe_end => Some(Phase::Stop),
+                _ => None,
+            };
+            if let Some(p) = next {
+                if p == Phase::Release {
+                    if let Some(tol) = cfg.steady_tolerance {
+                        let rate = shaft_rate(&shaft_log, hz, f64::from(self.info.axes[1].steps_per_unit));
+                        match rate {
+                            Some(r) if (r / cfg.omega_radps - 1.0).abs() <= tol => {
+                                on_event(StreamEvent::Steady { measured_radps: r })
+                            }
+                            _ => {
+                                return Err(LinkError::Fault(format!(
+                                    "the main shaft is not at a steady {:.4} rad/s before release (measured {})",
+                                    cfg.omega_radps,
+                                    rate.map_or("nothing: no telemetry".into(), |r| format!("{r:.4} rad/s"))
+                                )))
+                            }
+                        }
+                    }
+                    self.link.send(HostMessage::Clamp { hold: false }).await?;
+                }
+                phase = p;
+                on_event(StreamEvent::Phase {
+                    phase,
+                    clock: now as u64,
+                });
             }
-            for a in &mut axes {
+            if *stop.borrow_and_update() && end_kind == StreamEnd::Completed {
+                end_kind = StreamEnd::Stopped;
+                self.link.send(HostMessage::Halt { axis: Axis::Reel }).await?;
+                reel.cancel_pending();
+                if shaft.cancel_pending() {
+                    let t = (shaft.last_sent_end as f64 - report.shaft.start_clock as f64) / hz;
+                    let rate = report.motion.rate_radps(t);
+                    let decel = cfg.omega_radps / report.motion.ramp_s;
+                    let spr = f64::from(self.info.axes[1].steps_per_unit);
+                    shaft.append(&spin_down_plan(rate, decel, spr, shaft.last_sent_end, hz));
+                }
+                phase = Phase::Stop;
+                on_event(StreamEvent::Phase {
+                    phase,
+                    clock: now as u64,
+                });
+            }
+            for a in [&mut shaft, &mut reel] {
                 for msg in a.due(now, cfg.lookahead_s * hz) {
                     self.link.send(msg).await?;
+                    stats.segments_sent += 1;
                 }
             }
-            if axes.iter().all(AxisStream::done) && now > end as f64 + 0.05 * hz {
+            let end = shaft.end_clock().max(reel.end_clock());
+            if shaft.done() && reel.done() && now > end as f64 + 0.05 * hz {
                 break;
             }
             // Clock sync without blocking the stream: the reply is handled when it comes.
@@ -226,125 +344,56 @@ impl<L: MotionLink> Rig<L> {
                 self.link.send(HostMessage::GetClock).await?;
                 last_sync = Instant::now();
             }
-            match tokio::time::timeout(Duration::from_millis(5), self.link.recv()).await {
-                Ok(Ok((McuMessage::Shutdown { reason, clock }, _))) => return Err(shutdown(reason, clock)),
-                Ok(Ok((McuMessage::Clock { clock }, at))) => {
-                    if let Some(sent) = clock_request.take() {
-                        self.sync.add(sent, (at - self.epoch).as_secs_f64(), clock);
+            tokio::select! {
+                at = tick.tick() => stats.lateness_s.push(at.elapsed().as_secs_f64()),
+                r = self.link.recv() => match r? {
+                    (McuMessage::Shutdown { reason, clock }, _) => return Err(shutdown(reason, clock)),
+                    (McuMessage::Clock { clock }, at) => {
+                        if let Some(sent) = clock_request.take() {
+                            self.sync.add(sent, (at - self.epoch).as_secs_f64(), clock);
+                            if let Some(fit) = self.sync.fit() {
+                                on_event(StreamEvent::ClockFit(fit));
+                            }
+                        }
                     }
-                }
-                Ok(Err(e)) => return Err(e),
-                _ => {}
+                    (McuMessage::Telemetry { clock, position, queue_depth, faults, clamp_hold, .. }, at) => {
+                        shaft_log.push_back((clock, position[1]));
+                        while shaft_log.len() > 256 {
+                            shaft_log.pop_front();
+                        }
+                        on_event(StreamEvent::Telemetry(Telemetry {
+                            host_s: (at - self.epoch).as_secs_f64(),
+                            clock,
+                            position,
+                            queue_depth,
+                            faults,
+                            clamp_hold,
+                        }));
+                    }
+                    _ => {}
+                },
+                _ = stop.changed() => {}
             }
         }
+        self.link
+            .send(HostMessage::ConfigureTelemetry { period_ticks: 0 })
+            .await?;
         self.link.send(HostMessage::EnableDrivers { on: false }).await?;
-        Ok(report)
+        stats.min_lead_s = shaft.min_lead_ticks.min(reel.min_lead_ticks) / hz;
+        Ok((report, end_kind, stats))
     }
 
-    /// Stops everything now (Ctrl-C, faults).
+    /// Stops everything now (faults).
     pub async fn emergency_stop(&mut self) -> Result<(), LinkError> {
         self.link.send(HostMessage::EmergencyStop).await
     }
 }
 
-/// One axis's segments and the ones the MCU still holds.
-struct AxisStream {
-    axis: Axis,
-    plan_start: u64,
-    pending: std::collections::VecDeque<(HostMessage, u64, u64)>,
-    in_mcu: std::collections::VecDeque<u64>,
-    capacity: usize,
-}
-
-impl AxisStream {
-    fn new(axis: Axis, plan: &StepPlan, capacity: u16) -> Self {
-        let mut pending = std::collections::VecDeque::new();
-        let mut t = plan.start_clock;
-        let n = plan.segments.len();
-        for (i, s) in plan.segments.iter().enumerate() {
-            let begin = t;
-            t = (t as i64 + s.duration_ticks()) as u64;
-            let dir = if s.dir > 0 {
-                Direction::Forward
-            } else {
-                Direction::Backward
-            };
-            let msg = HostMessage::QueueStep {
-                axis,
-                dir,
-                interval: s.interval,
-                count: s.count,
-                add: s.add,
-                more: i + 1 < n,
-            };
-            pending.push_back((msg, begin, t));
-        }
-        Self {
-            axis,
-            plan_start: plan.start_clock,
-            pending,
-            in_mcu: std::collections::VecDeque::new(),
-            capacity: usize::from(capacity).saturating_sub(2).max(1),
-        }
-    }
-
-    fn end_clock(&self) -> u64 {
-        self.pending.back().map_or(self.plan_start, |p| p.2)
-    }
-
-    fn done(&self) -> bool {
-        self.pending.is_empty()
-    }
-
-    /// Segments to send now: starting within the lookahead, never more than the queue holds.
-    fn due(&mut self, now: f64, lookahead: f64) -> Vec<HostMessage> {
-        while self.in_mcu.front().is_some_and(|&end| (end as f64) < now) {
-            self.in_mcu.pop_front();
-        }
-        let mut out = Vec::new();
-        while self.in_mcu.len() < self.capacity {
-            match self.pending.front() {
-                Some(&(msg, begin, end)) if (begin as f64) < now + lookahead => {
-                    out.push(msg);
-                    self.in_mcu.push_back(end);
-                    self.pending.pop_front();
-                }
-                _ => break,
-            }
-        }
-        out
-    }
-}
-
-fn check_limits(name: &str, plan: &StepPlan, caps: &AxisCaps, hz: f64) -> Result<(), LinkError> {
-    if plan.segments.is_empty() {
-        return Ok(());
-    }
-    if !caps.present {
-        return Err(LinkError::Limits(format!("the {name} axis is not fitted")));
-    }
-    let (lo, hi) = plan
-        .ideal
-        .iter()
-        .fold((0i64, 0i64), |(a, b), &(_, p)| (a.min(p), b.max(p)));
-    if lo < i64::from(caps.min_position) || hi > i64::from(caps.max_position) {
-        return Err(LinkError::Limits(format!(
-            "{name} would move to {lo}..{hi} steps, outside its range {}..{}",
-            caps.min_position, caps.max_position
-        )));
-    }
-    let min_interval = hz / f64::from(caps.max_step_rate_hz.max(1));
-    for s in &plan.segments {
-        let last = i64::from(s.interval) + i64::from(s.add) * (i64::from(s.count) - 1);
-        if (i64::from(s.interval).min(last) as f64) < min_interval {
-            return Err(LinkError::Limits(format!(
-                "{name} would step at {:.0} steps/s, above its limit {}",
-                hz / (i64::from(s.interval).min(last).max(1) as f64),
-                caps.max_step_rate_hz
-            )));
-        }
-    }
-    Ok(())
+/// Table rate [rad/s] over the last >= 0.25 s of shaft telemetry.
+fn shaft_rate(log: &std::collections::VecDeque<(u64, i32)>, hz: f64, steps_per_rev: f64) -> Option<f64> {
+    let &(c1, p1) = log.back()?;
+    let &(c0, p0) = log.iter().rev().find(|s| (c1 - s.0) as f64 >= 0.25 * hz)?;
+    Some(f64::from(p1 - p0) / steps_per_rev * std::f64::consts::TAU / ((c1 - c0) as f64 / hz))
 }
 
 fn shutdown(reason: ShutdownReason, clock: u64) -> LinkError {

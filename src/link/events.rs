@@ -1,0 +1,92 @@
+//! What a running stream reports: its phases, MCU telemetry, clock fits and
+//! its own timing health.
+
+use firmware_protocol::message::AXES;
+
+use super::session::StreamReport;
+
+/// The experiment's states, in order (`Stop` also follows a Ctrl-C).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Phase {
+    /// 1. Connect and handshake.
+    Connect,
+    /// 2. Check limits and the profile.
+    Verify,
+    /// 3. Move the slider to R (when fitted).
+    Slider,
+    /// 4. Spin the table up and wait for a steady rate.
+    SpinUp,
+    /// 5. Release the subsatellite clamp.
+    Release,
+    /// 6. Stream the L1 profile.
+    Transit,
+    /// 7. Observe with the climber parked.
+    Observe,
+    /// 8. Reel stopped, shaft ramping down.
+    Stop,
+    /// The run completed.
+    Finished,
+    /// The run ended early (Ctrl-C or a fault).
+    Aborted,
+}
+
+/// What a stream reports while it runs.
+#[derive(Debug, Clone)]
+pub enum StreamEvent {
+    /// The motion is planned; all clocks are known. Sent before anything moves.
+    Planned(StreamReport),
+    /// A new phase from MCU clock `clock`.
+    Phase {
+        /// The phase.
+        phase: Phase,
+        /// MCU clock [ticks].
+        clock: u64,
+    },
+    /// An MCU telemetry sample.
+    Telemetry(Telemetry),
+    /// A new clock fit `(a, b)` of `mcu = a + b host_s`.
+    ClockFit((f64, f64)),
+    /// The table rate measured before release [rad/s].
+    Steady {
+        /// Rate [rad/s].
+        measured_radps: f64,
+    },
+}
+
+/// One telemetry message and when it arrived.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Telemetry {
+    /// Arrival, host seconds since the link opened.
+    pub host_s: f64,
+    /// MCU clock of the sample [ticks].
+    pub clock: u64,
+    /// Positions [steps] per axis (reel, shaft, slider).
+    pub position: [i32; AXES],
+    /// Segments queued per axis.
+    pub queue_depth: [u16; AXES],
+    /// Fault flag bits.
+    pub faults: u8,
+    /// The clamp holds the subsatellite.
+    pub clamp_hold: bool,
+}
+
+/// How a stream ended without an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamEnd {
+    /// The whole plan ran.
+    Completed,
+    /// A stop was requested: reel halted, shaft ramped down.
+    Stopped,
+}
+
+/// Streaming health.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StreamStats {
+    /// Lateness of each 2 ms streamer wake-up [s].
+    pub lateness_s: Vec<f64>,
+    /// Smallest lead of a segment over its first step [s] (time left when sent).
+    pub min_lead_s: f64,
+    /// Segments sent.
+    pub segments_sent: u64,
+}
