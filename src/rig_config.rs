@@ -5,10 +5,10 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// A rig configuration.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RigConfig {
     /// The motion controller's serial device.
@@ -37,7 +37,7 @@ pub struct RigConfig {
 }
 
 /// `[serial]`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Serial {
     /// Device path, e.g. `/dev/ttyACM0`.
@@ -45,7 +45,7 @@ pub struct Serial {
 }
 
 /// `[reel]`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Reel {
     /// Steps per metre of tether-1.
@@ -57,7 +57,7 @@ pub struct Reel {
 }
 
 /// `[main_shaft]`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MainShaft {
     /// Steps per table revolution.
@@ -71,7 +71,7 @@ pub struct MainShaft {
 }
 
 /// `[slider]`.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Slider {
     /// Fitted and used.
@@ -83,7 +83,7 @@ pub struct Slider {
 }
 
 /// `[clamp]`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Clamp {
     /// Release this long before the transit starts [s].
@@ -97,7 +97,7 @@ impl Default for Clamp {
 }
 
 /// `[camera]`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
     /// A device index (`0`) or a path/URL OpenCV opens.
@@ -113,7 +113,7 @@ pub struct CameraConfig {
 }
 
 /// A camera by index or by path/URL.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(untagged)]
 pub enum CameraDevice {
     /// `/dev/videoN` as OpenCV's index N.
@@ -122,8 +122,15 @@ pub enum CameraDevice {
     Path(String),
 }
 
+impl CameraDevice {
+    /// A command-line value: a whole number is an index, anything else a path or URL.
+    pub fn parse(s: &str) -> Self {
+        s.parse().map_or_else(|_| Self::Path(s.to_string()), Self::Index)
+    }
+}
+
 /// `[filter]`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FilterConfig {
     /// Cutoff [Hz].
@@ -142,7 +149,7 @@ impl Default for FilterConfig {
 }
 
 /// `[safety]`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Safety {
     /// Smallest reel-string tension [N].

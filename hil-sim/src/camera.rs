@@ -62,16 +62,39 @@ pub struct Camera {
     cal: Calibration,
     h_inv: nalgebra::Matrix3<f64>,
     opts: CameraOptions,
+    /// Sensor noise frames (CV_16SC3), drawn once and cycled: drawing
+    /// Gaussian noise for every pixel of every frame dominated the render time.
+    noise: Vec<Mat>,
 }
+
+/// Noise frames in the bank (prime, so it does not beat with the frame rate).
+const NOISE_BANK: u64 = 17;
 
 impl Camera {
     /// A camera for `cal`.
     pub fn new(cal: &Calibration, opts: CameraOptions) -> Self {
         let h = nalgebra::Matrix3::from_fn(|i, j| cal.table.pixel_to_table[i][j]);
+        let (w, hgt) = (cal.camera.width_px as i32, cal.camera.height_px as i32);
+        let mut noise = Vec::new();
+        if opts.noise > 0.0 {
+            for k in 0..NOISE_BANK {
+                let Ok(mut m) = Mat::new_rows_cols_with_default(hgt, w, core::CV_16SC3, Scalar::all(0.0)) else {
+                    break;
+                };
+                let seed = opts.seed.wrapping_mul(1_000_003).wrapping_add(k) % i32::MAX as u64;
+                if core::set_rng_seed(seed as i32).is_err()
+                    || core::randn(&mut m, &Scalar::all(0.0), &Scalar::all(opts.noise)).is_err()
+                {
+                    break;
+                }
+                noise.push(m);
+            }
+        }
         Self {
             cal: cal.clone(),
             h_inv: h.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity),
             opts,
+            noise,
         }
     }
 
@@ -111,7 +134,9 @@ impl Camera {
         // Splat a fine grid of table points of each disc into the pixels (bilinear),
         // so the image is the disc seen through the lens, edges included.
         for (c, r) in discs {
-            let n = 120;
+            // Sub-pixel sample spacing (a quarter pixel) over the disc's image.
+            let r_px = (self.image_area(c, r) / std::f64::consts::PI).sqrt();
+            let n = ((4.0 * r_px).ceil() as usize).clamp(8, 120);
             let mut samples = 0usize;
             let mut acc: Vec<(i32, i32, f32)> = Vec::new();
             for a in 0..2 * n {
@@ -158,15 +183,10 @@ impl Camera {
         } else {
             out = img;
         }
-        if self.opts.noise > 0.0 {
-            let mut noise = Mat::new_rows_cols_with_default(h, w, core::CV_16SC3, Scalar::all(0.0))?;
-            core::set_rng_seed((self.opts.seed.wrapping_mul(1_000_003).wrapping_add(index) % i32::MAX as u64) as i32)?;
-            core::randn(&mut noise, &Scalar::all(0.0), &Scalar::all(self.opts.noise))?;
-            let mut wide = Mat::default();
-            out.convert_to_def(&mut wide, core::CV_16SC3)?;
+        if let Some(noise) = self.noise.get((index % NOISE_BANK) as usize) {
             let mut sum = Mat::default();
-            core::add_def(&wide, &noise, &mut sum)?;
-            sum.convert_to_def(&mut out, CV_8UC3)?;
+            core::add(&out, noise, &mut sum, &core::no_array(), CV_8UC3)?;
+            out = sum;
         }
         Ok(out)
     }

@@ -10,3 +10,4 @@ pub mod camera;
 pub mod firmware;
 pub mod physics;
 pub mod runtime;
+pub mod stream;

@@ -1,11 +1,19 @@
 //! `tetherlab-sim`: the simulated rig firmware on a pseudo-terminal. Prints
 //! the device path on stdout (first line), then runs until killed or until
-//! `--seconds` have passed; shutdowns are reported on stderr.
+//! `--seconds` have passed; shutdowns are reported on stderr. With
+//! `--l1-start-m` the rig physics runs on the executed reel steps; with
+//! `--camera-socket` too, the synthetic camera streams frames of it there.
 
 use anyhow::Context;
 use clap::Parser;
+use hil_sim::camera::{Camera, CameraOptions};
 use hil_sim::firmware::FirmwareConfig;
+use hil_sim::physics::Physics;
 use hil_sim::runtime::{Faults, Sim};
+use hil_sim::stream::{serve, StreamOptions};
+use std::os::unix::net::UnixListener;
+use tetherlab::dynamics::{Model, ModelParams};
+use tetherlab::vision::Calibration;
 
 /// Simulated rig firmware behind a pseudo-terminal.
 #[derive(Debug, Parser)]
@@ -41,6 +49,33 @@ struct Args {
     /// Stop after this many seconds (default: run until killed).
     #[arg(long)]
     seconds: Option<f64>,
+    /// Where the operator placed the climber: L1 at reel position 0 [m]. Turns the physics on.
+    #[arg(long)]
+    l1_start_m: Option<f64>,
+    /// Rig model parameters (a `tetherlab simulate --params` TOML); default: the paper's rig.
+    #[arg(long)]
+    params: Option<std::path::PathBuf>,
+    /// Reel steps per metre of the emulated MCU.
+    #[arg(long, default_value_t = 40_000.0)]
+    reel_steps_per_m: f32,
+    /// Main-shaft steps per revolution of the emulated MCU.
+    #[arg(long, default_value_t = 32_000.0)]
+    shaft_steps_per_rev: f32,
+    /// Serve the synthetic camera on this Unix socket (needs --l1-start-m and --calibration).
+    #[arg(long)]
+    camera_socket: Option<std::path::PathBuf>,
+    /// Calibration the camera renders through (schema: calibration/README.md).
+    #[arg(long)]
+    calibration: Option<std::path::PathBuf>,
+    /// Camera frames per second (MCU clock).
+    #[arg(long, default_value_t = 30.0)]
+    camera_fps: f64,
+    /// JPEG quality of the streamed frames.
+    #[arg(long, default_value_t = 90)]
+    jpeg_quality: i32,
+    /// Probability that a camera frame is dropped.
+    #[arg(long, default_value_t = 0.0)]
+    sim_drop_frame_rate: f64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -49,6 +84,7 @@ fn main() -> anyhow::Result<()> {
         ("--sim-corrupt-rate", a.sim_corrupt_rate),
         ("--sim-drop-rate", a.sim_drop_rate),
         ("--sim-stall-rate", a.sim_stall_rate),
+        ("--sim-drop-frame-rate", a.sim_drop_frame_rate),
     ] {
         anyhow::ensure!(
             (0.0..=1.0).contains(&p),
@@ -69,7 +105,50 @@ fn main() -> anyhow::Result<()> {
     if let Some(s) = a.sim_time_scale {
         anyhow::ensure!(s > 0.0 && s.is_finite(), "--sim-time-scale must be > 0, got {s}");
     }
-    let sim = Sim::start(FirmwareConfig::paper_rig(), faults).context("cannot open a pseudo-terminal")?;
+    let mut cfg = FirmwareConfig::paper_rig();
+    anyhow::ensure!(
+        a.reel_steps_per_m > 0.0 && a.shaft_steps_per_rev > 0.0,
+        "--reel-steps-per-m and --shaft-steps-per-rev must be > 0"
+    );
+    cfg.axes[0].steps_per_unit = a.reel_steps_per_m;
+    cfg.axes[1].steps_per_unit = a.shaft_steps_per_rev;
+    let model = match &a.params {
+        Some(p) => ModelParams::load(p)?,
+        None => ModelParams::preset("rig-paper").context("preset")?,
+    };
+    anyhow::ensure!(
+        matches!(model, ModelParams::Rig(_)),
+        "--params must describe the rig (model = \"rig\")"
+    );
+    let model = Model::new(&model);
+    let physics = a
+        .l1_start_m
+        .map(|l1| Physics::new(model.clone(), l1, f64::from(a.reel_steps_per_m)));
+    let sim = Sim::start_with_physics(cfg, faults, physics).context("cannot open a pseudo-terminal")?;
+    if let Some(path) = &a.camera_socket {
+        anyhow::ensure!(
+            a.l1_start_m.is_some(),
+            "--camera-socket needs --l1-start-m (the physics)"
+        );
+        let cal_path = a.calibration.as_ref().context("--camera-socket needs --calibration")?;
+        let cal = Calibration::load(cal_path)?;
+        let _ = std::fs::remove_file(path);
+        let listener = UnixListener::bind(path).with_context(|| format!("cannot listen on {}", path.display()))?;
+        let opts = StreamOptions {
+            fps: a.camera_fps,
+            drop_rate: a.sim_drop_frame_rate,
+            jpeg_quality: a.jpeg_quality,
+            seed: a.sim_seed,
+            clock_hz: f64::from(cfg.clock_hz),
+        };
+        serve(
+            listener,
+            Camera::new(&cal, CameraOptions::default()),
+            model,
+            sim.truth(),
+            opts,
+        )?;
+    }
     println!("{}", sim.device.display());
     let start = std::time::Instant::now();
     let mut reported = 0;

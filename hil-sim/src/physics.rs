@@ -5,7 +5,9 @@
 //! L1, L1dot and L1ddot at time t come from a least-squares quadratic through
 //! the reel steps within +-20 ms of t, so the physics runs 20 ms behind the
 //! MCU clock. The table is assumed at its constant rate after release (the
-//! host releases the clamp only once the spin-up is over).
+//! host releases the clamp only once the spin-up is over). Before release the
+//! clamp holds both angles at zero and truth is still sampled (L1 from the
+//! reel), so the synthetic camera has a state for every frame.
 
 use nalgebra::Vector3;
 use tetherlab::dynamics::{Model, State};
@@ -71,16 +73,16 @@ impl Physics {
     pub fn release(&mut self, t_s: f64) {
         if self.started_s.is_none() {
             self.started_s = Some(t_s);
-            self.t_s = t_s;
-            self.next_sample_s = t_s;
         }
     }
 
-    /// Integrates up to `now_s - WINDOW_S`.
+    /// When the clamp released [s].
+    pub fn released_at_s(&self) -> Option<f64> {
+        self.started_s
+    }
+
+    /// Integrates up to `now_s - WINDOW_S` (held at zero while clamped).
     pub fn advance(&mut self, now_s: f64) {
-        if self.started_s.is_none() {
-            return;
-        }
         let until = now_s - WINDOW_S;
         while self.t_s + DT_S <= until {
             if self.t_s >= self.next_sample_s {
@@ -93,7 +95,11 @@ impl Physics {
                 });
                 self.next_sample_s += self.every_s;
             }
-            self.rk4_step();
+            if self.started_s.is_some_and(|r| self.t_s >= r) {
+                self.rk4_step();
+            } else {
+                self.t_s += DT_S;
+            }
         }
         // Steps older than the window are no longer needed.
         let keep_from = self.t_s - 2.0 * WINDOW_S;

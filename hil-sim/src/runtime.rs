@@ -109,6 +109,11 @@ impl Sim {
         self.record.lock().map(|r| r.clone()).unwrap_or_default()
     }
 
+    /// A handle on the physics' truth for other threads (the camera).
+    pub fn truth(&self) -> TruthSource {
+        TruthSource(self.record.clone())
+    }
+
     /// Stops the thread and returns the record.
     pub fn stop(mut self) -> Record {
         self.stop.store(true, Ordering::SeqCst);
@@ -125,6 +130,33 @@ impl Drop for Sim {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+/// Read access to the true rig state as the physics produces it.
+#[derive(Debug, Clone)]
+pub struct TruthSource(Arc<Mutex<Record>>);
+
+impl TruthSource {
+    /// The state at MCU time `t_s` [s], linear between the 10 ms samples;
+    /// `None` until the physics has passed `t_s`.
+    pub fn at(&self, t_s: f64) -> Option<Truth> {
+        let r = self.0.lock().ok()?;
+        let k = r.truth.partition_point(|s| s.t_s <= t_s);
+        let (a, b) = (r.truth.get(k.checked_sub(1)?)?, r.truth.get(k)?);
+        let f = (t_s - a.t_s) / (b.t_s - a.t_s);
+        let lerp = |x: f64, y: f64| x + f * (y - x);
+        Some(Truth {
+            t_s,
+            l1_m: lerp(a.l1_m, b.l1_m),
+            theta1_rad: lerp(a.theta1_rad, b.theta1_rad),
+            theta2_rad: lerp(a.theta2_rad, b.theta2_rad),
+        })
+    }
+
+    /// The MCU clock now [ticks].
+    pub fn mcu_now(&self) -> u64 {
+        self.0.lock().map(|r| r.now).unwrap_or(0)
     }
 }
 

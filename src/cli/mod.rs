@@ -4,6 +4,7 @@ mod calibrate;
 mod plan;
 mod replay;
 mod reproduce;
+mod run;
 mod simulate;
 
 use std::path::{Path, PathBuf};
@@ -35,6 +36,10 @@ enum Command {
     Calibrate(calibrate::CalibrateArgs),
     /// Track the markers of a camera recording into th1, th2 time series.
     Replay(replay::ReplayArgs),
+    /// Run an experiment on the rig: spin-up, release, transit, observation, stop.
+    Run(run::RunArgs),
+    /// The same experiment on the simulated rig (tetherlab-sim on a pty, synthetic camera).
+    DryRun(run::DryRunArgs),
     /// Print the table inclination that emulates the orbit (eq. 47).
     Inclination {
         /// Rig parameter file (TOML, `model = "rig"`); default: the paper's rig.
@@ -53,6 +58,8 @@ impl Cli {
             Command::Reproduce(args) => reproduce::run(args),
             Command::Replay(args) => replay::run(args),
             Command::Calibrate(args) => calibrate::run(args),
+            Command::Run(args) => run::run(args),
+            Command::DryRun(args) => run::dry_run(args),
             Command::Inclination { params } => inclination(params.as_deref()),
         }
     }

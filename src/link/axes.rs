@@ -143,9 +143,11 @@ impl AxisStream {
         self.pending.is_empty()
     }
 
-    /// Segments to send now: starting within the lookahead, never more than the queue holds.
-    pub fn due(&mut self, now: f64, lookahead: f64) -> Vec<HostMessage> {
-        while self.in_mcu.front().is_some_and(|&end| (end as f64) < now) {
+    /// Segments to send now: starting within the lookahead, never more than
+    /// the queue holds. A segment counts as held until `margin` ticks after
+    /// its estimated end (the host's view of the MCU clock may run ahead).
+    pub fn due(&mut self, now: f64, lookahead: f64, margin: f64) -> Vec<HostMessage> {
+        while self.in_mcu.front().is_some_and(|&end| (end as f64) < now - margin) {
             self.in_mcu.pop_front();
         }
         let mut out = Vec::new();

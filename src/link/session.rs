@@ -25,6 +25,8 @@ pub struct McuInfo {
     pub heartbeat_timeout_ms: u16,
     /// Its axes.
     pub axes: [AxisCaps; AXES],
+    /// Firmware build.
+    pub firmware_version: u16,
 }
 
 /// How to run a transit on the rig.
@@ -40,7 +42,7 @@ pub struct StreamConfig {
     pub observe_s: f64,
     /// Delay from the start command to the first step [s].
     pub lead_s: f64,
-    /// How far ahead of the MCU clock segments are sent [s].
+    /// How far ahead segments are sent [s of host time].
     pub lookahead_s: f64,
     /// Release the clamp this long before the transit [s].
     pub release_lead_s: f64,
@@ -82,6 +84,16 @@ pub struct StreamReport {
 }
 
 impl StreamReport {
+    /// Moves both plans `ticks` later on the MCU clock.
+    pub fn shift(&mut self, ticks: u64) {
+        for p in [&mut self.shaft, &mut self.reel] {
+            p.start_clock += ticks;
+            for x in &mut p.ideal {
+                x.0 += ticks;
+            }
+        }
+    }
+
     /// Seconds from the transit start (profile t = 0) of an MCU clock value.
     pub fn run_time_s(&self, clock: f64) -> f64 {
         (clock - self.reel.start_clock as f64) / f64::from(self.clock_hz)
@@ -100,8 +112,13 @@ pub struct Rig<L> {
 
 impl<L: MotionLink> Rig<L> {
     /// Handshake and initial clock sync.
-    pub async fn connect(mut link: L) -> Result<Self, LinkError> {
-        let epoch = Instant::now();
+    pub async fn connect(link: L) -> Result<Self, LinkError> {
+        Self::connect_at(link, Instant::now()).await
+    }
+
+    /// As [`Rig::connect`], with host times counted from `epoch` (shared
+    /// with a camera that stamps frames in host time).
+    pub async fn connect_at(mut link: L, epoch: Instant) -> Result<Self, LinkError> {
         link.send(HostMessage::Identify {
             protocol_version: PROTOCOL_VERSION,
         })
@@ -116,6 +133,7 @@ impl<L: MotionLink> Rig<L> {
                     receive_window,
                     heartbeat_timeout_ms,
                     axes,
+                    firmware_version,
                     ..
                 } => {
                     break McuInfo {
@@ -123,6 +141,7 @@ impl<L: MotionLink> Rig<L> {
                         receive_window,
                         heartbeat_timeout_ms,
                         axes,
+                        firmware_version,
                     };
                 }
                 McuMessage::Refused {
@@ -185,16 +204,6 @@ impl<L: MotionLink> Rig<L> {
         self.sync.fit()
     }
 
-    /// The shaft motion for `cfg` around a transit of `tf_s`.
-    pub fn shaft_motion(cfg: &StreamConfig, tf_s: f64) -> ShaftMotion {
-        let ramp = cfg.spin_up_s.max(1e-3);
-        ShaftMotion {
-            omega_radps: cfg.omega_radps,
-            ramp_s: ramp,
-            hold_until_s: ramp + cfg.settle_s + tf_s + cfg.observe_s,
-        }
-    }
-
     /// Converts both motions to step plans and checks them against the MCU's
     /// limits, without sending anything.
     pub fn plan(&self, profile: &dyn Profile, cfg: &StreamConfig, start_clock: u64) -> Result<StreamReport, LinkError> {
@@ -205,7 +214,7 @@ impl<L: MotionLink> Rig<L> {
         let spm = f64::from(reel_caps.steps_per_unit);
         let reel_n = |t: f64| (profile.at(t.clamp(0.0, tf)).l1_m - l0) * spm;
         let spr = f64::from(shaft_caps.steps_per_unit);
-        let shaft = Self::shaft_motion(cfg, tf);
+        let shaft = shaft_motion(cfg, tf);
         let shaft_n = |t: f64| shaft.angle_rad(t) / std::f64::consts::TAU * spr;
         let reel_start = start_clock + ((shaft.ramp_s + cfg.settle_s) * hz) as u64;
         let report = StreamReport {
@@ -221,7 +230,11 @@ impl<L: MotionLink> Rig<L> {
     }
 
     /// [`Rig::stream_with`] without events or a stop request.
-    pub async fn stream(&mut self, profile: &dyn Profile, cfg: &StreamConfig) -> Result<StreamReport, LinkError> {
+    pub async fn stream(
+        &mut self,
+        profile: &(dyn Profile + Sync),
+        cfg: &StreamConfig,
+    ) -> Result<StreamReport, LinkError> {
         let (_keep, stop) = tokio::sync::watch::channel(false);
         self.stream_with(profile, cfg, stop, &mut |_| {}).await.map(|r| r.0)
     }
@@ -234,14 +247,16 @@ impl<L: MotionLink> Rig<L> {
     /// queued segments (a controlled stop, [`StreamEnd::Stopped`]).
     pub async fn stream_with(
         &mut self,
-        profile: &dyn Profile,
+        profile: &(dyn Profile + Sync),
         cfg: &StreamConfig,
         mut stop: tokio::sync::watch::Receiver<bool>,
-        on_event: &mut dyn FnMut(StreamEvent),
+        on_event: &mut (dyn FnMut(StreamEvent) + Send),
     ) -> Result<(StreamReport, StreamEnd, StreamStats), LinkError> {
         let hz = f64::from(self.info.clock_hz);
+        // Plan first (it takes a while for a long run), then place it on the MCU clock.
+        let mut report = self.plan(profile, cfg, 0)?;
         let start_clock = (self.mcu_now() + cfg.lead_s * hz) as u64;
-        let report = self.plan(profile, cfg, start_clock)?;
+        report.shift(start_clock);
         on_event(StreamEvent::Planned(report.clone()));
         if let Some(fit) = self.sync.fit() {
             on_event(StreamEvent::ClockFit(fit));
@@ -328,8 +343,11 @@ impl<L: MotionLink> Rig<L> {
                     clock: now as u64,
                 });
             }
+            // The lookahead is host time: on a faster-than-real-time MCU clock it covers more ticks.
+            let rate = self.sync.fit().map_or(hz, |f| f.1);
+            let (ahead, margin) = (cfg.lookahead_s * rate, 0.05 * rate);
             for a in [&mut shaft, &mut reel] {
-                for msg in a.due(now, cfg.lookahead_s * hz) {
+                for msg in a.due(now, ahead, margin) {
                     self.link.send(msg).await?;
                     stats.segments_sent += 1;
                 }
@@ -386,6 +404,16 @@ impl<L: MotionLink> Rig<L> {
     /// Stops everything now (faults).
     pub async fn emergency_stop(&mut self) -> Result<(), LinkError> {
         self.link.send(HostMessage::EmergencyStop).await
+    }
+}
+
+/// The shaft motion for `cfg` around a transit of `tf_s`.
+pub fn shaft_motion(cfg: &StreamConfig, tf_s: f64) -> ShaftMotion {
+    let ramp = cfg.spin_up_s.max(1e-3);
+    ShaftMotion {
+        omega_radps: cfg.omega_radps,
+        ramp_s: ramp,
+        hold_until_s: ramp + cfg.settle_s + tf_s + cfg.observe_s,
     }
 }
 

@@ -2,10 +2,13 @@
 //! detection, two-marker tracking with identities and honest gaps, frame
 //! sources, and offline replay into angle time series.
 
+pub mod avi;
 pub mod calibrate;
 pub mod calibration;
 pub mod detect;
+pub mod live;
 pub mod replay;
+pub mod socket;
 pub mod source;
 pub mod track;
 

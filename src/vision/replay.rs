@@ -126,6 +126,16 @@ pub fn replay(
         on_frame(&f.image, &t)?;
         tracks.push(t);
     }
+    filter_tracks(tracks, cal, opts)
+}
+
+/// The zero-phase half of [`replay`]: gaps from frame numbers and times,
+/// raw angles, and the filter run over each gap-free stretch.
+pub fn filter_tracks(
+    tracks: Vec<FrameTrack>,
+    cal: &Calibration,
+    opts: &ReplayOptions,
+) -> Result<(Vec<Row>, ReplaySummary), ReplayError> {
     if tracks.is_empty() {
         return Err(ReplayError::Empty);
     }
@@ -196,28 +206,33 @@ pub fn replay(
 
 /// Writes `tracking.csv` rows (empty cells where unknown).
 pub fn write_tracking_csv(mut out: impl Write, rows: &[Row]) -> std::io::Result<()> {
-    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     writeln!(out, "{TRACKING_HEADER}")?;
     for r in rows {
-        let t = &r.track;
-        let m = |o: Option<super::track::Observation>| match o {
-            Some(o) => format!("1,{},{},{},{}", o.u_px, o.v_px, o.x_m, o.y_m),
-            None => "0,,,,".into(),
-        };
-        writeln!(
-            out,
-            "{},{},{},{},{},{},{},{}",
-            t.t_s,
-            t.frame,
-            m(t.climber),
-            m(t.sub),
-            opt(r.raw.map(|a| a.0)),
-            opt(r.raw.map(|a| a.1)),
-            opt(r.filtered[0]),
-            opt(r.filtered[1])
-        )?;
+        write_tracking_row(&mut out, r)?;
     }
     out.flush()
+}
+
+/// Writes one `tracking.csv` row (no header).
+pub fn write_tracking_row(mut out: impl Write, r: &Row) -> std::io::Result<()> {
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    let t = &r.track;
+    let m = |o: Option<super::track::Observation>| match o {
+        Some(o) => format!("1,{},{},{},{}", o.u_px, o.v_px, o.x_m, o.y_m),
+        None => "0,,,,".into(),
+    };
+    writeln!(
+        out,
+        "{},{},{},{},{},{},{},{}",
+        t.t_s,
+        t.frame,
+        m(t.climber),
+        m(t.sub),
+        opt(r.raw.map(|a| a.0)),
+        opt(r.raw.map(|a| a.1)),
+        opt(r.filtered[0]),
+        opt(r.filtered[1])
+    )
 }
 
 /// Draws the tracked markers and their identities on a copy of `frame`.

@@ -1,6 +1,7 @@
 //! Where frames come from: the hardware boundary for cameras. A recording
 //! (any file or image sequence OpenCV opens) implements it here; a live
-//! camera or the simulator's stream will implement the same trait.
+//! camera ([`super::live`]) and the simulator's stream ([`super::socket`])
+//! implement the same trait.
 
 use std::path::{Path, PathBuf};
 
@@ -15,8 +16,23 @@ pub struct Frame {
     pub image: Mat,
     /// Frame number in the recording (gaps mean dropped frames).
     pub index: u64,
-    /// Time [s].
+    /// Time [s] on the source's [`FrameClock`].
     pub t_s: f64,
+    /// The true `[L1 m, th1 rad, th2 rad]` shown, from a simulated camera only.
+    pub truth: Option<[f64; 3]>,
+    /// The JPEG the image was decoded from, when the camera sends JPEG (recorded as is).
+    pub jpeg: Option<Vec<u8>>,
+}
+
+/// Which clock a source stamps its frames with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameClock {
+    /// The recording's own times (a file: `frame_times.csv` or the container).
+    Recording,
+    /// Host seconds since the epoch the source was opened with (a live camera).
+    Host,
+    /// Seconds on the motion controller's clock (a camera triggered by it; the simulator).
+    Mcu,
 }
 
 /// A source of frames.
@@ -25,6 +41,10 @@ pub trait FrameSource {
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError>;
     /// Frames expected in total, if known (for progress).
     fn len_hint(&self) -> Option<u64>;
+    /// The clock of [`Frame::t_s`].
+    fn clock(&self) -> FrameClock {
+        FrameClock::Recording
+    }
 }
 
 /// A recording that cannot be read.
@@ -40,6 +60,14 @@ pub enum SourceError {
         path: String,
         /// Line (1 = header).
         line: u64,
+        /// Why.
+        reason: String,
+    },
+    /// A live device failed or cannot be opened.
+    #[error("camera {device}: {reason}")]
+    Device {
+        /// Index, path, URL or socket.
+        device: String,
         /// Why.
         reason: String,
     },
@@ -69,10 +97,22 @@ impl VideoFile {
     /// from `frame_times.csv` beside the video if present, else the container.
     pub fn open(path: &Path, timestamps: Option<&Path>) -> Result<Self, SourceError> {
         let name = path.display().to_string();
-        let cap = VideoCapture::from_file(&name, videoio::CAP_ANY).map_err(|e| SourceError::Read {
-            path: name.clone(),
-            source: e,
-        })?;
+        // An MJPEG AVI is read by OpenCV's own reader first: it decodes with
+        // the same JPEG library as live capture, so a replay of a pass-through
+        // recording sees exactly the live images (FFmpeg's decoder differs in
+        // the last bit). Anything else, or an AVI without an index, goes to FFmpeg.
+        let is_avi = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("avi"));
+        let own = is_avi
+            .then(|| VideoCapture::from_file(&name, videoio::CAP_OPENCV_MJPEG).ok())
+            .flatten()
+            .filter(|c| c.is_opened().unwrap_or(false));
+        let cap = match own {
+            Some(c) => c,
+            None => VideoCapture::from_file(&name, videoio::CAP_ANY).map_err(|e| SourceError::Read {
+                path: name.clone(),
+                source: e,
+            })?,
+        };
         if !cap.is_opened().unwrap_or(false) {
             return Err(SourceError::Open(name));
         }
@@ -136,7 +176,13 @@ impl FrameSource for VideoFile {
                 (k, t)
             }
         };
-        Ok(Some(Frame { image, index, t_s }))
+        Ok(Some(Frame {
+            image,
+            index,
+            t_s,
+            truth: None,
+            jpeg: None,
+        }))
     }
 
     fn len_hint(&self) -> Option<u64> {

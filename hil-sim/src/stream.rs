@@ -1,0 +1,93 @@
+//! The synthetic camera as a live device: frames of the physics' true state,
+//! rendered on the MCU clock at the camera's rate, JPEG-compressed and sent
+//! over a Unix socket in the framing of `tetherlab::vision::socket` (each
+//! frame carries its exposure time on the MCU clock and, because this is a
+//! simulator, the true state it shows).
+
+use std::io::Write;
+use std::os::unix::net::UnixListener;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use opencv::core::Vector;
+use opencv::imgcodecs;
+use tetherlab::dynamics::Model;
+use tetherlab::vision::socket::{encode_header, FrameHeader};
+
+use crate::camera::{Camera, MarkerTruth};
+use crate::firmware::Rng;
+use crate::runtime::TruthSource;
+
+/// How the camera streams.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamOptions {
+    /// Frames per second on the MCU clock.
+    pub fps: f64,
+    /// Probability that a frame is dropped (never sent: a gap in the frame numbers).
+    pub drop_rate: f64,
+    /// JPEG quality 0..100.
+    pub jpeg_quality: i32,
+    /// Seed of the drops.
+    pub seed: u64,
+    /// MCU clock rate [Hz].
+    pub clock_hz: f64,
+}
+
+/// Serves one client at a time on `listener` until the process ends.
+pub fn serve(
+    listener: UnixListener,
+    camera: Camera,
+    model: Model,
+    truth: TruthSource,
+    opts: StreamOptions,
+) -> std::io::Result<JoinHandle<()>> {
+    std::thread::Builder::new().name("camera".into()).spawn(move || {
+        let mut rng = Rng(opts.seed.max(1) ^ 0x9e37_79b9);
+        for conn in listener.incoming() {
+            let Ok(mut conn) = conn else { continue };
+            let now_s = truth.mcu_now() as f64 / opts.clock_hz;
+            let mut k = (now_s * opts.fps).ceil() as u64;
+            loop {
+                let t_s = k as f64 / opts.fps;
+                let state = loop {
+                    match truth.at(t_s) {
+                        Some(s) => break s,
+                        None => std::thread::sleep(Duration::from_micros(500)),
+                    }
+                };
+                let index = k;
+                k += 1;
+                if rng.uniform() < opts.drop_rate {
+                    continue;
+                }
+                let d = model.displacements(&Vector3::new(state.theta1_rad, state.theta2_rad, state.l1_m));
+                let markers = MarkerTruth {
+                    t_s,
+                    climber_m: [model.r_m + d[0].x, d[0].y],
+                    sub_m: [model.r_m + d[1].x, d[1].y],
+                };
+                let Ok(jpeg) = render_jpeg(&camera, &markers, index, opts.jpeg_quality) else {
+                    break;
+                };
+                let header = encode_header(&FrameHeader {
+                    index,
+                    t_s,
+                    truth: Some([state.l1_m, state.theta1_rad, state.theta2_rad]),
+                    len: jpeg.len() as u32,
+                });
+                if conn.write_all(&header).and_then(|()| conn.write_all(&jpeg)).is_err() {
+                    break; // the client went away: wait for the next one
+                }
+            }
+        }
+    })
+}
+
+fn render_jpeg(camera: &Camera, m: &MarkerTruth, index: u64, quality: i32) -> opencv::Result<Vec<u8>> {
+    let img = camera.render(m, index)?;
+    let mut buf = Vector::<u8>::new();
+    let params = Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, quality]);
+    imgcodecs::imencode(".jpg", &img, &mut buf, &params)?;
+    Ok(buf.as_slice().to_vec())
+}

@@ -1,0 +1,335 @@
+//! `tetherlab run` (the rig) and `tetherlab dry-run` (the simulated rig, a
+//! `tetherlab-sim` process on a pty with its camera on a Unix socket).
+
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use clap::Args;
+
+use tetherlab::daemon::{execute, CameraEndpoint, ResolvedRig, RunDir, RunOutcome, RunRequest};
+use tetherlab::profile::SampledProfile;
+use tetherlab::rig_config::CameraDevice;
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Rig configuration (TOML; see calibration/rig.example.toml).
+    #[arg(long)]
+    config: PathBuf,
+    /// Climber profile CSV (t_s, L1_m), e.g. from `tetherlab plan`.
+    #[arg(long)]
+    profile: PathBuf,
+    /// Serial device of the motion controller (default: the config's `serial.port`).
+    #[arg(long)]
+    port: Option<PathBuf>,
+    /// Camera: an OpenCV index or a path / URL (default: the config's `camera.device`).
+    #[arg(long)]
+    camera: Option<String>,
+    /// Run name (the directory is `<runs-dir>/<UTC time>-<name>`).
+    #[arg(long, default_value = "run")]
+    name: String,
+    /// Where run directories go.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct DryRunArgs {
+    /// Rig configuration (default: the built-in paper rig, calibration/paper-rig.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Climber profile CSV (t_s, L1_m).
+    #[arg(long)]
+    profile: PathBuf,
+    /// Virtual time: the simulated MCU clock runs faster than the wall clock.
+    #[arg(long)]
+    fast: bool,
+    /// With --fast: MCU clock speed over the wall clock.
+    #[arg(long, default_value_t = 8.0)]
+    time_scale: f64,
+    /// Run name.
+    #[arg(long, default_value = "dry-run")]
+    name: String,
+    /// Where run directories go.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    #[command(flatten)]
+    faults: SimFaults,
+}
+
+/// Fault injection in the simulated rig (passed to `tetherlab-sim`).
+#[derive(Debug, Args, Default, Clone)]
+pub struct SimFaults {
+    /// Probability that a byte on the serial link is corrupted, each direction.
+    #[arg(long)]
+    sim_corrupt_rate: Option<f64>,
+    /// Probability that a serial frame is dropped, each direction.
+    #[arg(long)]
+    sim_drop_rate: Option<f64>,
+    /// Added one-way serial latency [ms].
+    #[arg(long)]
+    sim_latency_ms: Option<f64>,
+    /// Extra uniform serial latency up to this [ms].
+    #[arg(long)]
+    sim_jitter_ms: Option<f64>,
+    /// Pull the serial cable at this MCU time [s after the simulator starts].
+    #[arg(long)]
+    sim_disconnect_at_s: Option<f64>,
+    /// Reboot the MCU at this MCU time [s].
+    #[arg(long)]
+    sim_reset_at_s: Option<f64>,
+    /// Probability that a reel step stalls.
+    #[arg(long)]
+    sim_stall_rate: Option<f64>,
+    /// Probability that a camera frame is dropped.
+    #[arg(long)]
+    sim_drop_frame_rate: Option<f64>,
+    /// Seed of the simulator's fault generator.
+    #[arg(long)]
+    sim_seed: Option<u64>,
+}
+
+impl SimFaults {
+    fn args(&self) -> Vec<[String; 2]> {
+        let mut v = Vec::new();
+        let mut put = |k: &str, x: Option<String>| {
+            if let Some(x) = x {
+                v.push([k.to_string(), x]);
+            }
+        };
+        put("--sim-corrupt-rate", self.sim_corrupt_rate.map(|x| x.to_string()));
+        put("--sim-drop-rate", self.sim_drop_rate.map(|x| x.to_string()));
+        put("--sim-latency-ms", self.sim_latency_ms.map(|x| x.to_string()));
+        put("--sim-jitter-ms", self.sim_jitter_ms.map(|x| x.to_string()));
+        put("--sim-disconnect-at-s", self.sim_disconnect_at_s.map(|x| x.to_string()));
+        put("--sim-reset-at-s", self.sim_reset_at_s.map(|x| x.to_string()));
+        put("--sim-stall-rate", self.sim_stall_rate.map(|x| x.to_string()));
+        put("--sim-drop-frame-rate", self.sim_drop_frame_rate.map(|x| x.to_string()));
+        put("--sim-seed", self.sim_seed.map(|x| x.to_string()));
+        v
+    }
+}
+
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let rig = ResolvedRig::load(Some(&args.config))?;
+    let profile = SampledProfile::from_csv_path(&args.profile, rig.l_m())?;
+    let camera = match &args.camera {
+        Some(c) => CameraDevice::parse(c),
+        None => rig.config.camera.device.clone(),
+    };
+    let req = RunRequest {
+        port: args.port.clone().unwrap_or_else(|| rig.port()),
+        camera: CameraEndpoint::Device(camera),
+        rig,
+        profile_path: args.profile.clone(),
+        profile,
+        name: args.name.clone(),
+        dry_run: false,
+        simulator: Vec::new(),
+        progress: true,
+    };
+    let dir = RunDir::create(&args.runs_dir, &args.name)?;
+    report(execute(&req, &dir).with_context(|| format!("run directory: {}", dir.path.display()))?)
+}
+
+pub fn dry_run(args: DryRunArgs) -> anyhow::Result<()> {
+    let outcome = dry_run_once(&args, true)?;
+    report(outcome)
+}
+
+/// One dry-run; also used by `reproduce --rig sim`.
+pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutcome> {
+    let rig = ResolvedRig::load(args.config.as_deref())?;
+    let profile = SampledProfile::from_csv_path(&args.profile, rig.l_m())?;
+    if args.fast && !(args.time_scale > 1.0 && args.time_scale.is_finite()) {
+        bail!("--time-scale {}: expected a number > 1", args.time_scale);
+    }
+    let dir = RunDir::create(&args.runs_dir, &args.name)?;
+    dir.write("calibration.toml", &rig.calibration_text)?;
+    let socket = std::env::temp_dir().join(format!(
+        "tetherlab-cam-{}-{}.sock",
+        std::process::id(),
+        dir.path.file_name().and_then(|n| n.to_str()).map_or(0, |n| n.len())
+    ));
+    let mut sim_args: Vec<[String; 2]> = vec![
+        ["--l1-start-m".into(), profile_start(&profile).to_string()],
+        ["--camera-socket".into(), socket.display().to_string()],
+        [
+            "--calibration".into(),
+            dir.file("calibration.toml").display().to_string(),
+        ],
+        ["--camera-fps".into(), rig.config.camera.fps.to_string()],
+        ["--reel-steps-per-m".into(), rig.config.reel.steps_per_m.to_string()],
+        [
+            "--shaft-steps-per-rev".into(),
+            rig.config.main_shaft.steps_per_rev.to_string(),
+        ],
+    ];
+    if let Some(p) = &rig.config.model_params {
+        sim_args.push(["--params".into(), p.display().to_string()]);
+    }
+    if args.fast {
+        sim_args.push(["--sim-time-scale".into(), args.time_scale.to_string()]);
+    }
+    sim_args.extend(args.faults.args());
+    let sim = SimProcess::start(&sim_args, &dir.file("sim.log"))?;
+    let req = RunRequest {
+        port: sim.device.clone(),
+        camera: CameraEndpoint::Socket(socket.clone()),
+        rig,
+        profile_path: args.profile.clone(),
+        profile,
+        name: args.name.clone(),
+        dry_run: true,
+        simulator: sim_args,
+        progress,
+    };
+    let outcome = execute(&req, &dir).with_context(|| format!("run directory: {}", dir.path.display()));
+    drop(sim);
+    let _ = std::fs::remove_file(&socket);
+    outcome
+}
+
+fn profile_start(p: &SampledProfile) -> f64 {
+    use tetherlab::profile::Profile;
+    p.at(0.0).l1_m
+}
+
+fn report(o: RunOutcome) -> anyhow::Result<()> {
+    let s = &o.summary;
+    let deg = |v: Option<f64>| v.map_or("--".into(), |v| format!("{:+.3}°", v.to_degrees()));
+    println!("run directory: {}", o.dir.display());
+    println!(
+        "status: {}{}",
+        s.status,
+        s.reason.as_ref().map_or(String::new(), |r| format!(" ({r})"))
+    );
+    println!(
+        "theta(tf): th1 {} th2 {}   residual amplitude: th1 {} th2 {}",
+        deg(s.theta_tf_rad[0]),
+        deg(s.theta_tf_rad[1]),
+        deg(s.residual_amplitude_rad[0]),
+        deg(s.residual_amplitude_rad[1])
+    );
+    if let Some(m) = &s.model {
+        println!(
+            "model: theta(tf) {:+.3}° {:+.3}°, residual {:.3}° {:.3}°",
+            m.theta_tf_rad[0].to_degrees(),
+            m.theta_tf_rad[1].to_degrees(),
+            m.residual_amplitude_rad[0].to_degrees(),
+            m.residual_amplitude_rad[1].to_degrees()
+        );
+    }
+    if let Some(t) = &s.truth {
+        println!(
+            "camera vs simulator truth (RMS, zero-phase): th1 {:.2} mrad, th2 {:.2} mrad over {} frames",
+            1e3 * t.rms_filtered_rad[0],
+            1e3 * t.rms_filtered_rad[1],
+            t.samples
+        );
+    }
+    if let Some(e) = s.reel.max_error_steps {
+        println!(
+            "reel: largest |executed - commanded| {e:.2} steps over {} telemetry samples",
+            s.reel.samples
+        );
+    }
+    let t = &s.timing;
+    println!(
+        "timing: rig {:.1} s, wall {:.1} s ({:.2}x real time); streaming jitter p50 {:.2} / p99 {:.2} / max {:.2} ms; camera-to-estimate {}",
+        t.rig_time_s,
+        t.wall_time_s,
+        t.speedup,
+        t.streaming_jitter_ms[0],
+        t.streaming_jitter_ms[1],
+        t.streaming_jitter_ms[2],
+        t.camera_to_estimate_ms
+            .map_or("--".into(), |l| format!("p50 {:.1} / p99 {:.1} / max {:.1} ms", l[0], l[1], l[2]))
+    );
+    if !s.camera.gaps.is_empty() {
+        println!(
+            "camera: {} frames missing in {} gaps",
+            s.camera.frames_missing,
+            s.camera.gaps.len()
+        );
+    }
+    if !o.completed() {
+        bail!(
+            "run aborted: {}; everything recorded is in {}",
+            s.reason.as_deref().unwrap_or("unknown"),
+            o.dir.display()
+        );
+    }
+    Ok(())
+}
+
+/// The simulated rig as a child process; killed when dropped.
+#[derive(Debug)]
+struct SimProcess {
+    child: Child,
+    device: PathBuf,
+}
+
+impl SimProcess {
+    fn start(args: &[[String; 2]], log: &Path) -> anyhow::Result<Self> {
+        let bin = sim_binary()?;
+        let log_file = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
+        let mut child = Command::new(&bin)
+            .args(args.iter().flatten())
+            .stdout(Stdio::piped())
+            .stderr(log_file)
+            .spawn()
+            .with_context(|| format!("cannot start the simulated rig {}", bin.display()))?;
+        let stdout = child.stdout.take().context("no stdout")?;
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut line = String::new();
+            let _ = std::io::BufReader::new(stdout).read_line(&mut line);
+            let _ = tx.send(line);
+        });
+        let line = rx.recv_timeout(Duration::from_secs(10)).unwrap_or_default();
+        let device = PathBuf::from(line.trim());
+        if device.as_os_str().is_empty() {
+            let _ = child.kill();
+            let _ = child.wait();
+            let why = std::fs::read_to_string(log).unwrap_or_default();
+            bail!("the simulated rig did not start ({}): {}", bin.display(), why.trim());
+        }
+        Ok(Self { child, device })
+    }
+}
+
+impl Drop for SimProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// `tetherlab-sim`: `$TETHERLAB_SIM`, else beside this executable, else on PATH.
+fn sim_binary() -> anyhow::Result<PathBuf> {
+    if let Some(p) = std::env::var_os("TETHERLAB_SIM") {
+        return Ok(PathBuf::from(p));
+    }
+    let exe = std::env::current_exe().context("cannot locate the tetherlab executable")?;
+    for dir in exe.parent().into_iter().chain(exe.parent().and_then(Path::parent)) {
+        let p = dir.join("tetherlab-sim");
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    if let Some(path) = std::env::var_os("PATH") {
+        for d in std::env::split_paths(&path) {
+            let p = d.join("tetherlab-sim");
+            if p.is_file() {
+                return Ok(p);
+            }
+        }
+    }
+    bail!(
+        "cannot find the simulated rig `tetherlab-sim` beside {} or on PATH: build it with `cargo build --release --workspace` (or set TETHERLAB_SIM)",
+        exe.display()
+    )
+}

@@ -1,0 +1,315 @@
+//! Camera capture and live tracking on a dedicated thread (OpenCV never runs
+//! on the async executor): frames are put on the run's time axis, recorded
+//! (`video.avi`, `frame_times.csv`), tracked, and handed to the logger (never
+//! dropped: a full channel is a fault) and to the live estimator (may drop).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context;
+use opencv::core::{Size, Vector};
+use opencv::imgcodecs;
+use opencv::prelude::*;
+use tokio::sync::mpsc::error::TrySendError;
+use tokio::sync::{mpsc, oneshot};
+
+use super::rundir::LogMsg;
+use crate::vision::avi::AviWriter;
+use crate::vision::source::{Frame, FrameClock, FrameSource};
+use crate::vision::track::{FrameTrack, Tracker};
+use crate::vision::Calibration;
+
+/// How camera times map onto the run's axis (seconds from the transit start).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Timebase {
+    /// MCU clock of the transit start [ticks].
+    pub transit_start_clock: f64,
+    /// MCU clock rate [Hz].
+    pub clock_hz: f64,
+    /// `(a, b)` of `mcu = a + b host_s`.
+    pub fit: (f64, f64),
+}
+
+impl Timebase {
+    /// Run time of MCU clock `mcu` [s].
+    pub fn run_s_of_mcu(&self, mcu: f64) -> f64 {
+        (mcu - self.transit_start_clock) / self.clock_hz
+    }
+
+    /// Host time of MCU clock `mcu` [s].
+    pub fn host_s_of_mcu(&self, mcu: f64) -> f64 {
+        (mcu - self.fit.0) / self.fit.1
+    }
+}
+
+/// State shared between the capture thread and the supervisor.
+#[derive(Debug, Default)]
+pub struct Shared {
+    /// Known once the motion is planned.
+    pub timebase: Mutex<Option<Timebase>>,
+    /// Record frames from this run time [s] (the spin-up start).
+    pub from_s: Mutex<f64>,
+    /// Stop after this run time [s] (`f64` bits; infinity until known).
+    until_bits: AtomicU64,
+    /// Stop now.
+    pub stop: AtomicBool,
+    /// A fault the supervisor must act on.
+    pub fault: Mutex<Option<String>>,
+}
+
+impl Shared {
+    /// New shared state.
+    pub fn new() -> Self {
+        let s = Self::default();
+        s.set_until(f64::INFINITY);
+        s
+    }
+
+    /// Sets the last run time to record [s].
+    pub fn set_until(&self, t_s: f64) {
+        self.until_bits.store(t_s.to_bits(), Ordering::SeqCst);
+    }
+
+    /// The last run time to record [s].
+    pub fn until_s(&self) -> f64 {
+        f64::from_bits(self.until_bits.load(Ordering::SeqCst))
+    }
+
+    /// Records a fault (the first one wins).
+    pub fn raise(&self, reason: String) {
+        if let Ok(mut f) = self.fault.lock() {
+            f.get_or_insert(reason);
+        }
+    }
+}
+
+/// One tracked frame on the run's time axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CaptureRow {
+    /// Tracking (its `t_s` is run time).
+    pub track: FrameTrack,
+    /// Raw th1, th2 [rad].
+    pub raw: Option<(f64, f64)>,
+    /// Simulator truth `[L1, th1, th2]`.
+    pub truth: Option<[f64; 3]>,
+    /// Exposure in host seconds (for latency).
+    pub exposure_host_s: f64,
+}
+
+/// What the capture thread saw.
+#[derive(Debug, Clone, Default)]
+pub struct CaptureReport {
+    /// Frames recorded and tracked.
+    pub frames: u64,
+    /// Frames read before the spin-up (not part of the run).
+    pub before_run: u64,
+    /// Gaps `(after_frame, missing)`.
+    pub gaps: Vec<(u64, u64)>,
+    /// Live-estimator samples dropped (display only).
+    pub live_dropped: u64,
+    /// Why capture ended early, if it did.
+    pub error: Option<String>,
+}
+
+/// Opens a camera on the capture thread.
+pub type Opener = Box<dyn FnOnce() -> anyhow::Result<Box<dyn FrameSource>> + Send>;
+
+/// Starts the capture thread; `ready` answers once the first frame has been checked against the calibration.
+#[allow(clippy::too_many_arguments)]
+pub fn spawn(
+    open: Opener,
+    cal: Calibration,
+    tether_m: f64,
+    fps: f64,
+    dir: &Path,
+    shared: Arc<Shared>,
+    log: mpsc::Sender<LogMsg>,
+    live: mpsc::Sender<CaptureRow>,
+    ready: oneshot::Sender<anyhow::Result<()>>,
+) -> std::io::Result<std::thread::JoinHandle<CaptureReport>> {
+    let dir = dir.to_path_buf();
+    std::thread::Builder::new().name("capture".into()).spawn(move || {
+        let mut report = CaptureReport::default();
+        let mut ready = Some(ready);
+        let result = capture(
+            open,
+            &cal,
+            tether_m,
+            fps,
+            &dir,
+            &shared,
+            &log,
+            &live,
+            &mut ready,
+            &mut report,
+        );
+        if let Err(e) = result {
+            let msg = format!("{e:#}");
+            if let Some(r) = ready.take() {
+                let _ = r.send(Err(e));
+            } else {
+                tracing::error!(error = %msg, "camera capture failed");
+                shared.raise(format!("camera capture failed: {msg}"));
+            }
+            report.error = Some(msg);
+        }
+        report
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn capture(
+    open: Opener,
+    cal: &Calibration,
+    tether_m: f64,
+    fps: f64,
+    dir: &Path,
+    shared: &Shared,
+    log: &mpsc::Sender<LogMsg>,
+    live: &mpsc::Sender<CaptureRow>,
+    ready: &mut Option<oneshot::Sender<anyhow::Result<()>>>,
+    report: &mut CaptureReport,
+) -> anyhow::Result<()> {
+    let mut source = open()?;
+    let clock = source.clock();
+    let first = source.next_frame()?.context("the camera gave no frame")?;
+    let (w, h) = (first.image.cols(), first.image.rows());
+    anyhow::ensure!(
+        (w, h) == (cal.camera.width_px as i32, cal.camera.height_px as i32),
+        "the camera gives {w}x{h} px frames but the calibration says camera.width_px x camera.height_px = {}x{}",
+        cal.camera.width_px,
+        cal.camera.height_px
+    );
+    if let Some(r) = ready.take() {
+        let _ = r.send(Ok(()));
+    }
+    let mut tracker = Tracker::new(cal, Some(tether_m))?;
+    let mut rec = Recorder::new(dir, fps, Size::new(w, h));
+    let mut prev: Option<(u64, f64)> = None;
+    let mut next: Option<Frame> = Some(first);
+    loop {
+        let frame = match next.take() {
+            Some(f) => f,
+            None => match source.next_frame()? {
+                Some(f) => f,
+                None => anyhow::bail!("the camera stream ended"),
+            },
+        };
+        if shared.stop.load(Ordering::SeqCst) {
+            break;
+        }
+        let Some(tb) = shared.timebase.lock().ok().and_then(|g| *g) else {
+            report.before_run += 1;
+            continue;
+        };
+        let (t_run, exposure_host_s) = match clock {
+            FrameClock::Mcu => {
+                let mcu = frame.t_s * tb.clock_hz;
+                (tb.run_s_of_mcu(mcu), tb.host_s_of_mcu(mcu))
+            }
+            FrameClock::Host | FrameClock::Recording => (tb.run_s_of_mcu(tb.fit.0 + tb.fit.1 * frame.t_s), frame.t_s),
+        };
+        if t_run < shared.from_s.lock().map(|g| *g).unwrap_or(f64::NEG_INFINITY) {
+            report.before_run += 1;
+            continue;
+        }
+        if t_run > shared.until_s() {
+            break;
+        }
+        if let Some((pi, pt)) = prev {
+            let by_number = frame.index.saturating_sub(pi + 1);
+            let by_time = (((t_run - pt) * fps).round() as i64 - 1).max(0) as u64;
+            let missing = by_number.max(by_time);
+            if missing > 0 {
+                tracing::warn!(after_frame = pi, missing, t_s = t_run, "camera frames missing");
+                report.gaps.push((pi, missing));
+            }
+        }
+        prev = Some((frame.index, t_run));
+        rec.write(&frame, t_run)?;
+        let track = tracker.track(&frame.image, t_run, frame.index)?;
+        let row = CaptureRow {
+            track,
+            raw: track.angles(cal.table.reel_m),
+            truth: frame.truth,
+            exposure_host_s,
+        };
+        report.frames += 1;
+        match log.try_send(LogMsg::Frame(row)) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) => {
+                shared.raise("the logger cannot keep up with the camera: stopping rather than losing data".into())
+            }
+            Err(TrySendError::Closed(_)) => break,
+        }
+        if live.try_send(row).is_err() {
+            report.live_dropped += 1;
+        }
+    }
+    rec.finish()
+}
+
+/// `video.avi` (MJPEG AVI; a camera's own JPEG is stored as it is, other
+/// frames are compressed at quality 95) and `frame_times.csv`, flushed per frame.
+struct Recorder {
+    path: PathBuf,
+    fps: f64,
+    size: Size,
+    video: Option<AviWriter>,
+    times: Option<std::io::BufWriter<std::fs::File>>,
+}
+
+impl Recorder {
+    fn new(dir: &Path, fps: f64, size: Size) -> Self {
+        Self {
+            path: dir.to_path_buf(),
+            fps,
+            size,
+            video: None,
+            times: None,
+        }
+    }
+
+    fn write(&mut self, f: &Frame, t_run: f64) -> anyhow::Result<()> {
+        if self.video.is_none() {
+            let video = self.path.join("video.avi");
+            let (w, h) = (self.size.width as u32, self.size.height as u32);
+            self.video = Some(
+                AviWriter::create(&video, w, h, self.fps)
+                    .with_context(|| format!("cannot create {}", video.display()))?,
+            );
+            let times = self.path.join("frame_times.csv");
+            let mut t = std::io::BufWriter::new(
+                std::fs::File::create(&times).with_context(|| format!("cannot create {}", times.display()))?,
+            );
+            writeln!(t, "frame,t_s")?;
+            self.times = Some(t);
+        }
+        if let (Some(v), Some(t)) = (self.video.as_mut(), self.times.as_mut()) {
+            match &f.jpeg {
+                Some(j) => v.write_jpeg(j)?,
+                None => {
+                    let mut buf = Vector::<u8>::new();
+                    let params = Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, 95]);
+                    imgcodecs::imencode(".jpg", &f.image, &mut buf, &params)?;
+                    v.write_jpeg(buf.as_slice())?;
+                }
+            }
+            writeln!(t, "{},{}", f.index, t_run)?;
+            t.flush()?;
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self) -> anyhow::Result<()> {
+        if let Some(v) = self.video.take() {
+            v.finish()?;
+        }
+        if let Some(mut t) = self.times.take() {
+            t.flush()?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,72 @@
+//! The operator's live view: one status line (phase, run time, L1, live
+//! th1/th2, link health), redrawn ten times a second. It reads the latest
+//! status only, so a slow terminal never holds anything up; hidden when
+//! stderr is not a terminal.
+
+use std::time::Duration;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use tokio::sync::watch;
+
+use crate::link::session::Phase;
+
+/// What the view shows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Status {
+    /// Current phase.
+    pub phase: Phase,
+    /// Run time (from the transit start) [s].
+    pub t_s: f64,
+    /// L1 from telemetry [m].
+    pub l1_m: f64,
+    /// Live th1, th2 [rad].
+    pub theta_rad: Option<(f64, f64)>,
+    /// Host seconds since the last telemetry.
+    pub telemetry_age_s: f64,
+    /// Frames tracked.
+    pub frames: u64,
+}
+
+impl Default for Status {
+    fn default() -> Self {
+        Self {
+            phase: Phase::Connect,
+            t_s: f64::NAN,
+            l1_m: f64::NAN,
+            theta_rad: None,
+            telemetry_age_s: f64::NAN,
+            frames: 0,
+        }
+    }
+}
+
+/// Draws `status` until it is closed.
+pub async fn show(mut status: watch::Receiver<Status>, enabled: bool) {
+    let bar = if enabled {
+        ProgressBar::new_spinner()
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(ProgressStyle::with_template("{spinner} {msg}").unwrap_or_else(|_| ProgressStyle::default_spinner()));
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+    loop {
+        tokio::select! {
+            r = status.changed() => if r.is_err() { break },
+            _ = tick.tick() => {}
+        }
+        let s = *status.borrow();
+        let theta = s.theta_rad.map_or("th1 --  th2 --".into(), |(a, b)| {
+            format!("th1 {:+6.2}°  th2 {:+6.2}°", a.to_degrees(), b.to_degrees())
+        });
+        bar.set_message(format!(
+            "{:<9} t {:+7.2} s  L1 {:.4} m  {theta}  frames {}  telemetry {:.0} ms ago",
+            format!("{:?}", s.phase).to_lowercase(),
+            s.t_s,
+            s.l1_m,
+            s.frames,
+            1e3 * s.telemetry_age_s
+        ));
+        bar.tick();
+    }
+    bar.finish_and_clear();
+}

@@ -1,0 +1,189 @@
+//! The parts of an experiment before any motion: the profile and limit
+//! checks (state 2), `run.toml` and `commanded.csv`.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::bail;
+use serde::Serialize;
+
+use super::rig::ResolvedRig;
+use super::rundir::{sha256_hex, RunDir};
+use crate::check::check_profile;
+use crate::dynamics::Model;
+use crate::link::session::{shaft_motion, McuInfo, StreamConfig};
+use crate::profile::Profile;
+use crate::rig_config::RigConfig;
+
+/// Checks the profile against the rig's limits and the controller's axes;
+/// every problem names its source, the field and what was expected.
+pub fn verify(rig: &ResolvedRig, info: &McuInfo, profile_path: &Path, profile: &dyn Profile) -> anyhow::Result<()> {
+    let model = Model::new(&rig.params);
+    let (violations, _) = check_profile(&model, profile, &rig.limits(), 2001)?;
+    if !violations.is_empty() {
+        let mut msg = format!(
+            "{}: the profile breaks the limits of {}:",
+            profile_path.display(),
+            rig.origin
+        );
+        for v in &violations {
+            let _ = write!(
+                msg,
+                "\n  - {} = {:.6} at t = {:.3} s (from {:.3} s to {:.3} s): expected within the limit {}",
+                v.quantity, v.worst_value, v.t_worst_s, v.t_start_s, v.t_end_s, v.limit
+            );
+        }
+        bail!(msg);
+    }
+    let cfg = &rig.config;
+    for (field, configured, axis) in [
+        ("reel.steps_per_m", cfg.reel.steps_per_m, 0usize),
+        ("main_shaft.steps_per_rev", cfg.main_shaft.steps_per_rev, 1),
+    ] {
+        let mcu = f64::from(info.axes[axis].steps_per_unit);
+        if (configured / mcu - 1.0).abs() > 1e-6 {
+            bail!(
+                "{}: `{field}` = {configured}: expected the motion controller's {mcu} (its Identify reply)",
+                rig.origin
+            );
+        }
+    }
+    Ok(())
+}
+
+/// `commanded.csv`: the planned motion on the run's time axis (seconds from
+/// the transit start; the spin-up starts at `-(spin_up_s + settle_s)`), every 10 ms.
+pub fn write_commanded(
+    dir: &RunDir,
+    profile: &dyn Profile,
+    cfg: &StreamConfig,
+    steps_per_m: f64,
+) -> anyhow::Result<()> {
+    let tf = profile.duration_s();
+    let shaft = shaft_motion(cfg, tf);
+    let t0 = -(shaft.ramp_s + cfg.settle_s);
+    let l0 = profile.at(0.0).l1_m;
+    let mut out = String::from("t_s,L1_m,L1dot_mps,reel_steps,shaft_rad,shaft_radps\n");
+    let n = ((shaft.duration_s()) / 0.01).ceil() as usize;
+    for k in 0..=n {
+        let t = t0 + 0.01 * k as f64;
+        let p = profile.at(t.clamp(0.0, tf));
+        let v = if (0.0..=tf).contains(&t) { p.l1dot_mps } else { 0.0 };
+        let _ = writeln!(
+            out,
+            "{t:.4},{},{v},{},{},{}",
+            p.l1_m,
+            (p.l1_m - l0) * steps_per_m,
+            shaft.angle_rad(t - t0),
+            shaft.rate_radps(t - t0)
+        );
+    }
+    dir.write("commanded.csv", &out)
+}
+
+#[derive(Serialize)]
+struct RunToml<'a> {
+    run: RunSection<'a>,
+    profile: ProfileSection,
+    calibration: CalibrationSection<'a>,
+    config: ConfigSection<'a>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    simulator: Vec<[String; 2]>,
+}
+
+#[derive(Serialize)]
+struct RunSection<'a> {
+    name: &'a str,
+    kind: &'a str,
+    started_utc: String,
+    tetherlab_version: &'a str,
+    protocol_version: u16,
+    firmware_version: u16,
+    mcu_clock_hz: u32,
+    serial_port: String,
+    camera: &'a str,
+}
+
+#[derive(Serialize)]
+struct ProfileSection {
+    source: String,
+    file: &'static str,
+    sha256: String,
+    duration_s: f64,
+    l1_start_m: f64,
+    l1_end_m: f64,
+}
+
+#[derive(Serialize)]
+struct CalibrationSection<'a> {
+    source: &'a str,
+    file: &'static str,
+    sha256: String,
+}
+
+#[derive(Serialize)]
+struct ConfigSection<'a> {
+    source: &'a str,
+    resolved: &'a RigConfig,
+}
+
+/// What `run.toml` records besides the rig.
+#[derive(Debug)]
+pub struct RunMeta<'a> {
+    /// Run name.
+    pub name: &'a str,
+    /// `run` or `dry-run`.
+    pub kind: &'a str,
+    /// Serial device used.
+    pub port: &'a Path,
+    /// Camera used.
+    pub camera: &'a str,
+    /// Simulator settings `(key, value)` of a dry-run.
+    pub simulator: Vec<[String; 2]>,
+}
+
+/// Writes `run.toml`, and copies the profile into `profile.csv`.
+pub fn write_run_toml(
+    dir: &RunDir,
+    meta: RunMeta,
+    rig: &ResolvedRig,
+    info: &McuInfo,
+    profile_path: &Path,
+    profile: &dyn Profile,
+) -> anyhow::Result<()> {
+    let bytes =
+        std::fs::read(profile_path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", profile_path.display()))?;
+    std::fs::write(dir.file("profile.csv"), &bytes)?;
+    let doc = RunToml {
+        run: RunSection {
+            name: meta.name,
+            kind: meta.kind,
+            started_utc: humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string(),
+            tetherlab_version: env!("CARGO_PKG_VERSION"),
+            protocol_version: firmware_protocol::PROTOCOL_VERSION,
+            firmware_version: info.firmware_version,
+            mcu_clock_hz: info.clock_hz,
+            serial_port: meta.port.display().to_string(),
+            camera: meta.camera,
+        },
+        profile: ProfileSection {
+            source: profile_path.display().to_string(),
+            file: "profile.csv",
+            sha256: sha256_hex(&bytes),
+            duration_s: profile.duration_s(),
+            l1_start_m: profile.at(0.0).l1_m,
+            l1_end_m: profile.at(profile.duration_s()).l1_m,
+        },
+        calibration: CalibrationSection {
+            source: &rig.calibration_origin,
+            file: "calibration.toml",
+            sha256: sha256_hex(rig.calibration_text.as_bytes()),
+        },
+        config: ConfigSection {
+            source: &rig.origin,
+            resolved: &rig.config,
+        },
+        simulator: meta.simulator,
+    };
+    dir.write("run.toml", &toml::to_string(&doc)?)
+}

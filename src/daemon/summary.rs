@@ -1,0 +1,317 @@
+//! The end of a run: the zero-phase pipeline over the live tracking, the
+//! summary (terminal angles, residual libration, the model's prediction for
+//! the same profile, the simulator's truth in a dry-run, reel accuracy and
+//! timing health), `summary.json` and the plots.
+
+use serde::Serialize;
+
+use super::capture::{CaptureReport, CaptureRow};
+use super::rundir::{Logged, RunDir};
+use crate::dynamics::Model;
+use crate::plot::{plot_panels, Series};
+use crate::profile::Profile;
+use crate::simulate::{simulate, SimOptions};
+use crate::vision::replay::{filter_tracks, write_tracking_csv, ReplayOptions, Row};
+use crate::vision::Calibration;
+
+/// `summary.json`.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct Summary {
+    /// `running`, `completed` or `aborted`.
+    pub status: String,
+    /// Why it aborted.
+    pub reason: Option<String>,
+    /// `run` (hardware) or `dry-run` (simulated rig).
+    pub kind: String,
+    /// Transit time tf [s].
+    pub transit_s: f64,
+    /// Observation after the transit [s].
+    pub observe_s: f64,
+    /// Filtered th1, th2 at tf [rad].
+    pub theta_tf_rad: [Option<f64>; 2],
+    /// Residual libration amplitude: largest filtered |th1|, |th2| over the observation after tf [rad].
+    pub residual_amplitude_rad: [Option<f64>; 2],
+    /// The rig model's prediction for the same profile.
+    pub model: Option<ModelComparison>,
+    /// The simulator's true angles against the camera (dry-run).
+    pub truth: Option<TruthComparison>,
+    /// Realised reel position against the plan.
+    pub reel: ReelCheck,
+    /// Camera and tracking.
+    pub camera: CameraStats,
+    /// Timing.
+    pub timing: Timing,
+}
+
+/// Model against measurement.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct ModelComparison {
+    /// Model th1, th2 at tf [rad].
+    pub theta_tf_rad: [f64; 2],
+    /// Model residual amplitude after tf [rad].
+    pub residual_amplitude_rad: [f64; 2],
+    /// RMS of filtered measurement minus model over the transit and observation [rad].
+    pub rms_measured_minus_model_rad: [Option<f64>; 2],
+}
+
+/// Camera against the simulator's truth.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct TruthComparison {
+    /// RMS of the zero-phase filtered camera angles minus truth [rad].
+    pub rms_filtered_rad: [f64; 2],
+    /// RMS of the raw camera angles minus truth [rad].
+    pub rms_raw_rad: [f64; 2],
+    /// Frames compared.
+    pub samples: usize,
+}
+
+/// Reel position from telemetry against the commanded profile.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct ReelCheck {
+    /// Largest |executed - commanded| from the transit start on [steps].
+    pub max_error_steps: Option<f64>,
+    /// Telemetry samples compared.
+    pub samples: usize,
+    /// Last L1 from telemetry [m].
+    pub final_l1_m: Option<f64>,
+}
+
+/// Frames and tracking.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct CameraStats {
+    /// Frames recorded.
+    pub frames: u64,
+    /// Gaps `(after_frame, missing)`.
+    pub gaps: Vec<(u64, u64)>,
+    /// Frames missing in total.
+    pub frames_missing: u64,
+    /// Climber found [%].
+    pub climber_found_pct: f64,
+    /// Subsatellite found [%].
+    pub sub_found_pct: f64,
+    /// Filter sample rate [Hz].
+    pub sample_rate_hz: f64,
+    /// Why capture stopped early.
+    pub error: Option<String>,
+}
+
+/// Timing health.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct Timing {
+    /// The experiment on the rig's clock, spin-up to rest [s].
+    pub rig_time_s: f64,
+    /// The same on the wall clock [s].
+    pub wall_time_s: f64,
+    /// rig / wall (> 1: faster than real time).
+    pub speedup: f64,
+    /// Streamer wake-up lateness p50, p99, max [ms].
+    pub streaming_jitter_ms: [f64; 3],
+    /// Smallest lead of a segment over its first step [ms].
+    pub min_segment_lead_ms: f64,
+    /// Camera exposure to live estimate, p50, p99, max [ms].
+    pub camera_to_estimate_ms: Option<[f64; 3]>,
+    /// Segments sent.
+    pub segments_sent: u64,
+}
+
+/// What the summary needs.
+#[derive(Debug)]
+pub struct Inputs<'a> {
+    /// Run directory.
+    pub dir: &'a RunDir,
+    /// The calibration.
+    pub cal: &'a Calibration,
+    /// Filter settings.
+    pub filter: ReplayOptions,
+    /// The rig model.
+    pub model: &'a Model,
+    /// The profile.
+    pub profile: &'a dyn Profile,
+    /// Reel steps per metre (the MCU's).
+    pub steps_per_m: f64,
+    /// Observation [s].
+    pub observe_s: f64,
+    /// What was logged.
+    pub logged: &'a Logged,
+    /// What the capture thread saw.
+    pub capture: &'a CaptureReport,
+}
+
+/// Fills in the measurement parts of `s`, rewrites `tracking.csv` with the
+/// filtered columns and draws `angles.png`.
+pub fn finish(inp: &Inputs, s: &mut Summary) -> anyhow::Result<()> {
+    let tf = inp.profile.duration_s();
+    s.transit_s = tf;
+    s.observe_s = inp.observe_s;
+    s.reel = reel_check(inp);
+    s.camera.frames = inp.capture.frames;
+    s.camera.gaps.clone_from(&inp.capture.gaps);
+    s.camera.frames_missing = inp.capture.gaps.iter().map(|g| g.1).sum();
+    s.camera.error.clone_from(&inp.capture.error);
+    let frames = &inp.logged.frames;
+    let rows = if frames.len() > 3 * inp.filter.order + 3 {
+        let tracks = frames.iter().map(|r| r.track).collect();
+        let (rows, rs) = filter_tracks(tracks, inp.cal, &inp.filter)?;
+        s.camera.climber_found_pct = rs.climber_found_pct;
+        s.camera.sub_found_pct = rs.sub_found_pct;
+        s.camera.sample_rate_hz = rs.sample_rate_hz;
+        let mut buf = Vec::new();
+        write_tracking_csv(&mut buf, &rows)?;
+        inp.dir.replace("tracking.csv", &String::from_utf8_lossy(&buf))?;
+        rows
+    } else {
+        Vec::new()
+    };
+    let near = |t: f64| {
+        rows.iter()
+            .filter(|r| (r.track.t_s - t).abs() < 1.5 / s.camera.sample_rate_hz.max(1.0))
+            .min_by(|a, b| (a.track.t_s - t).abs().total_cmp(&(b.track.t_s - t).abs()))
+    };
+    s.theta_tf_rad = std::array::from_fn(|j| near(tf).and_then(|r| r.filtered[j]));
+    let after = |j: usize| {
+        rows.iter()
+            .filter(|r| (tf..=tf + inp.observe_s).contains(&r.track.t_s))
+            .filter_map(|r| r.filtered[j])
+            .map(f64::abs)
+            .reduce(f64::max)
+    };
+    s.residual_amplitude_rad = [after(0), after(1)];
+    s.truth = truth_comparison(frames, &rows);
+    let traj = simulate(
+        inp.model,
+        inp.profile,
+        &SimOptions {
+            samples: 2001,
+            observe_s: inp.observe_s,
+            ..SimOptions::default()
+        },
+    )?;
+    let model_at = |t: f64, j: usize| {
+        let k = traj
+            .samples
+            .partition_point(|x| x.t_s < t)
+            .clamp(1, traj.samples.len() - 1);
+        let (a, b) = (&traj.samples[k - 1], &traj.samples[k]);
+        let f = ((t - a.t_s) / (b.t_s - a.t_s)).clamp(0.0, 1.0);
+        a.angles[j] + f * (b.angles[j] - a.angles[j])
+    };
+    let end = tf + inp.observe_s;
+    let rms_vs_model = |j: usize| {
+        rms(rows
+            .iter()
+            .filter(|r| (0.0..=end).contains(&r.track.t_s))
+            .filter_map(|r| Some(r.filtered[j]? - model_at(r.track.t_s, j))))
+    };
+    let peak = |j: usize| {
+        traj.samples[traj.tf_index..]
+            .iter()
+            .map(|x| x.angles[j].abs())
+            .fold(0.0, f64::max)
+    };
+    s.model = Some(ModelComparison {
+        theta_tf_rad: [traj.before_stop.q[0], traj.before_stop.q[1]],
+        residual_amplitude_rad: [peak(0), peak(1)],
+        rms_measured_minus_model_rad: [rms_vs_model(0), rms_vs_model(1)],
+    });
+    plot(inp, &rows, &traj)?;
+    Ok(())
+}
+
+fn reel_check(inp: &Inputs) -> ReelCheck {
+    let tf = inp.profile.duration_s();
+    let l0 = inp.profile.at(0.0).l1_m;
+    let mut out = ReelCheck::default();
+    for (t, tel) in &inp.logged.telemetry {
+        out.final_l1_m = Some(l0 + f64::from(tel.position[0]) / inp.steps_per_m);
+        if *t < 0.0 {
+            continue;
+        }
+        let want = (inp.profile.at(t.min(tf)).l1_m - l0) * inp.steps_per_m;
+        let err = (f64::from(tel.position[0]) - want).abs();
+        out.max_error_steps = Some(out.max_error_steps.map_or(err, |e: f64| e.max(err)));
+        out.samples += 1;
+    }
+    out
+}
+
+fn truth_comparison(frames: &[CaptureRow], rows: &[Row]) -> Option<TruthComparison> {
+    let pairs: Vec<(&CaptureRow, &Row)> = frames
+        .iter()
+        .zip(rows)
+        .filter(|(f, _)| f.truth.is_some() && f.track.t_s >= 0.0)
+        .collect();
+    if pairs.is_empty() {
+        return None;
+    }
+    let d = |j: usize, filtered: bool| {
+        rms(pairs.iter().filter_map(|(f, r)| {
+            let truth = f.truth?[j + 1];
+            let v = if filtered {
+                r.filtered[j]?
+            } else {
+                r.raw.map(|a| if j == 0 { a.0 } else { a.1 })?
+            };
+            Some(v - truth)
+        }))
+        .unwrap_or(f64::NAN)
+    };
+    Some(TruthComparison {
+        rms_filtered_rad: [d(0, true), d(1, true)],
+        rms_raw_rad: [d(0, false), d(1, false)],
+        samples: pairs.len(),
+    })
+}
+
+fn rms(x: impl Iterator<Item = f64>) -> Option<f64> {
+    let (n, s) = x.fold((0usize, 0.0), |(n, s), v| (n + 1, s + v * v));
+    (n > 0).then(|| (s / n as f64).sqrt())
+}
+
+fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyhow::Result<()> {
+    let period = inp.model.orbit_period_s();
+    let l = inp.model.l_m;
+    let mut series = vec![Series::from_trajectory("model", traj, l, period)];
+    let l0 = inp.profile.at(0.0).l1_m;
+    let tel = &inp.logged.telemetry;
+    let l1_at = |t: f64| {
+        let k = tel.partition_point(|x| x.0 < t).min(tel.len().saturating_sub(1));
+        tel.get(k)
+            .map_or(l0, |x| l0 + f64::from(x.1.position[0]) / inp.steps_per_m)
+    };
+    let mut cam = Series {
+        label: "camera (zero-phase)".into(),
+        ..Series::default()
+    };
+    for r in rows.iter().filter(|r| r.track.t_s >= 0.0) {
+        if let [Some(a), Some(b)] = r.filtered {
+            cam.t_orbits.push(r.track.t_s / period);
+            cam.l1_over_l.push(l1_at(r.track.t_s) / l);
+            cam.theta1_deg.push(a.to_degrees());
+            cam.theta2_deg.push(b.to_degrees());
+        }
+    }
+    if !cam.t_orbits.is_empty() {
+        series.push(cam);
+    }
+    let mut truth = Series {
+        label: "simulator truth".into(),
+        ..Series::default()
+    };
+    for f in inp.logged.frames.iter().filter(|f| f.track.t_s >= 0.0) {
+        if let Some([l1, a, b]) = f.truth {
+            truth.t_orbits.push(f.track.t_s / period);
+            truth.l1_over_l.push(l1 / l);
+            truth.theta1_deg.push(a.to_degrees());
+            truth.theta2_deg.push(b.to_degrees());
+        }
+    }
+    if !truth.t_orbits.is_empty() {
+        series.push(truth);
+    }
+    plot_panels(
+        &inp.dir.file("angles.png"),
+        "measured and predicted librations",
+        &series,
+    )?;
+    Ok(())
+}

@@ -1,0 +1,172 @@
+//! A camera stream over a Unix socket: how the simulated rig's synthetic
+//! camera reaches the daemon (a real camera is opened through OpenCV by
+//! [`super::live`]). The frames are JPEG images, each behind a fixed
+//! 52-byte little-endian header:
+//!
+//! | offset | field | type | meaning |
+//! |---|---|---|---|
+//! | 0 | magic | `b"TLF1"` | |
+//! | 4 | index | u64 | frame number; a gap means dropped frames |
+//! | 12 | t_s | f64 | exposure time on the motion controller's clock [s] |
+//! | 20 | flags | u32 | bit 0: the truth fields are valid |
+//! | 24 | l1_m, theta1_rad, theta2_rad | 3 x f64 | the true state shown (simulator only) |
+//! | 48 | len | u32 | JPEG bytes that follow |
+
+use std::io::{ErrorKind, Read};
+use std::os::unix::net::UnixStream;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use opencv::core::Vector;
+use opencv::imgcodecs;
+use opencv::prelude::*;
+
+use super::source::{Frame, FrameClock, FrameSource, SourceError};
+
+/// Header size [bytes].
+pub const HEADER_LEN: usize = 52;
+const MAGIC: &[u8; 4] = b"TLF1";
+/// Largest JPEG accepted [bytes] (a corrupt length must not allocate gigabytes).
+const MAX_JPEG: u32 = 32 << 20;
+
+/// One frame's header.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameHeader {
+    /// Frame number.
+    pub index: u64,
+    /// Exposure time on the MCU clock [s].
+    pub t_s: f64,
+    /// `[L1 m, th1 rad, th2 rad]` when known.
+    pub truth: Option<[f64; 3]>,
+    /// JPEG bytes that follow.
+    pub len: u32,
+}
+
+/// The header's bytes.
+pub fn encode_header(h: &FrameHeader) -> [u8; HEADER_LEN] {
+    let mut b = [0u8; HEADER_LEN];
+    b[..4].copy_from_slice(MAGIC);
+    b[4..12].copy_from_slice(&h.index.to_le_bytes());
+    b[12..20].copy_from_slice(&h.t_s.to_le_bytes());
+    b[20..24].copy_from_slice(&u32::from(h.truth.is_some()).to_le_bytes());
+    for (i, v) in h.truth.unwrap_or_default().iter().enumerate() {
+        b[24 + 8 * i..32 + 8 * i].copy_from_slice(&v.to_le_bytes());
+    }
+    b[48..52].copy_from_slice(&h.len.to_le_bytes());
+    b
+}
+
+/// Parses a header; `None` if the magic is wrong.
+pub fn decode_header(b: &[u8; HEADER_LEN]) -> Option<FrameHeader> {
+    if &b[..4] != MAGIC {
+        return None;
+    }
+    let f64_at = |i: usize| f64::from_le_bytes(b[i..i + 8].try_into().unwrap_or_default());
+    let flags = u32::from_le_bytes(b[20..24].try_into().unwrap_or_default());
+    Some(FrameHeader {
+        index: u64::from_le_bytes(b[4..12].try_into().unwrap_or_default()),
+        t_s: f64_at(12),
+        truth: (flags & 1 == 1).then(|| [f64_at(24), f64_at(32), f64_at(40)]),
+        len: u32::from_le_bytes(b[48..52].try_into().unwrap_or_default()),
+    })
+}
+
+/// The client end of a frame stream.
+#[derive(Debug)]
+pub struct SocketCamera {
+    path: String,
+    conn: UnixStream,
+}
+
+impl SocketCamera {
+    /// Connects to the socket at `path`, retrying until `wait` has passed
+    /// (the simulator may still be starting).
+    pub fn connect(path: &Path, wait: Duration) -> Result<Self, SourceError> {
+        let name = path.display().to_string();
+        let start = Instant::now();
+        loop {
+            match UnixStream::connect(path) {
+                Ok(conn) => return Ok(Self { path: name, conn }),
+                Err(e) if start.elapsed() >= wait => {
+                    return Err(SourceError::Device {
+                        device: name,
+                        reason: e.to_string(),
+                    })
+                }
+                Err(_) => std::thread::sleep(Duration::from_millis(20)),
+            }
+        }
+    }
+
+    fn fail(&self, reason: impl Into<String>) -> SourceError {
+        SourceError::Device {
+            device: self.path.clone(),
+            reason: reason.into(),
+        }
+    }
+}
+
+impl FrameSource for SocketCamera {
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        let mut hb = [0u8; HEADER_LEN];
+        match self.conn.read_exact(&mut hb) {
+            Ok(()) => {}
+            Err(e) if e.kind() == ErrorKind::UnexpectedEof => return Ok(None),
+            Err(e) => return Err(self.fail(e.to_string())),
+        }
+        let h = decode_header(&hb).ok_or_else(|| self.fail("bad frame header (magic is not TLF1)"))?;
+        if h.len == 0 || h.len > MAX_JPEG {
+            return Err(self.fail(format!("frame {} declares {} JPEG bytes", h.index, h.len)));
+        }
+        let mut jpeg = vec![0u8; h.len as usize];
+        self.conn
+            .read_exact(&mut jpeg)
+            .map_err(|e| self.fail(format!("frame {}: {e}", h.index)))?;
+        let image = imgcodecs::imdecode(&Vector::<u8>::from_slice(&jpeg), imgcodecs::IMREAD_COLOR).map_err(|e| {
+            SourceError::Read {
+                path: self.path.clone(),
+                source: e,
+            }
+        })?;
+        if image.empty() {
+            return Err(self.fail(format!("frame {} is not a decodable JPEG", h.index)));
+        }
+        Ok(Some(Frame {
+            image,
+            index: h.index,
+            t_s: h.t_s,
+            truth: h.truth,
+            jpeg: Some(jpeg),
+        }))
+    }
+
+    fn len_hint(&self) -> Option<u64> {
+        None
+    }
+
+    fn clock(&self) -> FrameClock {
+        FrameClock::Mcu
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn header_round_trips_and_rejects_a_bad_magic() {
+        let h = FrameHeader {
+            index: 1234,
+            t_s: 5.25,
+            truth: Some([0.1, -0.02, 0.03]),
+            len: 999,
+        };
+        let b = encode_header(&h);
+        assert_eq!(decode_header(&b), Some(h));
+        let none = FrameHeader { truth: None, ..h };
+        assert_eq!(decode_header(&encode_header(&none)), Some(none));
+        let mut bad = b;
+        bad[0] = b'X';
+        assert_eq!(decode_header(&bad), None);
+    }
+}
