@@ -142,7 +142,7 @@ pub struct FilterConfig {
 impl Default for FilterConfig {
     fn default() -> Self {
         Self {
-            cutoff_hz: 2.0,
+            cutoff_hz: 5.0,
             order: 4,
         }
     }
@@ -322,7 +322,7 @@ mod tests {
                 "omega_radps = 0.0",
                 "main_shaft.omega_radps",
             ),
-            ("cutoff_hz = 2.0", "cutoff_hz = 40.0", "filter.cutoff_hz"),
+            ("cutoff_hz = 5.0", "cutoff_hz = 40.0", "filter.cutoff_hz"),
             ("observe_orbits = 2.0", "observe_orbits = -1.0", "safety.observe_orbits"),
             ("fps = 60.0", "fps = 0.0", "camera.fps"),
         ];

@@ -4,6 +4,7 @@ mod calibrate;
 mod plan;
 mod replay;
 mod reproduce;
+mod reproduce_sim;
 mod run;
 mod simulate;
 

@@ -21,9 +21,30 @@ pub struct ReproduceArgs {
     /// Output directory.
     #[arg(long, default_value = "out/reproduce")]
     out: PathBuf,
+    /// Also run every case on a rig: `sim` dry-runs them on the simulated rig
+    /// (tetherlab-sim) and puts the camera measurement beside the simulation.
+    #[arg(long, value_enum)]
+    rig: Option<RigTarget>,
+    /// With --rig sim: run at real time instead of on virtual time.
+    #[arg(long)]
+    real_time: bool,
+}
+
+/// Where `--rig` runs the cases.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RigTarget {
+    /// The simulated rig.
+    Sim,
 }
 
 pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
+    if args.rig == Some(RigTarget::Sim) {
+        anyhow::ensure!(
+            args.model.is_none_or(|m| m == ModelKind::Rig),
+            "--rig sim runs the rig model: drop --model orbit"
+        );
+        return super::reproduce_sim::run(&args.out, !args.real_time);
+    }
     let models = match args.model {
         Some(m) => vec![m],
         None => vec![ModelKind::Orbit, ModelKind::Rig],

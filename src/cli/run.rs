@@ -2,6 +2,7 @@
 //! `tetherlab-sim` process on a pty with its camera on a Unix socket).
 
 use std::io::BufRead;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
@@ -39,24 +40,24 @@ pub struct RunArgs {
 pub struct DryRunArgs {
     /// Rig configuration (default: the built-in paper rig, calibration/paper-rig.toml).
     #[arg(long)]
-    config: Option<PathBuf>,
+    pub config: Option<PathBuf>,
     /// Climber profile CSV (t_s, L1_m).
     #[arg(long)]
-    profile: PathBuf,
+    pub profile: PathBuf,
     /// Virtual time: the simulated MCU clock runs faster than the wall clock.
     #[arg(long)]
-    fast: bool,
+    pub fast: bool,
     /// With --fast: MCU clock speed over the wall clock.
     #[arg(long, default_value_t = 8.0)]
-    time_scale: f64,
+    pub time_scale: f64,
     /// Run name.
     #[arg(long, default_value = "dry-run")]
-    name: String,
+    pub name: String,
     /// Where run directories go.
     #[arg(long, default_value = "runs")]
-    runs_dir: PathBuf,
+    pub runs_dir: PathBuf,
     #[command(flatten)]
-    faults: SimFaults,
+    pub faults: SimFaults,
 }
 
 /// Fault injection in the simulated rig (passed to `tetherlab-sim`).
@@ -276,7 +277,10 @@ impl SimProcess {
     fn start(args: &[[String; 2]], log: &Path) -> anyhow::Result<Self> {
         let bin = sim_binary()?;
         let log_file = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
+        // Its own process group: a Ctrl-C at the terminal reaches only the
+        // daemon, which then stops the (simulated) rig in a controlled way.
         let mut child = Command::new(&bin)
+            .process_group(0)
             .args(args.iter().flatten())
             .stdout(Stdio::piped())
             .stderr(log_file)

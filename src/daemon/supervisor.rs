@@ -109,9 +109,11 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
                 warn!("the emergency stop could not be sent: the controller's watchdog stops the motors");
             }
         }
-        (rig.mcu_now(), result)
+        (rig, result)
     });
-    let (mcu_end, result) = supervise(streamer, estop_tx, &shared).await?;
+    // The rig (and its link's heartbeats) lives until everything is recorded.
+    let (rig, result) = supervise(streamer, estop_tx, &shared).await?;
+    let mcu_end = rig.mcu_now();
 
     let (status, reason, report, stats) = match result {
         Ok((r, StreamEnd::Completed, s)) => ("completed", None, Some(r), s),
@@ -149,6 +151,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     // Spin-up to the last frame recorded and logged.
     let wall_s = wall_start.elapsed().as_secs_f64();
     let latency = estimator.await.unwrap_or_default();
+    drop(rig);
     drop(status_tx);
     let _ = view.await;
 
@@ -242,10 +245,10 @@ type StreamResult = Result<(StreamReport, StreamEnd, StreamStats), LinkError>;
 
 /// Waits for the streamer; raises an emergency stop on the first fault.
 async fn supervise(
-    mut streamer: tokio::task::JoinHandle<(f64, StreamResult)>,
+    mut streamer: tokio::task::JoinHandle<(Rig<SerialLink>, StreamResult)>,
     estop: oneshot::Sender<String>,
     shared: &Shared,
-) -> anyhow::Result<(f64, StreamResult)> {
+) -> anyhow::Result<(Rig<SerialLink>, StreamResult)> {
     let mut estop = Some(estop);
     let mut tick = tokio::time::interval(Duration::from_millis(20));
     loop {
@@ -253,10 +256,9 @@ async fn supervise(
             r = &mut streamer => return r.context("the streamer task failed"),
             _ = tick.tick() => {
                 let fault = shared.fault.lock().ok().and_then(|f| f.clone());
-                if let (Some(f), Some(tx)) = (fault, estop.as_ref()) {
-                    error!(fault = %f, "fault: emergency stop");
-                    let _ = tx;
+                if let Some(f) = fault {
                     if let Some(tx) = estop.take() {
+                        error!(fault = %f, "fault: emergency stop");
                         let _ = tx.send(f);
                     }
                 }
