@@ -188,6 +188,11 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         progress,
     };
     let outcome = execute(&req, &dir).with_context(|| format!("run directory: {}", dir.path.display()));
+    if !outcome.as_ref().is_ok_and(RunOutcome::completed) {
+        // As a real controller would, the simulated one keeps running after an
+        // abort: give its watchdog (250 ms) time to act and be logged.
+        std::thread::sleep(Duration::from_millis(600));
+    }
     drop(sim);
     let _ = std::fs::remove_file(&socket);
     outcome

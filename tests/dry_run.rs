@@ -1,0 +1,493 @@
+//! The daemon end to end on the simulated rig: `tetherlab dry-run` and
+//! `tetherlab reproduce --rig sim` as processes, with `tetherlab-sim` on a
+//! real pty and its camera on a Unix socket. Needs `cargo test --workspace`
+//! (which builds tetherlab-sim beside tetherlab). The runs take the machine's
+//! cores, so they run one at a time.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::Mutex;
+use std::time::Duration;
+
+use common::tetherlab;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    let sim = Path::new(env!("CARGO_BIN_EXE_tetherlab")).with_file_name("tetherlab-sim");
+    assert!(
+        sim.is_file(),
+        "{} is missing: run the tests with `cargo test --workspace`",
+        sim.display()
+    );
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+/// The run directory a run printed.
+fn run_dir(out: &Output) -> PathBuf {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("run directory: "))
+        .unwrap_or_else(|| {
+            panic!(
+                "no run directory in\n{stdout}\n{}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    PathBuf::from(line)
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("valid JSON")
+}
+
+fn f(v: &serde_json::Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+/// The paper rig with a shorter observation and the calibration by absolute path.
+fn short_config(dir: &Path, observe_orbits: f64) -> PathBuf {
+    let text = std::fs::read_to_string(repo("calibration/paper-rig.toml")).expect("paper rig");
+    let cal = repo("calibration/paper-camera.toml");
+    let text = text
+        .replace("observe_orbits = 2.0", &format!("observe_orbits = {observe_orbits}"))
+        .replace(
+            "calibration = \"paper-camera.toml\"",
+            &format!("calibration = {:?}", cal.display().to_string()),
+        );
+    assert!(text.contains(&format!("observe_orbits = {observe_orbits}")));
+    let p = dir.join("rig.toml");
+    std::fs::write(&p, text).expect("write");
+    p
+}
+
+/// A constant-speed descent of the paper rig, 0.04 -> 0.36 m in `tf_s`.
+fn descent(dir: &Path, tf_s: f64) -> PathBuf {
+    let p = dir.join(format!("descent_{tf_s}.csv"));
+    let v = 0.32 / tf_s;
+    let mut s = String::from("t_s,L1_m,L1dot_mps\n");
+    for k in 0..=100 {
+        let t = tf_s * f64::from(k) / 100.0;
+        s.push_str(&format!("{t},{},{v}\n", 0.04 + v * t));
+    }
+    std::fs::write(&p, s).expect("write");
+    p
+}
+
+/// Every CSV in `dir` parses with a constant number of fields.
+fn csvs_readable(dir: &Path) {
+    for name in [
+        "commanded.csv",
+        "telemetry.csv",
+        "tracking.csv",
+        "frame_times.csv",
+        "truth.csv",
+    ] {
+        let p = dir.join(name);
+        let mut r = csv::Reader::from_path(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        let n = r.headers().expect("header").len();
+        for rec in r.records() {
+            let rec = rec.unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            assert_eq!(rec.len(), n, "{}", p.display());
+        }
+    }
+    for line in std::fs::read_to_string(dir.join("events.jsonl"))
+        .expect("events")
+        .lines()
+    {
+        serde_json::from_str::<serde_json::Value>(line).expect("each event is JSON");
+    }
+    toml::from_str::<toml::Value>(&std::fs::read_to_string(dir.join("run.toml")).expect("run.toml")).expect("TOML");
+}
+
+/// `(frame, th1 raw, th2 raw)` of a tracking.csv.
+fn raw_angles(p: &Path) -> Vec<(u64, Option<f64>, Option<f64>)> {
+    let mut r = csv::Reader::from_path(p).expect("tracking.csv");
+    let h = r.headers().expect("header").clone();
+    let col = |n: &str| h.iter().position(|x| x == n).expect(n);
+    let (fr, a, b) = (col("frame"), col("theta1_raw_rad"), col("theta2_raw_rad"));
+    r.records()
+        .map(|rec| {
+            let rec = rec.expect("row");
+            let num = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok());
+            (rec[fr].parse().expect("frame"), num(a), num(b))
+        })
+        .collect()
+}
+
+/// Replays the run's video and returns the largest raw-angle difference to the live tracking [rad].
+fn replay_difference(dir: &Path, out: &Path) -> f64 {
+    let video = dir.join("video.avi");
+    let cal = dir.join("calibration.toml");
+    let o = tetherlab(&[
+        "replay",
+        video.to_str().expect("utf8"),
+        "--calibration",
+        cal.to_str().expect("utf8"),
+        "--out",
+        out.to_str().expect("utf8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let live = raw_angles(&dir.join("tracking.csv"));
+    let replayed = raw_angles(&out.join("tracking.csv"));
+    assert_eq!(live.len(), replayed.len(), "same frames");
+    let mut worst: f64 = 0.0;
+    for (l, r) in live.iter().zip(&replayed) {
+        assert_eq!(l.0, r.0);
+        for (x, y) in [(l.1, r.1), (l.2, r.2)] {
+            match (x, y) {
+                (Some(x), Some(y)) => worst = worst.max((x - y).abs()),
+                (None, None) => {}
+                _ => panic!("frame {}: found live xor in replay", l.0),
+            }
+        }
+    }
+    worst
+}
+
+#[test]
+fn every_paper_profile_completes_a_dry_run_and_its_recording_replays_exactly() {
+    let _one = serial();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let out = tmp.path().join("reproduce");
+    let o = tetherlab(&["reproduce", "--rig", "sim", "--out", out.to_str().expect("utf8")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = std::fs::read_to_string(out.join("table1_rig.md")).expect("table");
+    assert_eq!(
+        table
+            .lines()
+            .filter(|l| l.starts_with("| descent") || l.starts_with("| ascent"))
+            .count(),
+        12
+    );
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(out.join("runs"))
+        .expect("runs")
+        .map(|e| e.expect("entry").path())
+        .collect();
+    runs.sort();
+    assert_eq!(runs.len(), 12, "{runs:?}");
+    for (k, dir) in runs.iter().enumerate() {
+        let s = summary(dir);
+        let name = dir.display();
+        assert_eq!(s["status"], "completed", "{name}: {}", s["reason"]);
+        for j in 0..2 {
+            let filtered = f(&s["truth"]["rms_filtered_rad"][j]);
+            let raw = f(&s["truth"]["rms_raw_rad"][j]);
+            assert!(
+                filtered <= 5e-3 && raw <= 5e-3,
+                "{name}: th{} {filtered} / {raw} rad RMS",
+                j + 1
+            );
+        }
+        let reel = f(&s["reel"]["max_error_steps"]);
+        assert!(reel <= 1.0, "{name}: reel off the plan by {reel} steps");
+        assert!(f(&s["reel"]["samples"]) > 500.0, "{name}: telemetry all along");
+        for file in [
+            "run.toml",
+            "calibration.toml",
+            "profile.csv",
+            "commanded.csv",
+            "telemetry.csv",
+            "video.avi",
+            "frame_times.csv",
+            "tracking.csv",
+            "events.jsonl",
+            "truth.csv",
+            "angles.png",
+        ] {
+            assert!(dir.join(file).is_file(), "{name}: no {file}");
+        }
+        csvs_readable(dir);
+        let events = std::fs::read_to_string(dir.join("events.jsonl")).expect("events");
+        for phase in ["Connect", "SpinUp", "Release", "Transit", "Observe", "Stop", "Finished"] {
+            assert!(
+                events.contains(&format!("\"phase\":\"{phase}\"")),
+                "{name}: no {phase} in events"
+            );
+        }
+        let worst = replay_difference(dir, &tmp.path().join(format!("replay{k}")));
+        assert!(
+            worst == 0.0,
+            "{name}: replay differs from the live tracking by {worst} rad"
+        );
+        eprintln!(
+            "{}: {:.2}x real time, camera-truth {:.2}/{:.2} mrad, reel {reel:.2} steps",
+            dir.file_name().and_then(|n| n.to_str()).unwrap_or(""),
+            f(&s["timing"]["speedup"]),
+            1e3 * f(&s["truth"]["rms_filtered_rad"][0]),
+            1e3 * f(&s["truth"]["rms_filtered_rad"][1]),
+        );
+    }
+}
+
+#[test]
+fn one_percent_corruption_completes_unaffected_and_a_real_time_run_reports_its_timing() {
+    let _one = serial();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cfg = short_config(tmp.path(), 0.5);
+    let profile = descent(tmp.path(), 3.6);
+    let runs = tmp.path().join("runs");
+    let o = tetherlab(&[
+        "dry-run",
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--profile",
+        profile.to_str().expect("utf8"),
+        "--runs-dir",
+        runs.to_str().expect("utf8"),
+        "--sim-corrupt-rate",
+        "0.01",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dir = run_dir(&o);
+    let s = summary(&dir);
+    assert_eq!(s["status"], "completed");
+    assert!(f(&s["reel"]["max_error_steps"]) <= 1.0);
+    for j in 0..2 {
+        assert!(f(&s["truth"]["rms_filtered_rad"][j]) <= 5e-3);
+    }
+    let t = &s["timing"];
+    let jitter = f(&t["streaming_jitter_ms"][1]);
+    let latency = f(&t["camera_to_estimate_ms"][0]);
+    assert!(jitter.is_finite() && latency > 0.0 && latency.is_finite(), "{t}");
+    let speed = f(&t["speedup"]);
+    assert!((0.8..1.05).contains(&speed), "real time: rig/wall = {speed}");
+    eprintln!("real time with 1 % corruption: jitter p99 {jitter:.2} ms, camera-to-estimate p50 {latency:.1} ms");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("streaming jitter") && stdout.contains("camera-to-estimate"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn a_disconnect_mid_run_stops_the_motors_by_watchdog_and_leaves_readable_files() {
+    let _one = serial();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cfg = short_config(tmp.path(), 0.5);
+    let profile = descent(tmp.path(), 3.6);
+    let runs = tmp.path().join("runs");
+    // Spin-up 2 s and settle 1 s after a 0.5 s lead: the transit runs from about 3.6 s.
+    let o = tetherlab(&[
+        "dry-run",
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--profile",
+        profile.to_str().expect("utf8"),
+        "--runs-dir",
+        runs.to_str().expect("utf8"),
+        "--sim-disconnect-at-s",
+        "5.0",
+    ]);
+    assert!(!o.status.success(), "an aborted run fails");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("run aborted") && stderr.contains("disconnected"),
+        "{stderr}"
+    );
+    let dir = run_dir(&o);
+    let s = summary(&dir);
+    assert_eq!(s["status"], "aborted");
+    assert!(
+        s["reason"].as_str().is_some_and(|r| r.contains("disconnected")),
+        "{}",
+        s["reason"]
+    );
+    let sim_log = std::fs::read_to_string(dir.join("sim.log")).expect("sim.log");
+    assert!(
+        sim_log.contains("HeartbeatTimeout"),
+        "the watchdog stopped the motors: {sim_log}"
+    );
+    csvs_readable(&dir);
+    let frames = raw_angles(&dir.join("tracking.csv")).len();
+    assert!(frames > 30, "{frames} frames recorded before the abort");
+    assert!(replay_difference(&dir, &tmp.path().join("replay")) == 0.0);
+}
+
+#[test]
+fn dropped_camera_frames_are_flagged_and_the_run_completes() {
+    let _one = serial();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cfg = short_config(tmp.path(), 1.0);
+    let profile = descent(tmp.path(), 3.6);
+    let runs = tmp.path().join("runs");
+    let o = tetherlab(&[
+        "dry-run",
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--profile",
+        profile.to_str().expect("utf8"),
+        "--runs-dir",
+        runs.to_str().expect("utf8"),
+        "--fast",
+        "--sim-drop-frame-rate",
+        "0.05",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dir = run_dir(&o);
+    let s = summary(&dir);
+    assert_eq!(s["status"], "completed");
+    let missing = f(&s["camera"]["frames_missing"]);
+    assert!(missing > 5.0, "{missing} frames flagged missing");
+    let gaps = s["camera"]["gaps"].as_array().expect("gaps").len();
+    assert!(gaps > 5, "{gaps} gaps");
+    let events = std::fs::read_to_string(dir.join("events.jsonl")).expect("events");
+    assert!(
+        events.matches("camera frames missing").count() >= gaps,
+        "every gap is in events.jsonl"
+    );
+    let frames: Vec<u64> = raw_angles(&dir.join("tracking.csv")).iter().map(|r| r.0).collect();
+    let jumps = frames.windows(2).filter(|w| w[1] > w[0] + 1).count();
+    assert_eq!(jumps, gaps, "the gaps are visible in tracking.csv");
+    for j in 0..2 {
+        assert!(f(&s["truth"]["rms_filtered_rad"][j]) <= 5e-3);
+    }
+}
+
+#[test]
+fn sigint_is_a_controlled_stop() {
+    let _one = serial();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cfg = short_config(tmp.path(), 0.5);
+    let profile = descent(tmp.path(), 3.6);
+    let runs = tmp.path().join("runs");
+    let child = Command::new(env!("CARGO_BIN_EXE_tetherlab"))
+        .args(["dry-run", "--config", cfg.to_str().expect("utf8")])
+        .args(["--profile", profile.to_str().expect("utf8")])
+        .args(["--runs-dir", runs.to_str().expect("utf8")])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("starts");
+    // Into the transit (it starts about 4 s after launch, verification included).
+    std::thread::sleep(Duration::from_secs(6));
+    let kill = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(kill.success());
+    let o = child.wait_with_output().expect("exits");
+    assert!(!o.status.success(), "a stopped run is not a completed one");
+    let dir = run_dir(&o);
+    let s = summary(&dir);
+    assert_eq!(s["status"], "aborted");
+    assert!(
+        s["reason"].as_str().is_some_and(|r| r.contains("Ctrl-C")),
+        "{}",
+        s["reason"]
+    );
+    csvs_readable(&dir);
+    // No emergency stop or fail-safe during the run; the watchdog may fire
+    // only once the daemon has closed the port, after the motion ended.
+    let mut r = csv::Reader::from_path(dir.join("telemetry.csv")).expect("telemetry");
+    let last_clock: u64 = r.records().last().expect("telemetry").expect("row")[1]
+        .parse()
+        .expect("clock");
+    let sim_log = std::fs::read_to_string(dir.join("sim.log")).expect("sim.log");
+    for l in sim_log
+        .lines()
+        .filter(|l| l.contains("shutdown") && !l.contains("Reset"))
+    {
+        let clock: u64 = l.rsplit(' ').next().and_then(|c| c.parse().ok()).expect("clock");
+        assert!(
+            l.contains("HeartbeatTimeout") && clock > last_clock,
+            "a controlled stop needs no emergency stop: {l} (motion ended by MCU clock {last_clock})"
+        );
+    }
+    // The reel halted short of its end; the table came to rest.
+    let mut r = csv::Reader::from_path(dir.join("telemetry.csv")).expect("telemetry");
+    let rows: Vec<(i64, i64)> = r
+        .records()
+        .map(|x| {
+            let x = x.expect("row");
+            (x[3].parse().expect("reel"), x[4].parse().expect("shaft"))
+        })
+        .collect();
+    let &(reel, shaft) = rows.last().expect("telemetry");
+    assert!(reel > 0 && reel < 12_800, "reel halted at {reel} of 12800 steps");
+    // Full rate: 32000 steps per 6 s revolution; the last 20 ms telemetry interval shows it ramped down.
+    let full = 32_000.0 / 6.0 * 0.02;
+    let last = (shaft - rows[rows.len() - 2].1) as f64;
+    assert!(
+        last < 0.05 * full,
+        "the table ramped down: {last} steps in the last 20 ms"
+    );
+    let events = std::fs::read_to_string(dir.join("events.jsonl")).expect("events");
+    assert!(events.contains("controlled stop"), "the stop is logged");
+}
+
+#[test]
+fn bad_config_and_profile_fields_are_named_before_anything_moves() {
+    let _one = serial();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let runs = tmp.path().join("runs");
+    let profile = descent(tmp.path(), 3.6);
+    // A bad field in the config: nothing starts at all.
+    let cfg = short_config(tmp.path(), 0.5);
+    let bad = tmp.path().join("bad.toml");
+    let text = std::fs::read_to_string(&cfg)
+        .expect("cfg")
+        .replace("omega_radps = 1.0471975511965976", "omega_radps = -1.0");
+    std::fs::write(&bad, text).expect("write");
+    let o = tetherlab(&[
+        "dry-run",
+        "--config",
+        bad.to_str().expect("utf8"),
+        "--profile",
+        profile.to_str().expect("utf8"),
+        "--runs-dir",
+        runs.to_str().expect("utf8"),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("bad.toml") && err.contains("main_shaft.omega_radps") && err.contains("expected"),
+        "{err}"
+    );
+    assert!(!runs.exists(), "no run directory for a config that does not load");
+    // A bad profile row: file and line.
+    let bad_profile = tmp.path().join("bad.csv");
+    std::fs::write(&bad_profile, "t_s,L1_m\n0,0.04\n1,0.5\n").expect("write");
+    let o = tetherlab(&["dry-run", "--profile", bad_profile.to_str().expect("utf8")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("bad.csv:3"), "{err}");
+    // A profile too fast for the reel: refused in the verify state, before any motion.
+    let fast = descent(tmp.path(), 0.5);
+    let o = tetherlab(&[
+        "dry-run",
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--profile",
+        fast.to_str().expect("utf8"),
+        "--runs-dir",
+        runs.to_str().expect("utf8"),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("descent_0.5.csv") && err.contains("L1dot_mps") && err.contains("expected"),
+        "{err}"
+    );
+    let dir = std::fs::read_dir(&runs)
+        .expect("runs")
+        .next()
+        .expect("one")
+        .expect("entry")
+        .path();
+    let s = summary(&dir);
+    assert_eq!(s["status"], "aborted");
+    let telemetry = std::fs::read_to_string(dir.join("telemetry.csv")).expect("telemetry");
+    assert_eq!(telemetry.lines().count(), 1, "no telemetry: nothing was streamed");
+    assert!(
+        !dir.join("commanded.csv").exists(),
+        "refused before the motion was committed"
+    );
+}
