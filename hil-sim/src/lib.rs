@@ -3,7 +3,8 @@
 //! fail-safes ([`firmware`]); a pseudo-terminal transport with fault
 //! injection ([`runtime`]); and the rig dynamics of `tetherlab::dynamics`
 //! driven by the executed reel steps, which give the true th1, th2 ([`physics`]);
-//! and a synthetic camera that renders the markers through a calibration ([`camera`]).
+//! a synthetic camera that renders the markers through a calibration ([`camera`]);
+//! and that camera as a live device streaming JPEG frames on a Unix socket ([`stream`]).
 
 pub mod axis;
 pub mod camera;

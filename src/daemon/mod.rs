@@ -20,6 +20,7 @@ pub mod rig;
 pub mod rundir;
 pub mod summary;
 mod supervisor;
+mod tasks;
 
 use std::path::PathBuf;
 

@@ -10,17 +10,17 @@ use anyhow::Context;
 use tokio::sync::{mpsc, oneshot, watch};
 use tracing::{error, info, warn};
 
-use super::capture::{self, CaptureReport, CaptureRow, Opener, Shared, Timebase};
+use super::capture::{self, CaptureReport, CaptureRow, Opener, Shared};
 use super::display::{self, Status};
 use super::events::EventsFile;
 use super::experiment::{verify, write_commanded, write_run_toml, RunMeta};
 use super::rundir::{logger, LogMsg, Logged, RunDir};
-use super::summary::{self, Summary, Timing};
+use super::summary::{self, Summary};
+use super::tasks::{estimate, event_handler, timing};
 use super::{CameraEndpoint, RunRequest};
 use crate::dynamics::Model;
-use crate::filter::LiveEstimator;
 use crate::link::serial::SerialLink;
-use crate::link::session::{Phase, Rig, StreamEnd, StreamEvent, StreamReport, StreamStats};
+use crate::link::session::{Phase, Rig, StreamEnd, StreamReport, StreamStats};
 use crate::link::LinkError;
 use crate::profile::Profile;
 use crate::rig_config::CameraDevice;
@@ -281,83 +281,6 @@ fn spawn_signal_handler(stop: watch::Sender<bool>, shared: Arc<Shared>) {
     });
 }
 
-/// The streamer's event handler: logs, updates the view, sets the capture timebase. Never blocks.
-fn event_handler(
-    shared: Arc<Shared>,
-    log: mpsc::Sender<LogMsg>,
-    status: watch::Sender<Status>,
-    l0: f64,
-    spm: f64,
-    spr: f64,
-    epoch: Instant,
-) -> impl FnMut(StreamEvent) + Send {
-    let mut report: Option<StreamReport> = None;
-    move |e| match e {
-        StreamEvent::Planned(r) => {
-            let hz = f64::from(r.clock_hz);
-            let from = r.run_time_s(r.shaft.start_clock as f64);
-            let until = r.run_time_s(r.shaft.start_clock as f64 + r.motion.duration_s() * hz);
-            if let Ok(mut g) = shared.from_s.lock() {
-                *g = from;
-            }
-            shared.set_until(until);
-            info!(
-                spin_up_from_s = from,
-                rest_at_s = until,
-                "motion planned (run time: seconds from the transit start)"
-            );
-            report = Some(r);
-        }
-        StreamEvent::ClockFit(fit) => {
-            if let (Some(r), Ok(mut g)) = (&report, shared.timebase.lock()) {
-                *g = Some(Timebase {
-                    transit_start_clock: r.reel.start_clock as f64,
-                    clock_hz: f64::from(r.clock_hz),
-                    fit,
-                });
-            }
-        }
-        StreamEvent::Phase { phase: p, clock } => {
-            let t = report.as_ref().map(|r| r.run_time_s(clock as f64));
-            phase(&status, p, t);
-        }
-        StreamEvent::Steady { measured_radps } => info!(measured_radps, "table at a steady rate"),
-        StreamEvent::Telemetry(t) => {
-            let Some(r) = &report else { return };
-            let t_run = r.run_time_s(t.clock as f64);
-            let l1 = l0 + f64::from(t.position[0]) / spm;
-            let shaft = f64::from(t.position[1]) / spr * std::f64::consts::TAU;
-            if let Err(mpsc::error::TrySendError::Full(_)) = log.try_send(LogMsg::Telemetry(t, t_run, l1, shaft)) {
-                shared.raise("the logger cannot keep up with telemetry: stopping rather than losing data".into());
-            }
-            let age = epoch.elapsed().as_secs_f64() - t.host_s;
-            status.send_modify(|s| {
-                s.t_s = t_run;
-                s.l1_m = l1;
-                s.telemetry_age_s = age;
-            });
-        }
-    }
-}
-
-/// The live estimator: a causal Kalman estimate per angle for the view, and
-/// the camera-to-estimate latency [s] of every frame.
-async fn estimate(mut rx: mpsc::Receiver<CaptureRow>, status: watch::Sender<Status>, epoch: Instant) -> Vec<f64> {
-    let (mut e1, mut e2) = (LiveEstimator::new(0.5, 1e-6), LiveEstimator::new(0.5, 1e-6));
-    let mut latency = Vec::new();
-    while let Some(r) = rx.recv().await {
-        let t = r.track.t_s;
-        let a = e1.update(t, r.raw.map(|a| a.0));
-        let b = e2.update(t, r.raw.map(|a| a.1));
-        latency.push(epoch.elapsed().as_secs_f64() - r.exposure_host_s);
-        status.send_modify(|s| {
-            s.theta_rad = a.zip(b);
-            s.frames += 1;
-        });
-    }
-    latency
-}
-
 async fn close_workers(
     capture: std::thread::JoinHandle<CaptureReport>,
     logger: tokio::task::JoinHandle<anyhow::Result<Logged>>,
@@ -373,30 +296,7 @@ async fn close_workers(
     Ok((cap, logged))
 }
 
-fn timing(report: Option<&StreamReport>, planned_s: f64, stats: &StreamStats, wall_s: f64, latency: &[f64]) -> Timing {
-    let pct = |v: &[f64], scale: f64| -> [f64; 3] {
-        let mut v: Vec<f64> = v.iter().map(|x| x * scale).collect();
-        v.sort_by(f64::total_cmp);
-        let at = |q: f64| {
-            v.get(((v.len() as f64 - 1.0) * q).round() as usize)
-                .copied()
-                .unwrap_or(f64::NAN)
-        };
-        [at(0.5), at(0.99), at(1.0)]
-    };
-    let rig_s = report.map_or(planned_s, |r| r.motion.duration_s());
-    Timing {
-        rig_time_s: rig_s,
-        wall_time_s: wall_s,
-        speedup: rig_s / wall_s,
-        streaming_jitter_ms: pct(&stats.lateness_s, 1e3),
-        min_segment_lead_ms: 1e3 * stats.min_lead_s,
-        camera_to_estimate_ms: (!latency.is_empty()).then(|| pct(latency, 1e3)),
-        segments_sent: stats.segments_sent,
-    }
-}
-
-fn phase(status: &watch::Sender<Status>, p: Phase, t_s: Option<f64>) {
+pub(super) fn phase(status: &watch::Sender<Status>, p: Phase, t_s: Option<f64>) {
     info!(phase = ?p, t_s, "state");
     status.send_modify(|s| s.phase = p);
 }

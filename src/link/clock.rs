@@ -1,13 +1,16 @@
 //! Host/MCU clock sync: a least-squares line `mcu = a + b host` through the
 //! recent (host time, MCU clock) samples, as Klipper's `clocksync` does. Each
-//! sample takes the midpoint of the request's send and receive times.
+//! sample takes the midpoint of the request's send and receive times; a
+//! sample whose round trip is much longer than the best one seen (a
+//! retransmission, a busy host) is left out of the fit, even if it came first.
 
 use std::collections::VecDeque;
 
 /// Fits MCU ticks against host seconds.
 #[derive(Debug, Clone)]
 pub struct ClockSync {
-    samples: VecDeque<(f64, f64)>,
+    /// `(host midpoint, mcu, round trip)`.
+    samples: VecDeque<(f64, f64, f64)>,
     capacity: usize,
     nominal_hz: f64,
     min_rtt_s: f64,
@@ -25,33 +28,34 @@ impl ClockSync {
     }
 
     /// Adds a sample: request sent at `sent_s`, reply read at `received_s`, MCU clock `mcu`.
-    /// A sample whose round trip is much longer than the best seen (a
-    /// retransmission, a busy host) is ignored: its midpoint is not when the MCU read its clock.
     pub fn add(&mut self, sent_s: f64, received_s: f64, mcu: u64) {
         let rtt = received_s - sent_s;
         self.min_rtt_s = self.min_rtt_s.min(rtt);
-        if rtt > 2.0 * self.min_rtt_s + 0.002 {
-            return;
-        }
         if self.samples.len() == self.capacity {
             self.samples.pop_front();
         }
-        self.samples.push_back((0.5 * (sent_s + received_s), mcu as f64));
+        self.samples.push_back((0.5 * (sent_s + received_s), mcu as f64, rtt));
     }
 
-    /// `(a, b)` of `mcu = a + b host`: the nominal rate with one sample.
+    /// `(a, b)` of `mcu = a + b host`: the nominal rate with one usable sample.
     pub fn fit(&self) -> Option<(f64, f64)> {
-        let n = self.samples.len() as f64;
-        let (&(x0, y0), _) = (self.samples.front()?, ());
-        if self.samples.len() < 2 {
+        let limit = 2.0 * self.min_rtt_s + 0.002;
+        let good: Vec<(f64, f64)> = self
+            .samples
+            .iter()
+            .filter(|s| s.2 <= limit)
+            .map(|s| (s.0, s.1))
+            .collect();
+        let &(x0, y0) = good.first()?;
+        if good.len() < 2 {
             return Some((y0 - self.nominal_hz * x0, self.nominal_hz));
         }
-        let (mx, my) = self
-            .samples
+        let n = good.len() as f64;
+        let (mx, my) = good
             .iter()
             .fold((0.0, 0.0), |(a, b), &(x, y)| (a + (x - x0), b + (y - y0)));
         let (mx, my) = (mx / n, my / n);
-        let (sxx, sxy) = self.samples.iter().fold((0.0, 0.0), |(a, b), &(x, y)| {
+        let (sxx, sxy) = good.iter().fold((0.0, 0.0), |(a, b), &(x, y)| {
             let (dx, dy) = (x - x0 - mx, y - y0 - my);
             (a + dx * dx, b + dx * dy)
         });
@@ -89,5 +93,21 @@ mod tests {
         assert!((a - offset).abs() < 5.0, "offset {a}");
         let t = c.host_at(c.mcu_at(1.234).expect("mcu")).expect("host");
         assert!((t - 1.234).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_slow_first_sample_does_not_bend_the_fit() {
+        // The first reply was retransmitted (40 ms round trip); the rest are quick.
+        let hz = 8e6;
+        let mut c = ClockSync::new(1e6, 64);
+        c.add(0.0, 0.040, (hz * 0.0395) as u64);
+        for k in 1..10 {
+            let t = 0.05 + 0.025 * f64::from(k);
+            c.add(t, t + 2e-4, (hz * (t + 1e-4)) as u64);
+        }
+        let (_, b) = c.fit().expect("fit");
+        assert!((b / hz - 1.0).abs() < 1e-4, "rate {b}");
+        let err = c.mcu_at(2.0).expect("mcu") - hz * 2.0;
+        assert!(err.abs() < 100.0, "{err} ticks off after 2 s");
     }
 }

@@ -1,0 +1,126 @@
+//! The daemon's small tasks: the streamer's event handler (logging, the
+//! view, the capture timebase), the live estimator, and the timing summary.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use tokio::sync::{mpsc, watch};
+use tracing::info;
+
+use super::capture::{CaptureRow, Shared, Timebase};
+use super::display::Status;
+use super::rundir::LogMsg;
+use super::summary::Timing;
+use super::supervisor::phase;
+use crate::filter::LiveEstimator;
+use crate::link::session::{StreamEvent, StreamReport, StreamStats};
+
+/// The streamer's event handler: logs, updates the view, sets the capture timebase. Never blocks.
+pub(super) fn event_handler(
+    shared: Arc<Shared>,
+    log: mpsc::Sender<LogMsg>,
+    status: watch::Sender<Status>,
+    l0: f64,
+    spm: f64,
+    spr: f64,
+    epoch: Instant,
+) -> impl FnMut(StreamEvent) + Send {
+    let mut report: Option<StreamReport> = None;
+    move |e| match e {
+        StreamEvent::Planned(r) => {
+            let hz = f64::from(r.clock_hz);
+            let from = r.run_time_s(r.shaft.start_clock as f64);
+            let until = r.run_time_s(r.shaft.start_clock as f64 + r.motion.duration_s() * hz);
+            if let Ok(mut g) = shared.from_s.lock() {
+                *g = from;
+            }
+            shared.set_until(until);
+            info!(
+                spin_up_from_s = from,
+                rest_at_s = until,
+                "motion planned (run time: seconds from the transit start)"
+            );
+            report = Some(r);
+        }
+        StreamEvent::ClockFit(fit) => {
+            if let (Some(r), Ok(mut g)) = (&report, shared.timebase.lock()) {
+                *g = Some(Timebase {
+                    transit_start_clock: r.reel.start_clock as f64,
+                    clock_hz: f64::from(r.clock_hz),
+                    fit,
+                });
+            }
+        }
+        StreamEvent::Phase { phase: p, clock } => {
+            let t = report.as_ref().map(|r| r.run_time_s(clock as f64));
+            phase(&status, p, t);
+        }
+        StreamEvent::Steady { measured_radps } => info!(measured_radps, "table at a steady rate"),
+        StreamEvent::Telemetry(t) => {
+            let Some(r) = &report else { return };
+            let t_run = r.run_time_s(t.clock as f64);
+            let l1 = l0 + f64::from(t.position[0]) / spm;
+            let shaft = f64::from(t.position[1]) / spr * std::f64::consts::TAU;
+            if let Err(mpsc::error::TrySendError::Full(_)) = log.try_send(LogMsg::Telemetry(t, t_run, l1, shaft)) {
+                shared.raise("the logger cannot keep up with telemetry: stopping rather than losing data".into());
+            }
+            let age = epoch.elapsed().as_secs_f64() - t.host_s;
+            status.send_modify(|s| {
+                s.t_s = t_run;
+                s.l1_m = l1;
+                s.telemetry_age_s = age;
+            });
+        }
+    }
+}
+
+/// The live estimator: a causal Kalman estimate per angle for the view, and
+/// the camera-to-estimate latency [s] of every frame.
+pub(super) async fn estimate(
+    mut rx: mpsc::Receiver<CaptureRow>,
+    status: watch::Sender<Status>,
+    epoch: Instant,
+) -> Vec<f64> {
+    let (mut e1, mut e2) = (LiveEstimator::new(0.5, 1e-6), LiveEstimator::new(0.5, 1e-6));
+    let mut latency = Vec::new();
+    while let Some(r) = rx.recv().await {
+        let t = r.track.t_s;
+        let a = e1.update(t, r.raw.map(|a| a.0));
+        let b = e2.update(t, r.raw.map(|a| a.1));
+        latency.push(epoch.elapsed().as_secs_f64() - r.exposure_host_s);
+        status.send_modify(|s| {
+            s.theta_rad = a.zip(b);
+            s.frames += 1;
+        });
+    }
+    latency
+}
+
+pub(super) fn timing(
+    report: Option<&StreamReport>,
+    planned_s: f64,
+    stats: &StreamStats,
+    wall_s: f64,
+    latency: &[f64],
+) -> Timing {
+    let pct = |v: &[f64], scale: f64| -> [f64; 3] {
+        let mut v: Vec<f64> = v.iter().map(|x| x * scale).collect();
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            v.get(((v.len() as f64 - 1.0) * q).round() as usize)
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        [at(0.5), at(0.99), at(1.0)]
+    };
+    let rig_s = report.map_or(planned_s, |r| r.motion.duration_s());
+    Timing {
+        rig_time_s: rig_s,
+        wall_time_s: wall_s,
+        speedup: rig_s / wall_s,
+        streaming_jitter_ms: pct(&stats.lateness_s, 1e3),
+        min_segment_lead_ms: 1e3 * stats.min_lead_s,
+        camera_to_estimate_ms: (!latency.is_empty()).then(|| pct(latency, 1e3)),
+        segments_sent: stats.segments_sent,
+    }
+}
