@@ -82,6 +82,29 @@ fn descent(dir: &Path, tf_s: f64) -> PathBuf {
     p
 }
 
+/// `dry-run` arguments for a constant-speed 3.6 s descent on the paper rig
+/// observed for `observe_orbits`, into `<tmp>/runs`, then `extra`.
+fn dry_run_args(tmp: &Path, observe_orbits: f64, extra: &[&str]) -> Vec<String> {
+    let cfg = short_config(tmp, observe_orbits);
+    let profile = descent(tmp, 3.6);
+    let mut v: Vec<String> = vec![
+        "dry-run".into(),
+        "--config".into(),
+        cfg.display().to_string(),
+        "--profile".into(),
+        profile.display().to_string(),
+        "--runs-dir".into(),
+        tmp.join("runs").display().to_string(),
+    ];
+    v.extend(extra.iter().map(|s| s.to_string()));
+    v
+}
+
+/// Runs `tetherlab` with owned arguments.
+fn tetherlab_owned(args: &[String]) -> Output {
+    tetherlab(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
 /// Every CSV in `dir` parses with a constant number of fields.
 fn csvs_readable(dir: &Path) {
     for name in [
@@ -92,6 +115,9 @@ fn csvs_readable(dir: &Path) {
         "truth.csv",
     ] {
         let p = dir.join(name);
+        if name == "truth.csv" && !p.exists() {
+            continue;
+        }
         let mut r = csv::Reader::from_path(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         let n = r.headers().expect("header").len();
         for rec in r.records() {
@@ -232,20 +258,7 @@ fn every_paper_profile_completes_a_dry_run_and_its_recording_replays_exactly() {
 fn one_percent_corruption_completes_unaffected_and_a_real_time_run_reports_its_timing() {
     let _one = serial();
     let tmp = tempfile::tempdir().expect("tmp");
-    let cfg = short_config(tmp.path(), 0.5);
-    let profile = descent(tmp.path(), 3.6);
-    let runs = tmp.path().join("runs");
-    let o = tetherlab(&[
-        "dry-run",
-        "--config",
-        cfg.to_str().expect("utf8"),
-        "--profile",
-        profile.to_str().expect("utf8"),
-        "--runs-dir",
-        runs.to_str().expect("utf8"),
-        "--sim-corrupt-rate",
-        "0.01",
-    ]);
+    let o = tetherlab_owned(&dry_run_args(tmp.path(), 0.5, &["--sim-corrupt-rate", "0.01"]));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let dir = run_dir(&o);
     let s = summary(&dir);
@@ -272,21 +285,8 @@ fn one_percent_corruption_completes_unaffected_and_a_real_time_run_reports_its_t
 fn a_disconnect_mid_run_stops_the_motors_by_watchdog_and_leaves_readable_files() {
     let _one = serial();
     let tmp = tempfile::tempdir().expect("tmp");
-    let cfg = short_config(tmp.path(), 0.5);
-    let profile = descent(tmp.path(), 3.6);
-    let runs = tmp.path().join("runs");
-    // Spin-up 2 s and settle 1 s after a 0.5 s lead: the transit runs from about 3.6 s.
-    let o = tetherlab(&[
-        "dry-run",
-        "--config",
-        cfg.to_str().expect("utf8"),
-        "--profile",
-        profile.to_str().expect("utf8"),
-        "--runs-dir",
-        runs.to_str().expect("utf8"),
-        "--sim-disconnect-at-s",
-        "5.0",
-    ]);
+    // Spin-up 2 s and settle 1 s after a 0.5 s lead: the transit runs from about 3.7 s.
+    let o = tetherlab_owned(&dry_run_args(tmp.path(), 0.5, &["--sim-disconnect-at-s", "5.0"]));
     assert!(!o.status.success(), "an aborted run fails");
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -316,21 +316,11 @@ fn a_disconnect_mid_run_stops_the_motors_by_watchdog_and_leaves_readable_files()
 fn dropped_camera_frames_are_flagged_and_the_run_completes() {
     let _one = serial();
     let tmp = tempfile::tempdir().expect("tmp");
-    let cfg = short_config(tmp.path(), 1.0);
-    let profile = descent(tmp.path(), 3.6);
-    let runs = tmp.path().join("runs");
-    let o = tetherlab(&[
-        "dry-run",
-        "--config",
-        cfg.to_str().expect("utf8"),
-        "--profile",
-        profile.to_str().expect("utf8"),
-        "--runs-dir",
-        runs.to_str().expect("utf8"),
-        "--fast",
-        "--sim-drop-frame-rate",
-        "0.05",
-    ]);
+    let o = tetherlab_owned(&dry_run_args(
+        tmp.path(),
+        1.0,
+        &["--fast", "--sim-drop-frame-rate", "0.05"],
+    ));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let dir = run_dir(&o);
     let s = summary(&dir);
@@ -356,13 +346,8 @@ fn dropped_camera_frames_are_flagged_and_the_run_completes() {
 fn sigint_is_a_controlled_stop() {
     let _one = serial();
     let tmp = tempfile::tempdir().expect("tmp");
-    let cfg = short_config(tmp.path(), 0.5);
-    let profile = descent(tmp.path(), 3.6);
-    let runs = tmp.path().join("runs");
     let child = Command::new(env!("CARGO_BIN_EXE_tetherlab"))
-        .args(["dry-run", "--config", cfg.to_str().expect("utf8")])
-        .args(["--profile", profile.to_str().expect("utf8")])
-        .args(["--runs-dir", runs.to_str().expect("utf8")])
+        .args(dry_run_args(tmp.path(), 0.5, &[]))
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -490,4 +475,68 @@ fn bad_config_and_profile_fields_are_named_before_anything_moves() {
         !dir.join("commanded.csv").exists(),
         "refused before the motion was committed"
     );
+}
+
+#[test]
+fn run_operates_a_rig_given_its_serial_port_and_camera() {
+    use std::io::BufRead;
+    let _one = serial();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cfg = short_config(tmp.path(), 0.5);
+    let profile = descent(tmp.path(), 3.6);
+    let sock = tmp.path().join("cam.sock");
+    // The simulated rig started by hand, as a device would be plugged in.
+    let sim = Path::new(env!("CARGO_BIN_EXE_tetherlab")).with_file_name("tetherlab-sim");
+    let mut child = Command::new(sim)
+        .args(["--l1-start-m", "0.04", "--sim-time-scale", "8"])
+        .args(["--camera-socket", sock.to_str().expect("utf8")])
+        .args([
+            "--calibration",
+            repo("calibration/paper-camera.toml").to_str().expect("utf8"),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("tetherlab-sim starts");
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut line)
+        .expect("pty path");
+    let camera = format!("unix:{}", sock.display());
+    let runs = tmp.path().join("runs");
+    let o = tetherlab(&[
+        "run",
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--profile",
+        profile.to_str().expect("utf8"),
+        "--port",
+        line.trim(),
+        "--camera",
+        &camera,
+        "--runs-dir",
+        runs.to_str().expect("utf8"),
+        "--name",
+        "bench-rig",
+    ]);
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dir = run_dir(&o);
+    assert!(dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.ends_with("-bench-rig")));
+    let s = summary(&dir);
+    assert_eq!(
+        (s["status"].as_str(), s["kind"].as_str()),
+        (Some("completed"), Some("run"))
+    );
+    assert!(f(&s["reel"]["max_error_steps"]) <= 1.0);
+    assert!(!dir.join("truth.csv").exists(), "truth is a dry-run file");
+    let run_toml = std::fs::read_to_string(dir.join("run.toml")).expect("run.toml");
+    assert!(
+        run_toml.contains(line.trim()) && run_toml.contains(&camera),
+        "{run_toml}"
+    );
+    csvs_readable(&dir);
 }

@@ -205,7 +205,17 @@ impl Firmware {
         if self.telemetry_period > 0 && now >= self.next_telemetry {
             self.next_telemetry = now + self.telemetry_period;
             let msg = self.telemetry(now);
-            self.reply(msg);
+            // Coalesced: a newer sample replaces one the link has not sent yet,
+            // so a slow or lossy link never builds a backlog of stale telemetry
+            // in front of clock replies and shutdown reports.
+            match self
+                .pending
+                .iter_mut()
+                .find(|m| matches!(m, McuMessage::Telemetry { .. }))
+            {
+                Some(old) => *old = msg,
+                None => self.reply(msg),
+            }
         }
         self.flush(now);
     }

@@ -2,6 +2,7 @@
 //! to Ctrl-C (controlled stop) and faults (emergency stop), and closes
 //! everything whatever happens.
 
+use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -317,6 +318,11 @@ fn opener(c: &CameraEndpoint, rig: &super::ResolvedRig, epoch: Instant) -> Opene
     let cam = rig.config.camera.clone();
     match c.clone() {
         CameraEndpoint::Socket(p) => {
+            Box::new(move || Ok(Box::new(SocketCamera::connect(&p, Duration::from_secs(10))?) as _))
+        }
+        // A `unix:` path is a frame stream (the simulated rig's camera, started by hand).
+        CameraEndpoint::Device(CameraDevice::Path(p)) if p.starts_with("unix:") => {
+            let p = PathBuf::from(&p["unix:".len()..]);
             Box::new(move || Ok(Box::new(SocketCamera::connect(&p, Duration::from_secs(10))?) as _))
         }
         CameraEndpoint::Device(d) => Box::new(move || {

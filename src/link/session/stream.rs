@@ -83,23 +83,31 @@ impl<L: MotionLink> Rig<L> {
                 Phase::Observe if now >= observe_end => Some(Phase::Stop),
                 _ => None,
             };
-            if let Some(p) = next {
-                if p == Phase::Release {
-                    if let Some(tol) = cfg.steady_tolerance {
-                        let rate = shaft_rate(&shaft_log, hz, f64::from(self.info.axes[1].steps_per_unit));
-                        match rate {
-                            Some(r) if (r / cfg.omega_radps - 1.0).abs() <= tol => {
-                                on_event(StreamEvent::Steady { measured_radps: r })
-                            }
-                            _ => {
-                                return Err(LinkError::Fault(format!(
-                                    "the main shaft is not at a steady {:.4} rad/s before release (measured {})",
-                                    cfg.omega_radps,
-                                    rate.map_or("nothing: no telemetry".into(), |r| format!("{r:.4} rad/s"))
-                                )))
-                            }
+            let mut next = next;
+            if next == Some(Phase::Release) {
+                if let Some(tol) = cfg.steady_tolerance {
+                    let steady_from = report.shaft.start_clock as f64 + report.motion.ramp_s * hz;
+                    let spr = f64::from(self.info.axes[1].steps_per_unit);
+                    match shaft_rate(&shaft_log, steady_from, hz, spr) {
+                        Some(r) if (r / cfg.omega_radps - 1.0).abs() <= tol => {
+                            on_event(StreamEvent::Steady { measured_radps: r })
+                        }
+                        // Telemetry lags (a lossy link): release as soon as it shows the rate, before the transit.
+                        None if now < report.reel.start_clock as f64 => next = None,
+                        rate => {
+                            return Err(LinkError::Fault(format!(
+                                "the main shaft is not at a steady {:.4} rad/s before release (measured {})",
+                                cfg.omega_radps,
+                                rate.map_or("nothing: no telemetry of 0.2 s at speed".into(), |r| format!(
+                                    "{r:.4} rad/s"
+                                ))
+                            )))
                         }
                     }
+                }
+            }
+            if let Some(p) = next {
+                if p == Phase::Release {
                     self.link.send(HostMessage::Clamp { hold: false }).await?;
                 }
                 phase = p;
@@ -184,9 +192,18 @@ impl<L: MotionLink> Rig<L> {
     }
 }
 
-/// Table rate [rad/s] over the last >= 0.25 s of shaft telemetry.
-fn shaft_rate(log: &std::collections::VecDeque<(u64, i32)>, hz: f64, steps_per_rev: f64) -> Option<f64> {
+/// Table rate [rad/s] from shaft telemetry after `from_clock` (the end of the
+/// spin-up), over at least 0.2 s; `None` if telemetry does not cover that yet.
+fn shaft_rate(
+    log: &std::collections::VecDeque<(u64, i32)>,
+    from_clock: f64,
+    hz: f64,
+    steps_per_rev: f64,
+) -> Option<f64> {
     let &(c1, p1) = log.back()?;
-    let &(c0, p0) = log.iter().rev().find(|s| (c1 - s.0) as f64 >= 0.25 * hz)?;
+    let &(c0, p0) = log.iter().find(|s| s.0 as f64 >= from_clock)?;
+    if ((c1 - c0) as f64) < 0.2 * hz {
+        return None;
+    }
     Some(f64::from(p1 - p0) / steps_per_rev * std::f64::consts::TAU / ((c1 - c0) as f64 / hz))
 }
