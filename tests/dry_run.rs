@@ -86,16 +86,17 @@ fn descent(dir: &Path, tf_s: f64) -> PathBuf {
 /// observed for `observe_orbits`, into `<tmp>/runs`, then `extra`.
 fn dry_run_args(tmp: &Path, observe_orbits: f64, extra: &[&str]) -> Vec<String> {
     let cfg = short_config(tmp, observe_orbits);
-    let profile = descent(tmp, 3.6);
-    let mut v: Vec<String> = vec![
-        "dry-run".into(),
-        "--config".into(),
-        cfg.display().to_string(),
-        "--profile".into(),
-        profile.display().to_string(),
-        "--runs-dir".into(),
-        tmp.join("runs").display().to_string(),
-    ];
+    args_for(&cfg, &descent(tmp, 3.6), &tmp.join("runs"), extra)
+}
+
+/// `dry-run --config cfg --profile profile --runs-dir runs`, then `extra`.
+fn args_for(cfg: &Path, profile: &Path, runs: &Path, extra: &[&str]) -> Vec<String> {
+    let mut v: Vec<String> = ["dry-run", "--config"].map(String::from).to_vec();
+    v.push(cfg.display().to_string());
+    v.push("--profile".into());
+    v.push(profile.display().to_string());
+    v.push("--runs-dir".into());
+    v.push(runs.display().to_string());
     v.extend(extra.iter().map(|s| s.to_string()));
     v
 }
@@ -422,15 +423,7 @@ fn bad_config_and_profile_fields_are_named_before_anything_moves() {
         .expect("cfg")
         .replace("omega_radps = 1.0471975511965976", "omega_radps = -1.0");
     std::fs::write(&bad, text).expect("write");
-    let o = tetherlab(&[
-        "dry-run",
-        "--config",
-        bad.to_str().expect("utf8"),
-        "--profile",
-        profile.to_str().expect("utf8"),
-        "--runs-dir",
-        runs.to_str().expect("utf8"),
-    ]);
+    let o = tetherlab_owned(&args_for(&bad, &profile, &runs, &[]));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(
@@ -446,15 +439,7 @@ fn bad_config_and_profile_fields_are_named_before_anything_moves() {
     assert!(!o.status.success() && err.contains("bad.csv:3"), "{err}");
     // A profile too fast for the reel: refused in the verify state, before any motion.
     let fast = descent(tmp.path(), 0.5);
-    let o = tetherlab(&[
-        "dry-run",
-        "--config",
-        cfg.to_str().expect("utf8"),
-        "--profile",
-        fast.to_str().expect("utf8"),
-        "--runs-dir",
-        runs.to_str().expect("utf8"),
-    ]);
+    let o = tetherlab_owned(&args_for(&cfg, &fast, &runs, &[]));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(
