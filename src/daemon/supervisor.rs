@@ -148,7 +148,17 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
         }
         warn!(reason = reason.as_deref().unwrap_or(""), "run aborted");
     }
-    let (cap_report, logged) = close_workers(capture, logger, Duration::from_secs(120)).await?;
+    let (cap_report, logged) = match close_workers(capture, logger, Duration::from_secs(120)).await {
+        Ok(v) => v,
+        Err(e) => {
+            // The files are as complete as the workers left them; say so and stop here.
+            error!(error = %format!("{e:#}"), "closing the capture and the logger failed");
+            summary.status = "aborted".into();
+            summary.reason = Some(reason.map_or(format!("{e:#}"), |r| format!("{r}; then {e:#}")));
+            write_summary(dir, &summary)?;
+            return Ok(summary);
+        }
+    };
     // Spin-up to the last frame recorded and logged.
     let wall_s = wall_start.elapsed().as_secs_f64();
     let latency = estimator.await.unwrap_or_default();

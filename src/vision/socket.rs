@@ -26,6 +26,8 @@ use super::source::{Frame, FrameClock, FrameSource, SourceError};
 /// Header size [bytes].
 pub const HEADER_LEN: usize = 52;
 const MAGIC: &[u8; 4] = b"TLF1";
+/// No frame for this long is a failed camera.
+const READ_TIMEOUT: Duration = Duration::from_secs(5);
 /// Largest JPEG accepted [bytes] (a corrupt length must not allocate gigabytes).
 const MAX_JPEG: u32 = 32 << 20;
 
@@ -86,7 +88,15 @@ impl SocketCamera {
         let start = Instant::now();
         loop {
             match UnixStream::connect(path) {
-                Ok(conn) => return Ok(Self { path: name, conn }),
+                Ok(conn) => {
+                    // A stream that stops sending is an error, not a hang.
+                    conn.set_read_timeout(Some(READ_TIMEOUT))
+                        .map_err(|e| SourceError::Device {
+                            device: name.clone(),
+                            reason: e.to_string(),
+                        })?;
+                    return Ok(Self { path: name, conn });
+                }
                 Err(e) if start.elapsed() >= wait => {
                     return Err(SourceError::Device {
                         device: name,
@@ -112,6 +122,9 @@ impl FrameSource for SocketCamera {
         match self.conn.read_exact(&mut hb) {
             Ok(()) => {}
             Err(e) if e.kind() == ErrorKind::UnexpectedEof => return Ok(None),
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+                return Err(self.fail(format!("no frame for {} s", READ_TIMEOUT.as_secs())))
+            }
             Err(e) => return Err(self.fail(e.to_string())),
         }
         let h = decode_header(&hb).ok_or_else(|| self.fail("bad frame header (magic is not TLF1)"))?;
