@@ -129,7 +129,15 @@ async fn lossy_link_executes_identical_motion() {
     };
     let sim = Sim::start(config(20_000), faults).expect("pty");
     let p = profile(6.0);
-    let report = run(&sim, &p).await.expect("streams through the noise");
+    // The paper rig's 1 s at speed before release: telemetry on this link can lag by a few
+    // hundred ms (retransmission back-off), and the release waits until it shows the table's rate.
+    let cfg = StreamConfig {
+        settle_s: 1.0,
+        ..stream_config()
+    };
+    let link = SerialLink::open(&sim.device).expect("open");
+    let mut rig = Rig::connect(link).await.expect("handshake through the noise");
+    let report = rig.stream(&p, &cfg).await.expect("streams through the noise");
     let rec = sim.stop();
     // Identical motion: the executed steps are exactly the plan's, none lost or doubled.
     let planned: Vec<u64> = tetherlab::link::steps::execute(&report.reel)
