@@ -76,11 +76,6 @@ impl Physics {
         }
     }
 
-    /// When the clamp released [s].
-    pub fn released_at_s(&self) -> Option<f64> {
-        self.started_s
-    }
-
     /// Integrates up to `now_s - WINDOW_S` (held at zero while clamped).
     pub fn advance(&mut self, now_s: f64) {
         let until = now_s - WINDOW_S;

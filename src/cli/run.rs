@@ -122,7 +122,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     let req = RunRequest {
         port: args.port.clone().unwrap_or_else(|| rig.port()),
-        camera: CameraEndpoint::Device(camera),
+        camera: CameraEndpoint::from_device(camera),
         rig,
         profile_path: args.profile.clone(),
         profile,
@@ -149,10 +149,12 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
     }
     let dir = RunDir::create(&args.runs_dir, &args.name)?;
     dir.write("calibration.toml", &rig.calibration_text)?;
+    // Unix socket paths are short (108 bytes): a temporary name, not one inside the run directory.
+    static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
     let socket = std::env::temp_dir().join(format!(
         "tetherlab-cam-{}-{}.sock",
         std::process::id(),
-        dir.path.file_name().and_then(|n| n.to_str()).map_or(0, |n| n.len())
+        RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     ));
     let mut sim_args: Vec<[String; 2]> = vec![
         ["--l1-start-m".into(), profile_start(&profile).to_string()],

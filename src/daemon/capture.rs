@@ -49,8 +49,8 @@ impl Timebase {
 pub struct Shared {
     /// Known once the motion is planned.
     pub timebase: Mutex<Option<Timebase>>,
-    /// Record frames from this run time [s] (the spin-up start).
-    pub from_s: Mutex<f64>,
+    /// Record frames from this run time [s] (the spin-up start; `f64` bits).
+    from_bits: AtomicU64,
     /// Stop after this run time [s] (`f64` bits; infinity until known).
     until_bits: AtomicU64,
     /// Stop now.
@@ -65,6 +65,16 @@ impl Shared {
         let s = Self::default();
         s.set_until(f64::INFINITY);
         s
+    }
+
+    /// Sets the first run time to record [s].
+    pub fn set_from(&self, t_s: f64) {
+        self.from_bits.store(t_s.to_bits(), Ordering::SeqCst);
+    }
+
+    /// The first run time to record [s].
+    pub fn from_s(&self) -> f64 {
+        f64::from_bits(self.from_bits.load(Ordering::SeqCst))
     }
 
     /// Sets the last run time to record [s].
@@ -211,7 +221,7 @@ fn capture(
             }
             FrameClock::Host | FrameClock::Recording => (tb.run_s_of_mcu(tb.fit.0 + tb.fit.1 * frame.t_s), frame.t_s),
         };
-        if t_run < shared.from_s.lock().map(|g| *g).unwrap_or(f64::NEG_INFINITY) {
+        if t_run < shared.from_s() {
             report.before_run += 1;
             continue;
         }

@@ -40,6 +40,17 @@ pub enum CameraEndpoint {
     Socket(PathBuf),
 }
 
+impl CameraEndpoint {
+    /// The endpoint of a configured camera: a `unix:` path is a frame stream
+    /// (the simulated rig's camera started by hand), anything else OpenCV opens.
+    pub fn from_device(d: CameraDevice) -> Self {
+        match d {
+            CameraDevice::Path(p) if p.starts_with("unix:") => Self::Socket(PathBuf::from(&p["unix:".len()..])),
+            d => Self::Device(d),
+        }
+    }
+}
+
 /// One experiment to run.
 #[derive(Debug)]
 pub struct RunRequest {

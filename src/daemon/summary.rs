@@ -10,6 +10,7 @@ use super::rundir::{Logged, RunDir};
 use crate::dynamics::Model;
 use crate::plot::{plot_panels, Series};
 use crate::profile::Profile;
+use crate::reproduce::Metrics;
 use crate::simulate::{simulate, SimOptions};
 use crate::vision::replay::{filter_tracks, write_tracking_csv, ReplayOptions, Row};
 use crate::vision::Calibration;
@@ -202,15 +203,10 @@ pub fn finish(inp: &Inputs, s: &mut Summary) -> anyhow::Result<()> {
             .filter(|r| (0.0..=end).contains(&r.track.t_s))
             .filter_map(|r| Some(r.filtered[j]? - model_at(r.track.t_s, j))))
     };
-    let peak = |j: usize| {
-        traj.samples[traj.tf_index..]
-            .iter()
-            .map(|x| x.angles[j].abs())
-            .fold(0.0, f64::max)
-    };
+    let m = Metrics::of(&traj);
     s.model = Some(ModelComparison {
-        theta_tf_rad: [traj.before_stop.q[0], traj.before_stop.q[1]],
-        residual_amplitude_rad: [peak(0), peak(1)],
+        theta_tf_rad: [m.theta1_tf_rad, m.theta2_tf_rad],
+        residual_amplitude_rad: [m.residual_theta1_rad, m.residual_theta2_rad],
         rms_measured_minus_model_rad: [rms_vs_model(0), rms_vs_model(1)],
     });
     plot(inp, &rows, &traj)?;

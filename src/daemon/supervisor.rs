@@ -2,7 +2,6 @@
 //! to Ctrl-C (controlled stop) and faults (emergency stop), and closes
 //! everything whatever happens.
 
-use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -71,7 +70,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     let logger = tokio::task::spawn_blocking(move || logger(&log_dir, log_rx, dry));
 
     let started = before_motion(req, dir, epoch, ready_rx, &stop_rx).await;
-    let (mut rig, l0, spm) = match started {
+    let (mut rig, plan, l0, spm) = match started {
         Ok(v) => v,
         Err(e) => {
             error!(error = %format!("{e:#}"), "run refused before any motion");
@@ -90,7 +89,8 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     // 4..8: spin-up, release, transit, observe, stop, in the streamer task.
     let estimator = tokio::spawn(estimate(live_rx, status_tx.clone(), rig.epoch()));
     let cfg = req.rig.stream_config();
-    let profile = Arc::new(req.profile.clone());
+    // The experiment on the rig's clock, spin-up to rest (even if it ends early).
+    let rig_s = plan.motion.duration_s();
     let (estop_tx, estop_rx) = oneshot::channel::<String>();
     let spr = f64::from(rig.info.axes[1].steps_per_unit);
     let mut on_event = event_handler(shared.clone(), log_tx.clone(), status_tx.clone(), l0, spm, spr, epoch);
@@ -98,7 +98,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     let wall_start = Instant::now();
     let streamer = tokio::spawn(async move {
         let result = tokio::select! {
-            r = rig.stream_with(profile.as_ref(), &cfg, stop_rx, &mut on_event) => r,
+            r = rig.stream_planned(plan, &cfg, stop_rx, &mut on_event) => r,
             reason = estop_rx => Err(LinkError::Fault(reason.unwrap_or_else(|_| "supervisor gone".into()))),
         };
         if let Err(e) = &result {
@@ -116,17 +116,15 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     let (rig, result) = supervise(streamer, estop_tx, &shared).await?;
     let mcu_end = rig.mcu_now();
 
-    let (status, reason, report, stats) = match result {
-        Ok((r, StreamEnd::Completed, s)) => ("completed", None, Some(r), s),
-        Ok((r, StreamEnd::Stopped, s)) => (
+    let (status, reason, stats) = match result {
+        Ok((_, StreamEnd::Completed, s)) => ("completed", None, s),
+        Ok((_, StreamEnd::Stopped, s)) => (
             "aborted",
             Some("stopped by the operator (Ctrl-C): reel halted, table ramped down".to_string()),
-            Some(r),
             s,
         ),
-        Err(e) => ("aborted", Some(e.to_string()), None, StreamStats::default()),
+        Err(e) => ("aborted", Some(e.to_string()), StreamStats::default()),
     };
-    let planned_s = shared.until_s() - shared.from_s.lock().map(|g| *g).unwrap_or(f64::NAN);
     let fault = shared.fault.lock().ok().and_then(|f| f.clone());
     let reason = reason.or(fault.clone().filter(|_| status == "aborted"));
     phase(
@@ -168,7 +166,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
 
     summary.status = status.into();
     summary.reason = reason;
-    summary.timing = timing(report.as_ref(), planned_s, &stats, wall_s, &latency);
+    summary.timing = timing(rig_s, &stats, wall_s, &latency);
     let model = Model::new(&req.rig.params);
     let inputs = summary::Inputs {
         dir,
@@ -194,14 +192,15 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     Ok(summary)
 }
 
-/// States 1-3: connect, verify, slider. Nothing moves here.
+/// States 1-3: connect, verify, slider. Nothing moves here. Returns the
+/// checked step plan (streamed as it is), L1 at reel position 0 and the reel's steps per metre.
 async fn before_motion(
     req: &RunRequest,
     dir: &RunDir,
     epoch: Instant,
     camera_ready: oneshot::Receiver<anyhow::Result<()>>,
     stop: &watch::Receiver<bool>,
-) -> anyhow::Result<(Rig<SerialLink>, f64, f64)> {
+) -> anyhow::Result<(Rig<SerialLink>, StreamReport, f64, f64)> {
     let link = SerialLink::open(&req.port)?;
     let rig = Rig::connect_at(link, epoch)
         .await
@@ -219,7 +218,7 @@ async fn before_motion(
     info!(phase = "verify", "checking the profile and the limits");
     verify(&req.rig, &rig.info, &req.profile_path, &req.profile)?;
     let cfg = req.rig.stream_config();
-    rig.plan(&req.profile, &cfg, 0)?;
+    let plan = rig.plan(&req.profile, &cfg, 0)?;
     let spm = f64::from(rig.info.axes[0].steps_per_unit);
     write_run_toml(
         dir,
@@ -249,7 +248,7 @@ async fn before_motion(
     }
     info!(phase = "slider", "skipped: slider.enabled = false, R stays where it is");
     anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
-    Ok((rig, l0, spm))
+    Ok((rig, plan, l0, spm))
 }
 
 type StreamResult = Result<(StreamReport, StreamEnd, StreamStats), LinkError>;
@@ -328,11 +327,6 @@ fn opener(c: &CameraEndpoint, rig: &super::ResolvedRig, epoch: Instant) -> Opene
     let cam = rig.config.camera.clone();
     match c.clone() {
         CameraEndpoint::Socket(p) => {
-            Box::new(move || Ok(Box::new(SocketCamera::connect(&p, Duration::from_secs(10))?) as _))
-        }
-        // A `unix:` path is a frame stream (the simulated rig's camera, started by hand).
-        CameraEndpoint::Device(CameraDevice::Path(p)) if p.starts_with("unix:") => {
-            let p = PathBuf::from(&p["unix:".len()..]);
             Box::new(move || Ok(Box::new(SocketCamera::connect(&p, Duration::from_secs(10))?) as _))
         }
         CameraEndpoint::Device(d) => Box::new(move || {

@@ -31,9 +31,7 @@ pub(super) fn event_handler(
             let hz = f64::from(r.clock_hz);
             let from = r.run_time_s(r.shaft.start_clock as f64);
             let until = r.run_time_s(r.shaft.start_clock as f64 + r.motion.duration_s() * hz);
-            if let Ok(mut g) = shared.from_s.lock() {
-                *g = from;
-            }
+            shared.set_from(from);
             shared.set_until(until);
             info!(
                 spin_up_from_s = from,
@@ -96,13 +94,7 @@ pub(super) async fn estimate(
     latency
 }
 
-pub(super) fn timing(
-    report: Option<&StreamReport>,
-    planned_s: f64,
-    stats: &StreamStats,
-    wall_s: f64,
-    latency: &[f64],
-) -> Timing {
+pub(super) fn timing(rig_s: f64, stats: &StreamStats, wall_s: f64, latency: &[f64]) -> Timing {
     let pct = |v: &[f64], scale: f64| -> [f64; 3] {
         let mut v: Vec<f64> = v.iter().map(|x| x * scale).collect();
         v.sort_by(f64::total_cmp);
@@ -113,7 +105,6 @@ pub(super) fn timing(
         };
         [at(0.5), at(0.99), at(1.0)]
     };
-    let rig_s = report.map_or(planned_s, |r| r.motion.duration_s());
     Timing {
         rig_time_s: rig_s,
         wall_time_s: wall_s,

@@ -10,11 +10,11 @@ use firmware_protocol::PROTOCOL_VERSION;
 use super::axes::{check_limits, ShaftMotion, STEP_DT_S};
 use super::clock::ClockSync;
 pub use super::events::{Phase, StreamEnd, StreamEvent, StreamStats, Telemetry};
-
-mod stream;
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
 use crate::profile::Profile;
+
+mod stream;
 
 /// What the MCU reported in the handshake.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -81,8 +81,6 @@ pub struct StreamReport {
     pub clock_hz: u32,
     /// The table's planned rotation (times from `shaft.start_clock`).
     pub motion: ShaftMotion,
-    /// Transit duration [s].
-    pub transit_s: f64,
 }
 
 impl StreamReport {
@@ -196,19 +194,9 @@ impl<L: MotionLink> Rig<L> {
         self.sync.mcu_at(self.epoch.elapsed().as_secs_f64()).unwrap_or(0.0)
     }
 
-    /// Host seconds since the link was opened (the run's host clock).
-    pub fn host_s(&self) -> f64 {
-        self.epoch.elapsed().as_secs_f64()
-    }
-
     /// The host clock's origin.
     pub fn epoch(&self) -> Instant {
         self.epoch
-    }
-
-    /// The current clock fit `mcu = a + b host_s`.
-    pub fn clock_fit(&self) -> Option<(f64, f64)> {
-        self.sync.fit()
     }
 
     /// Converts both motions to step plans and checks them against the MCU's
@@ -229,7 +217,6 @@ impl<L: MotionLink> Rig<L> {
             reel: segments(&step_times(reel_n, tf, STEP_DT_S), reel_start, hz),
             clock_hz: self.info.clock_hz,
             motion: shaft,
-            transit_s: tf,
         };
         check_limits("reel", &report.reel, &reel_caps, hz)?;
         check_limits("main shaft", &report.shaft, &shaft_caps, hz)?;

@@ -31,12 +31,24 @@ impl<L: MotionLink> Rig<L> {
         &mut self,
         profile: &(dyn Profile + Sync),
         cfg: &StreamConfig,
+        stop: tokio::sync::watch::Receiver<bool>,
+        on_event: &mut (dyn FnMut(StreamEvent) + Send),
+    ) -> Result<(StreamReport, StreamEnd, StreamStats), LinkError> {
+        let plan = self.plan(profile, cfg, 0)?;
+        self.stream_planned(plan, cfg, stop, on_event).await
+    }
+
+    /// As [`Rig::stream_with`], for a plan made (and checked) beforehand by
+    /// [`Rig::plan`] with `start_clock` 0: it is placed on the MCU clock here.
+    pub async fn stream_planned(
+        &mut self,
+        mut report: StreamReport,
+        cfg: &StreamConfig,
         mut stop: tokio::sync::watch::Receiver<bool>,
         on_event: &mut (dyn FnMut(StreamEvent) + Send),
     ) -> Result<(StreamReport, StreamEnd, StreamStats), LinkError> {
         let hz = f64::from(self.info.clock_hz);
-        // Plan first (it takes a while for a long run), then place it on the MCU clock.
-        let mut report = self.plan(profile, cfg, 0)?;
+        // Planning takes a while for a long run, so the start is set only now.
         let start_clock = (self.mcu_now() + cfg.lead_s * hz) as u64;
         report.shift(start_clock);
         on_event(StreamEvent::Planned(report.clone()));
