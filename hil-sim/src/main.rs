@@ -105,6 +105,16 @@ fn main() -> anyhow::Result<()> {
     if let Some(s) = a.sim_time_scale {
         anyhow::ensure!(s > 0.0 && s.is_finite(), "--sim-time-scale must be > 0, got {s}");
     }
+    anyhow::ensure!(
+        a.camera_fps > 0.0 && a.camera_fps.is_finite(),
+        "--camera-fps must be > 0, got {}",
+        a.camera_fps
+    );
+    anyhow::ensure!(
+        (0..=100).contains(&a.jpeg_quality),
+        "--jpeg-quality must be 0 to 100, got {}",
+        a.jpeg_quality
+    );
     let mut cfg = FirmwareConfig::paper_rig();
     anyhow::ensure!(
         a.reel_steps_per_m > 0.0 && a.shaft_steps_per_rev > 0.0,
