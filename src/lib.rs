@@ -11,6 +11,7 @@
 //! - [`plot`]: PNG plots in the paper's layout.
 
 pub mod check;
+pub mod conformance;
 pub mod daemon;
 pub mod dynamics;
 pub mod filter;

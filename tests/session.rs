@@ -4,13 +4,14 @@
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use firmware_protocol::message::{AxisCaps, HostMessage, McuMessage, ShutdownReason};
+use firmware_protocol::message::{Action, AxisCaps, HostMessage, McuMessage, ShutdownReason};
 use tetherlab::link::session::{Rig, StreamConfig};
 use tetherlab::link::{LinkError, MotionLink};
 use tetherlab::profile::ConstantSpeed;
 
 /// An MCU double: a 1 MHz clock from the wall clock, answers Identify and
-/// GetClock, and records everything the host sends.
+/// GetClock, reports every scheduled action as run at its clock, and records
+/// everything the host sends.
 struct FakeMcu {
     start: Instant,
     sent: Arc<Mutex<Vec<(u64, HostMessage)>>>,
@@ -30,20 +31,23 @@ impl MotionLink for FakeMcu {
         self.sent.lock().expect("lock").push((now, msg));
         match msg {
             HostMessage::Identify { .. } => {
-                self.replies.push_back(McuMessage::Shutdown {
-                    reason: ShutdownReason::Reset,
-                    clock: 0,
-                });
                 self.replies.push_back(McuMessage::Identify {
-                    protocol_version: 1,
-                    firmware_version: 1,
+                    protocol_version: 2,
+                    firmware_version: 2,
                     clock_hz: 1_000_000,
                     receive_window: 8,
                     heartbeat_timeout_ms: 250,
+                    shutdown: Some(ShutdownReason::Reset),
+                    outputs: 0,
                     axes: self.caps,
                 });
             }
             HostMessage::GetClock => self.replies.push_back(McuMessage::Clock { clock: now }),
+            HostMessage::Schedule { clock, action } => self.replies.push_back(McuMessage::ActionRan {
+                action,
+                scheduled: clock,
+                clock: clock.max(now * u64::from(clock == 0)),
+            }),
             _ => {}
         }
         Ok(())
@@ -147,11 +151,26 @@ async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
         let held = ends[..k].iter().filter(|&&e| e > *sent_at).count();
         assert!(held < 16, "segment {k} sent while {held} were queued");
     }
-    assert!(
-        log.iter().any(|(_, m)| *m == HostMessage::Clamp { hold: false }),
-        "the clamp releases for the transit"
+    let release = log.iter().find_map(|(_, m)| match *m {
+        HostMessage::Schedule {
+            clock,
+            action: Action::Clamp { hold: false },
+        } => Some(clock),
+        _ => None,
+    });
+    let want = report.reel.start_clock - (quick().release_lead_s * 1e6) as u64;
+    assert_eq!(
+        release,
+        Some(want),
+        "the release is scheduled on the MCU clock before the transit"
     );
-    assert_eq!(log.last().map(|l| l.1), Some(HostMessage::EnableDrivers { on: false }));
+    assert_eq!(
+        log.last().map(|l| l.1),
+        Some(HostMessage::Schedule {
+            clock: 0,
+            action: Action::EnableDrivers { on: false }
+        })
+    );
 }
 
 #[tokio::test]

@@ -1,11 +1,15 @@
 //! Framing: `COBS(len | seq | ack | payload | crc16_le) 0x00`.
 //!
-//! `len` is the payload length; `seq` the frame's sequence number (mod 256);
+//! `len` is the payload length in bits 0..=6 and the link-reset flag in bit 7
+//! ([`RESET_FLAG`]); `seq` the frame's sequence number (mod 256);
 //! `ack` the next sequence number the sender expects from its peer
 //! (cumulative). A frame with `len = 0` is a pure acknowledgement and does
 //! not consume a sequence number. The CRC covers `len | seq | ack | payload`.
 
 use crate::{CRC, CRC_LEN, HEADER_LEN, MAX_FRAME, MAX_PAYLOAD};
+
+/// Bit 7 of the `len` byte: a link-reset frame (always without payload).
+pub const RESET_FLAG: u8 = 0x80;
 
 /// A frame that arrived intact.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -14,6 +18,8 @@ pub struct Frame {
     pub seq: u8,
     /// Cumulative acknowledgement: next sequence number expected by the sender.
     pub ack: u8,
+    /// A link-reset frame (section 3.1 of the spec); its payload is empty.
+    pub reset: bool,
     /// Payload (empty for a pure ack).
     pub payload: heapless::Vec<u8, MAX_PAYLOAD>,
 }
@@ -21,11 +27,12 @@ pub struct Frame {
 /// Why bytes were dropped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FrameError {
-    /// More than [`MAX_FRAME`] bytes without a delimiter.
+    /// More than `MAX_FRAME - 1` (126) bytes without a delimiter.
     TooLong,
     /// The bytes are not valid COBS.
     Cobs,
-    /// Shorter than a header and CRC, or `len` disagrees with the frame size.
+    /// Shorter than a header and CRC, `len` disagrees with the frame size,
+    /// `len` > [`MAX_PAYLOAD`], or a reset frame with a payload.
     Length,
     /// The CRC does not match.
     Crc,
@@ -39,9 +46,20 @@ const MAX_RAW: usize = HEADER_LEN + MAX_PAYLOAD + CRC_LEN;
 /// # Panics
 /// If `payload` is longer than [`MAX_PAYLOAD`].
 pub fn encode(seq: u8, ack: u8, payload: &[u8], out: &mut [u8; MAX_FRAME]) -> usize {
+    encode_raw(payload.len() as u8, seq, ack, payload, out)
+}
+
+/// Encodes a link-reset frame (no payload) into `out`; returns its length.
+/// The host sends `seq` = its nonce (1..=255), `ack` = 0; the MCU answers
+/// `seq` = 0, `ack` = the nonce it obeyed, or 0 when it has no session.
+pub fn encode_reset(seq: u8, ack: u8, out: &mut [u8; MAX_FRAME]) -> usize {
+    encode_raw(RESET_FLAG, seq, ack, &[], out)
+}
+
+fn encode_raw(len_byte: u8, seq: u8, ack: u8, payload: &[u8], out: &mut [u8; MAX_FRAME]) -> usize {
     assert!(payload.len() <= MAX_PAYLOAD, "payload too long");
     let mut raw = [0u8; MAX_RAW];
-    raw[0] = payload.len() as u8;
+    raw[0] = len_byte;
     raw[1] = seq;
     raw[2] = ack;
     let end = HEADER_LEN + payload.len();
@@ -106,7 +124,12 @@ impl Decoder {
 fn parse(encoded: &mut [u8]) -> Result<Frame, FrameError> {
     let n = cobs::decode_in_place(encoded).map_err(|_| FrameError::Cobs)?;
     let raw = &encoded[..n];
-    if n < HEADER_LEN + CRC_LEN || usize::from(raw[0]) != n - HEADER_LEN - CRC_LEN {
+    if n < HEADER_LEN + CRC_LEN {
+        return Err(FrameError::Length);
+    }
+    let reset = raw[0] & RESET_FLAG != 0;
+    let len = usize::from(raw[0] & !RESET_FLAG);
+    if len != n - HEADER_LEN - CRC_LEN || len > MAX_PAYLOAD || (reset && len > 0) {
         return Err(FrameError::Length);
     }
     let body = n - CRC_LEN;
@@ -118,6 +141,7 @@ fn parse(encoded: &mut [u8]) -> Result<Frame, FrameError> {
     Ok(Frame {
         seq: raw[1],
         ack: raw[2],
+        reset,
         payload,
     })
 }

@@ -20,10 +20,15 @@ mod rto;
 pub use rto::RtoEstimator;
 
 /// Protocol version sent in the handshake; bump on any incompatible change.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
-/// Largest frame on the wire, delimiter included [bytes]: fits a small MCU receive buffer.
-pub const MAX_FRAME: usize = 128;
+/// Largest frame on the wire, delimiter included [bytes]: 3 header bytes, at
+/// most [`MAX_PAYLOAD`] payload bytes and 2 CRC bytes are 125 bytes, which
+/// COBS encodes to at most 126, plus the `0x00` delimiter.
+pub const MAX_FRAME: usize = 127;
+
+/// Data frames the host buffers from the MCU: the MCU's send window.
+pub const HOST_RECEIVE_WINDOW: u8 = 16;
 
 /// Largest payload of one frame [bytes].
 pub const MAX_PAYLOAD: usize = 120;

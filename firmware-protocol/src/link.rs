@@ -8,6 +8,13 @@
 //! one; duplicates and frames after a gap are dropped. Every data frame
 //! received schedules an acknowledgement, piggybacked on the next data frame
 //! or sent as a pure ack (`len = 0`).
+//!
+//! A link that went `max_retries` expiries without progress is *dead*
+//! ([`Link::dead`]); it still acknowledges its peer and keeps retransmitting
+//! at the largest RTO: what a dead link means is the owner's decision (the
+//! MCU shuts down, the host aborts the run). Link-reset frames are not the
+//! link's business either: [`Link::receive`] returns [`Received::Reset`] for
+//! them and the owner calls [`Link::reset`] when the spec says so.
 
 use crate::frame::{encode, Frame};
 use crate::{RtoEstimator, MAX_FRAME, MAX_PAYLOAD};
@@ -23,15 +30,15 @@ pub enum Received<'a> {
     Duplicate,
     /// A frame after a gap (an earlier one was lost): dropped, re-acked.
     OutOfOrder,
+    /// A link-reset frame `(seq, ack)`: not processed, the owner decides.
+    Reset(u8, u8),
 }
 
-/// The link cannot go on.
+/// A data frame cannot be sent now.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LinkError {
-    /// The send window is full: wait for acknowledgements.
+    /// The send window is full (or the payload too long): wait for acknowledgements.
     WindowFull,
-    /// The oldest frame went unacknowledged through `max_retries` timeouts: the peer is gone.
-    Timeout,
 }
 
 /// Counters for diagnostics and tests.
@@ -82,7 +89,8 @@ impl<const W: usize> Default for Link<W> {
 }
 
 impl<const W: usize> Link<W> {
-    /// A fresh link: sequence numbers start at 0, window W, 8 retries.
+    /// A fresh link: sequence numbers start at 0, window W, 8 retries,
+    /// RTO per [`RtoEstimator::DEFAULT`].
     pub const fn new() -> Self {
         Self {
             next_seq: 0,
@@ -112,6 +120,36 @@ impl<const W: usize> Link<W> {
         let mut link = Self::new();
         link.rto = rto;
         link
+    }
+
+    /// Back to the state of a fresh link (sequence numbers 0, nothing in
+    /// flight, initial RTO), keeping the window, RTO bounds and counters.
+    pub fn reset(&mut self) {
+        let (peer_window, stats, bounds) = (self.peer_window, self.stats, self.rto.fresh());
+        *self = Self::with_rto(bounds);
+        self.peer_window = peer_window;
+        self.stats = stats;
+    }
+
+    /// The oldest frame went unacknowledged through `max_retries` expiries
+    /// in a row: the peer is gone or not listening.
+    pub fn dead(&self) -> bool {
+        self.retries >= self.max_retries
+    }
+
+    /// Expiries in a row without progress.
+    pub fn retries(&self) -> u8 {
+        self.retries
+    }
+
+    /// The next `seq` expected from the peer.
+    pub fn expected(&self) -> u8 {
+        self.expected
+    }
+
+    /// The `seq` the next data frame will carry.
+    pub fn next_seq(&self) -> u8 {
+        self.next_seq
     }
 
     /// A pure acknowledgement frame (`len = 0`) into `out`: it consumes no
@@ -173,6 +211,9 @@ impl<const W: usize> Link<W> {
 
     /// Processes an intact frame from the peer.
     pub fn receive<'a>(&mut self, frame: &'a Frame, now_us: u64) -> Received<'a> {
+        if frame.reset {
+            return Received::Reset(frame.seq, frame.ack);
+        }
         self.take_ack(frame.ack, now_us, frame.payload.is_empty());
         if frame.payload.is_empty() {
             return Received::AckOnly;
@@ -197,14 +238,12 @@ impl<const W: usize> Link<W> {
     }
 
     /// Call often: writes the next frame that must go out (a retransmission
-    /// or a pure ack) into `out` and returns its length, or `None`.
-    pub fn poll(&mut self, now_us: u64, out: &mut [u8; MAX_FRAME]) -> Result<Option<usize>, LinkError> {
+    /// or a pure ack) into `out` and returns its length, or `None`. Acks go
+    /// out even when the link is [dead](Link::dead).
+    pub fn poll(&mut self, now_us: u64, out: &mut [u8; MAX_FRAME]) -> Option<usize> {
         if let Some(start) = self.timer_start_us {
             if self.resend_cursor.is_none() && now_us >= start + u64::from(self.rto.rto_us()) {
-                if self.retries >= self.max_retries {
-                    return Err(LinkError::Timeout);
-                }
-                self.retries += 1;
+                self.retries = self.retries.saturating_add(1);
                 self.rto.backoff();
                 self.resend_cursor = Some(0);
                 self.timer_start_us = Some(now_us);
@@ -222,15 +261,21 @@ impl<const W: usize> Link<W> {
                     // The whole batch is out: further duplicate acks may start another.
                     self.recovering = false;
                 }
-                return Ok(Some(n));
+                return Some(n);
             }
             self.resend_cursor = None;
         }
         if self.ack_due {
             self.ack_due = false;
-            return Ok(Some(encode(self.next_seq, self.expected, &[], out)));
+            return Some(encode(self.next_seq, self.expected, &[], out));
         }
-        Ok(None)
+        None
+    }
+
+    /// When [`Link::poll`] next has something to do on its own (a
+    /// retransmission), as `now_us` of the peer's clock; `None`: only on input.
+    pub fn next_timeout_us(&self) -> Option<u64> {
+        self.timer_start_us.map(|s| s + u64::from(self.rto.rto_us()))
     }
 
     fn take_ack(&mut self, ack: u8, now_us: u64, pure_ack: bool) {

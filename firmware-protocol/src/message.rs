@@ -48,10 +48,11 @@ pub struct AxisCaps {
     pub max_position: i32,
 }
 
-/// Host to MCU.
+/// Host to MCU. The variant order is the wire index (section 4.1 of the spec).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum HostMessage {
-    /// Start of a session: the MCU answers [`McuMessage::Identify`].
+    /// Start of a session: the MCU answers [`McuMessage::Identify`], or
+    /// [`McuMessage::Refused`] with [`RefuseReason::VersionMismatch`].
     Identify {
         /// The host's [`crate::PROTOCOL_VERSION`].
         protocol_version: u16,
@@ -60,7 +61,8 @@ pub enum HostMessage {
     GetClock,
     /// Keeps the session alive; any frame from the host does, this one carries nothing else.
     Heartbeat,
-    /// Sets the time of the axis's last step (the base for the next segment).
+    /// Sets the time of the axis's last step (the base for the next segment);
+    /// only while the axis is idle.
     ResetStepClock {
         /// Axis.
         axis: Axis,
@@ -83,15 +85,12 @@ pub enum HostMessage {
         /// More segments follow: running out of segments after this one is an underrun.
         more: bool,
     },
-    /// Power the stepper drivers on or off (all axes).
-    EnableDrivers {
-        /// On.
-        on: bool,
-    },
-    /// The subsatellite clamp servo.
-    Clamp {
-        /// `true` holds the subsatellite, `false` releases it.
-        hold: bool,
+    /// Run `action` at MCU clock `clock` (0: at once); reported by [`McuMessage::ActionRan`].
+    Schedule {
+        /// MCU clock [ticks]; 0 means now.
+        clock: u64,
+        /// What to do.
+        action: Action,
     },
     /// Stop everything now and shut down with [`ShutdownReason::EmergencyStop`].
     EmergencyStop,
@@ -112,7 +111,67 @@ pub enum HostMessage {
     },
 }
 
-/// MCU to host.
+impl HostMessage {
+    /// The name of wire index `index` (for messages about a [`McuMessage::Refused`]).
+    pub fn name_of(index: u8) -> &'static str {
+        const NAMES: [&str; 10] = [
+            "Identify",
+            "GetClock",
+            "Heartbeat",
+            "ResetStepClock",
+            "QueueStep",
+            "Schedule",
+            "EmergencyStop",
+            "ClearShutdown",
+            "ConfigureTelemetry",
+            "Halt",
+        ];
+        NAMES.get(usize::from(index)).copied().unwrap_or("an unparsed message")
+    }
+
+    /// The wire index of the variant (the `command` of a [`McuMessage::Refused`]).
+    pub fn index(&self) -> u8 {
+        match self {
+            Self::Identify { .. } => 0,
+            Self::GetClock => 1,
+            Self::Heartbeat => 2,
+            Self::ResetStepClock { .. } => 3,
+            Self::QueueStep { .. } => 4,
+            Self::Schedule { .. } => 5,
+            Self::EmergencyStop => 6,
+            Self::ClearShutdown => 7,
+            Self::ConfigureTelemetry { .. } => 8,
+            Self::Halt { .. } => 9,
+        }
+    }
+}
+
+/// An output change the MCU makes at a scheduled clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Action {
+    /// Power the stepper drivers of all axes on or off.
+    EnableDrivers {
+        /// On.
+        on: bool,
+    },
+    /// The subsatellite clamp servo.
+    Clamp {
+        /// `true` holds the subsatellite, `false` releases it.
+        hold: bool,
+    },
+    /// A general-purpose output (camera trigger, strobe), `index < outputs` of `Identify`.
+    Output {
+        /// Output number.
+        index: u8,
+        /// Level.
+        high: bool,
+    },
+}
+
+/// `command` of a [`McuMessage::Refused`] whose payload did not parse.
+pub const UNPARSED_COMMAND: u8 = 0xFF;
+
+/// MCU to host. The variant order is the wire index (section 4.2 of the spec).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum McuMessage {
     /// Answer to [`HostMessage::Identify`].
@@ -123,10 +182,14 @@ pub enum McuMessage {
         firmware_version: u16,
         /// MCU clock rate [Hz].
         clock_hz: u32,
-        /// Data frames the MCU can buffer: the host's send window.
+        /// Data frames the MCU buffers: the host's send window.
         receive_window: u8,
         /// Host silence that stops all motion [ms].
         heartbeat_timeout_ms: u16,
+        /// Why the MCU is shut down, if it is (`Reset` after boot).
+        shutdown: Option<ShutdownReason>,
+        /// General-purpose outputs fitted.
+        outputs: u8,
         /// Per-axis capabilities, indexed as [`Axis`].
         axes: [AxisCaps; AXES],
     },
@@ -135,13 +198,13 @@ pub enum McuMessage {
         /// Ticks.
         clock: u64,
     },
-    /// Periodic state.
+    /// Periodic state, sampled exactly on the grid `first + k period`.
     Telemetry {
         /// MCU clock of the sample [ticks].
         clock: u64,
         /// Executed position per axis [steps].
         position: [i32; AXES],
-        /// Segments queued per axis.
+        /// Segments queued per axis, the executing one included.
         queue_depth: [u16; AXES],
         /// [`FaultFlags`] bits.
         faults: u8,
@@ -157,36 +220,84 @@ pub enum McuMessage {
         /// MCU clock when it happened [ticks].
         clock: u64,
     },
-    /// A message was refused without shutting down (e.g. motion while shut down).
+    /// One host message was ignored, without a shutdown.
     Refused {
+        /// `seq` of the host frame that carried it.
+        seq: u8,
+        /// Its wire index ([`HostMessage::index`]), [`UNPARSED_COMMAND`] if it did not parse.
+        command: u8,
         /// Why.
-        reason: ShutdownReason,
+        reason: RefuseReason,
+    },
+    /// A scheduled [`Action`] was executed.
+    ActionRan {
+        /// The action.
+        action: Action,
+        /// The clock it was scheduled for (0: at once) [ticks].
+        scheduled: u64,
+        /// The clock at which the output changed [ticks].
+        clock: u64,
     },
 }
 
-/// Why the MCU shut down or refused a message.
+/// Why the MCU shut down: it stopped all motion, cancelled every queue and
+/// timed action, and switched the drivers off.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ShutdownReason {
     /// No host frame within the heartbeat timeout.
     HeartbeatTimeout,
-    /// A segment's first step was already in the past when it became due.
+    /// A segment's first step was already in the past when it was received on an idle axis.
     SegmentInPast,
     /// An axis ran out of segments while moving.
     QueueUnderrun,
-    /// A segment would exceed the axis's position or rate limits.
-    LimitViolation,
+    /// A segment would take the axis outside `[min_position, max_position]`.
+    PositionLimit,
     /// The host asked for it.
     EmergencyStop,
     /// A limit switch closed.
     LimitSwitch,
     /// An axis queue was full.
     QueueOverflow,
-    /// The MCU restarted (sent once after boot).
+    /// The MCU booted (reported in `Identify` until cleared).
     Reset,
-    /// The host's protocol version is not supported.
+    /// A segment would step faster than `max_step_rate_hz`.
+    StepRate,
+    /// A segment for an axis that is not fitted.
+    AxisAbsent,
+    /// A segment with `count = 0`.
+    EmptySegment,
+    /// The hardware e-stop input is active.
+    EStopInput,
+    /// The host stopped acknowledging the MCU's frames (link dead).
+    LinkDead,
+    /// A new session started while motion was queued or running.
+    SessionReset,
+    /// An action was scheduled for a clock already past.
+    ActionInPast,
+    /// The timed-action queue was full.
+    ActionQueueFull,
+    /// A step came due while the drivers were off.
+    DriversOff,
+}
+
+/// Why the MCU refused one message (nothing changed; no shutdown).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RefuseReason {
+    /// `Identify` asked for a protocol version this firmware does not speak.
     VersionMismatch,
-    /// Motion requested while shut down.
+    /// Motion or driver enable requested while shut down.
     ShutDown,
+    /// The payload is not a valid host message (unknown variant, bad enum
+    /// value, trailing or missing bytes).
+    Malformed,
+    /// A command other than `Identify`, `GetClock` or `Heartbeat` before a successful `Identify`.
+    NotIdentified,
+    /// `ResetStepClock` while the axis has segments queued or running.
+    AxisBusy,
+    /// An `Output` index that is not fitted.
+    NoSuchOutput,
+    /// `ClearShutdown` while the hardware e-stop is still pressed.
+    EStopActive,
 }
 
 /// Bits of [`McuMessage::Telemetry::faults`].
@@ -200,6 +311,8 @@ impl FaultFlags {
     pub const DRIVERS_ON: u8 = 1 << 1;
     /// A driver reports a fault (stall, over-temperature).
     pub const DRIVER_FAULT: u8 = 1 << 2;
+    /// The hardware e-stop input is active.
+    pub const ESTOP_INPUT: u8 = 1 << 3;
 }
 
 /// A message that does not fit or does not parse.

@@ -14,8 +14,10 @@ pub struct RtoEstimator {
 const GRANULARITY_US: u32 = 1_000;
 
 impl RtoEstimator {
-    /// Initial RTO 100 ms, clamped to [25 ms, 1 s] (Klipper's minimum is 25 ms).
-    pub const DEFAULT: Self = Self::new(100_000, 25_000, 1_000_000);
+    /// Initial RTO 100 ms, clamped to [25 ms, 200 ms] (Klipper's minimum is
+    /// 25 ms; the maximum keeps a retransmission within the MCU's 250 ms
+    /// watchdog). Both ends use these bounds (spec section 3).
+    pub const DEFAULT: Self = Self::new(100_000, 25_000, 200_000);
 
     /// An estimator with no samples yet.
     pub const fn new(initial_us: u32, min_us: u32, max_us: u32) -> Self {
@@ -26,6 +28,11 @@ impl RtoEstimator {
             min_us,
             max_us,
         }
+    }
+
+    /// The same bounds, with no samples and the initial timeout.
+    pub const fn fresh(&self) -> Self {
+        Self::new(100_000, self.min_us, self.max_us)
     }
 
     /// Takes one RTT measurement (never from a retransmitted frame: Karn's rule).
@@ -83,6 +90,6 @@ mod tests {
         for _ in 0..10 {
             e.backoff();
         }
-        assert_eq!(e.rto_us(), 1_000_000, "clamped to the maximum");
+        assert_eq!(e.rto_us(), 200_000, "clamped to the spec's maximum");
     }
 }

@@ -1,7 +1,9 @@
 //! Framing and messages: round trips, corruption, resynchronisation.
 
-use firmware_protocol::frame::{encode, Decoder, Frame, FrameError};
-use firmware_protocol::message::{self, Axis, AxisCaps, Direction, HostMessage, McuMessage, ShutdownReason};
+use firmware_protocol::frame::{encode, encode_reset, Decoder, Frame, FrameError, RESET_FLAG};
+use firmware_protocol::message::{
+    self, Action, Axis, AxisCaps, Direction, HostMessage, McuMessage, RefuseReason, ShutdownReason,
+};
 use firmware_protocol::{CRC, MAX_FRAME, MAX_PAYLOAD};
 use proptest::prelude::*;
 
@@ -51,10 +53,57 @@ fn crc_is_crc16_mcrf4xx() {
 
 #[test]
 fn frames_fit_the_mcu_buffer() {
+    // len <= 120 gives at most 127 bytes on the wire, delimiter included.
+    assert_eq!(MAX_FRAME, 127);
     let full = wire(1, 2, &[0xFF; MAX_PAYLOAD]);
-    assert!(full.len() <= MAX_FRAME);
+    assert_eq!(full.len(), 127);
     let zeros = wire(1, 2, &[0x00; MAX_PAYLOAD]);
     assert!(zeros.len() <= MAX_FRAME);
+}
+
+/// A frame whose `len` is 121 (126 bytes raw) as a careless encoder would make it.
+fn frame_with_len(len: u8) -> Vec<u8> {
+    let mut raw = vec![len, 1, 2];
+    raw.extend((0..len).map(|i| i.wrapping_mul(7) | 1));
+    let crc = CRC.checksum(&raw);
+    raw.extend_from_slice(&crc.to_le_bytes());
+    let mut out = vec![0u8; raw.len() + 2];
+    let n = cobs::encode(&raw, &mut out);
+    out.truncate(n);
+    out.push(0);
+    out
+}
+
+#[test]
+fn a_121_byte_payload_is_dropped_and_the_next_frame_decodes() {
+    let mut bytes = frame_with_len(121);
+    assert_eq!(bytes.len(), 128, "one byte over the limit");
+    bytes.extend(wire(3, 4, b"ok"));
+    let got = decode_all(&bytes);
+    assert_eq!(got[0], Err(FrameError::TooLong));
+    assert_eq!(got[1].as_ref().expect("frame").payload.as_slice(), b"ok");
+    // 120 still decodes.
+    let ok = decode_all(&frame_with_len(120));
+    assert_eq!(ok[0].as_ref().expect("frame").payload.len(), 120);
+}
+
+#[test]
+fn reset_frames_carry_the_flag_and_no_payload() {
+    let mut buf = [0u8; MAX_FRAME];
+    let n = encode_reset(7, 0, &mut buf);
+    let got = decode_all(&buf[..n]);
+    let f = got[0].as_ref().expect("intact");
+    assert!(f.reset && f.payload.is_empty() && f.seq == 7 && f.ack == 0);
+    assert!(!decode_all(&wire(7, 0, &[]))[0].as_ref().expect("intact").reset);
+    // A reset flag with a payload is not a frame.
+    let mut raw = vec![RESET_FLAG | 1, 0, 0, 9];
+    let crc = CRC.checksum(&raw);
+    raw.extend_from_slice(&crc.to_le_bytes());
+    let mut out = [0u8; 16];
+    let k = cobs::encode(&raw, &mut out);
+    let mut bytes = out[..k].to_vec();
+    bytes.push(0);
+    assert_eq!(decode_all(&bytes), vec![Err(FrameError::Length)]);
 }
 
 #[test]
@@ -132,7 +181,7 @@ fn every_message_round_trips() {
         max_position: 16_000,
     };
     let host = [
-        HostMessage::Identify { protocol_version: 1 },
+        HostMessage::Identify { protocol_version: 2 },
         HostMessage::GetClock,
         HostMessage::Heartbeat,
         HostMessage::ResetStepClock {
@@ -147,25 +196,39 @@ fn every_message_round_trips() {
             add: i32::MIN,
             more: true,
         },
-        HostMessage::EnableDrivers { on: true },
-        HostMessage::Clamp { hold: false },
+        HostMessage::Schedule {
+            clock: 0,
+            action: Action::EnableDrivers { on: true },
+        },
+        HostMessage::Schedule {
+            clock: u64::MAX,
+            action: Action::Clamp { hold: false },
+        },
+        HostMessage::Schedule {
+            clock: 5,
+            action: Action::Output { index: 1, high: true },
+        },
         HostMessage::EmergencyStop,
         HostMessage::ClearShutdown,
         HostMessage::ConfigureTelemetry {
             period_ticks: 1_000_000,
         },
+        HostMessage::Halt { axis: Axis::Reel },
     ];
     for m in host {
         let p = message::encode(&m).expect("fits");
         assert_eq!(message::decode::<HostMessage>(&p), Ok(m));
+        assert_eq!(p[0], m.index(), "index() is the wire variant of {m:?}");
     }
     let mcu = [
         McuMessage::Identify {
-            protocol_version: 1,
+            protocol_version: 2,
             firmware_version: 3,
             clock_hz: 1_000_000,
             receive_window: 8,
             heartbeat_timeout_ms: 250,
+            shutdown: Some(ShutdownReason::Reset),
+            outputs: 2,
             axes: [caps; 3],
         },
         McuMessage::Clock { clock: 42 },
@@ -182,7 +245,14 @@ fn every_message_round_trips() {
             clock: 9,
         },
         McuMessage::Refused {
-            reason: ShutdownReason::ShutDown,
+            seq: 200,
+            command: 4,
+            reason: RefuseReason::ShutDown,
+        },
+        McuMessage::ActionRan {
+            action: Action::Clamp { hold: false },
+            scheduled: 1_000_000,
+            clock: 1_000_003,
         },
     ];
     for m in mcu {
@@ -195,6 +265,11 @@ fn every_message_round_trips() {
         "trailing bytes are malformed"
     );
     assert!(message::decode::<HostMessage>(&[42]).is_err(), "unknown variant");
+    assert!(
+        message::decode::<HostMessage>(&[9, 7]).is_err(),
+        "bad enum value (axis 7)"
+    );
+    assert!(message::decode::<HostMessage>(&[3, 0]).is_err(), "missing bytes");
 }
 
 proptest! {
@@ -226,7 +301,14 @@ proptest! {
     #[test]
     fn decoder_fuzz(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
         for f in decode_all(&bytes).into_iter().flatten() {
-            let again = decode_all(&wire(f.seq, f.ack, &f.payload));
+            let bytes = if f.reset {
+                let mut buf = [0u8; MAX_FRAME];
+                let n = encode_reset(f.seq, f.ack, &mut buf);
+                buf[..n].to_vec()
+            } else {
+                wire(f.seq, f.ack, &f.payload)
+            };
+            let again = decode_all(&bytes);
             prop_assert_eq!(again, vec![Ok(f.clone())]);
             let _ = message::decode::<HostMessage>(&f.payload);
             let _ = message::decode::<McuMessage>(&f.payload);

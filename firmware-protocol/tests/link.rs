@@ -85,7 +85,7 @@ impl End {
             let n = self.link.send(&v.to_le_bytes(), now, &mut buf)?;
             out.send(now, &buf[..n], rng);
         }
-        while let Some(n) = self.link.poll(now, &mut buf)? {
+        while let Some(n) = self.link.poll(now, &mut buf) {
             out.send(now, &buf[..n], rng);
         }
         Ok(())
@@ -158,27 +158,45 @@ fn window_is_bounded_by_the_peer() {
 }
 
 #[test]
-fn silent_peer_is_declared_dead_after_the_retries() {
+fn silent_peer_is_declared_dead_after_the_retries_and_is_still_acknowledged() {
     let mut link: Link<8> = Link::new();
+    let mut peer: Link<8> = Link::new();
     let mut buf = [0u8; MAX_FRAME];
     link.send(&[1], 0, &mut buf).expect("sent");
     let mut now = 0;
-    let mut resent = 0;
-    loop {
+    let mut resent = Vec::new();
+    while !link.dead() {
         now += 1_000;
-        match link.poll(now, &mut buf) {
-            Ok(Some(_)) => resent += 1,
-            Ok(None) => {}
-            Err(e) => {
-                assert_eq!(e, LinkError::Timeout);
-                break;
-            }
+        if link.poll(now, &mut buf).is_some() {
+            resent.push(now);
         }
         assert!(now < 20_000_000, "must give up");
     }
-    assert_eq!(resent, 8);
-    // Backoff: 100 ms doubled up to 1 s: 0.2 + 0.4 + 0.8 + 1 + ... seconds.
-    assert!(now > 5_000_000, "gave up after {now} us");
+    // Backoff per the spec: 100 ms doubled up to 200 ms: 0.2 + 0.2 + ... seconds.
+    assert_eq!(resent.len(), 7, "dead at the 8th expiry");
+    let gaps: Vec<u64> = resent.windows(2).map(|w| w[1] - w[0]).collect();
+    assert_eq!(resent[0], 100_000);
+    assert!(gaps.iter().all(|&g| g == 200_000), "capped at 200 ms: {gaps:?}");
+    // Dead, but the peer's data is still acknowledged.
+    let n = peer.send(&[7], now, &mut buf).expect("peer sends");
+    let mut d = Decoder::new();
+    let frame = buf[..n]
+        .iter()
+        .find_map(|&b| d.push(b))
+        .expect("frame")
+        .expect("intact");
+    assert_eq!(link.receive(&frame, now), Received::Data(&[7]));
+    let n = link
+        .poll(now, &mut buf)
+        .expect("an ack goes out though the link is dead");
+    let ack = buf[..n]
+        .iter()
+        .find_map(|&b| d.push(b))
+        .expect("frame")
+        .expect("intact");
+    assert_eq!((ack.ack, ack.payload.len()), (1, 0));
+    // It keeps retransmitting at the largest RTO, for a peer that comes back.
+    assert!(link.poll(now + 200_000, &mut buf).is_some());
 }
 
 proptest! {

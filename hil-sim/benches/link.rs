@@ -5,8 +5,8 @@
 
 use std::time::{Duration, Instant};
 
-use firmware_protocol::message::{Axis, Direction, HostMessage, McuMessage};
-use hil_sim::firmware::FirmwareConfig;
+use firmware_core::FirmwareConfig;
+use firmware_protocol::message::{Axis, HostMessage, McuMessage};
 use hil_sim::runtime::{Faults, Sim};
 use tetherlab::link::serial::SerialLink;
 use tetherlab::link::MotionLink;
@@ -29,13 +29,10 @@ fn main() {
         .expect("runtime");
     rt.block_on(async {
         let mut cfg = FirmwareConfig::paper_rig();
-        cfg.axes[0].queue_capacity = u16::MAX;
-        cfg.axes[0].min_position = i32::MIN;
-        cfg.axes[0].max_position = i32::MAX;
         cfg.heartbeat_timeout_ms = 5_000;
         let sim = Sim::start(cfg, Faults::default()).expect("pty");
         let mut link = SerialLink::open(&sim.device).expect("open");
-        link.send(HostMessage::Identify { protocol_version: 1 }).await.expect("send");
+        link.send(HostMessage::Identify { protocol_version: firmware_protocol::PROTOCOL_VERSION }).await.expect("send");
         link.send(HostMessage::ClearShutdown).await.expect("send");
         let _ = round_trip(&mut link).await;
 
@@ -47,12 +44,12 @@ fn main() {
         let pct = |p: f64| rtts[((rtts.len() - 1) as f64 * p) as usize];
         println!("round trip over the pty (GetClock -> Clock, 1000 samples): p50 {:.0} us, p90 {:.0} us, p99 {:.0} us, max {:.0} us", pct(0.5), pct(0.9), pct(0.99), rtts[rtts.len() - 1]);
 
-        // Segments far in the future so the MCU only queues them.
-        link.send(HostMessage::ResetStepClock { axis: Axis::Reel, clock: u64::MAX / 4 }).await.expect("send");
+        // Messages of a segment's size (10 bytes) that the MCU executes and forgets:
+        // the queue capacity (128) does not limit the count.
         let n = 20_000;
         let t = Instant::now();
         for _ in 0..n {
-            link.send(HostMessage::QueueStep { axis: Axis::Reel, dir: Direction::Forward, interval: 1000, count: 10, add: 0, more: true }).await.expect("send");
+            link.send(HostMessage::ResetStepClock { axis: Axis::Reel, clock: u64::MAX / 4 }).await.expect("send");
         }
         let _ = round_trip(&mut link).await;
         let secs = t.elapsed().as_secs_f64();

@@ -1,14 +1,15 @@
-//! The software rig: an emulation of the motion firmware that implements
-//! `firmware-protocol/README.md` step-exactly on its own MCU clock, with its
-//! fail-safes ([`firmware`]); a pseudo-terminal transport with fault
-//! injection ([`runtime`]); and the rig dynamics of `tetherlab::dynamics`
-//! driven by the executed reel steps, which give the true th1, th2 ([`physics`]);
-//! a synthetic camera that renders the markers through a calibration ([`camera`]);
-//! and that camera as a live device streaming JPEG frames on a Unix socket ([`stream`]).
+//! The software rig: the one firmware core (`firmware-core`, the code a
+//! board runs) on emulated pins ([`board`]), behind a pseudo-terminal with
+//! fault injection and a wall-clock or virtual MCU clock ([`runtime`]); the
+//! rig dynamics of `tetherlab::dynamics` driven by the executed reel steps,
+//! which give the true th1, th2 ([`physics`]); a synthetic camera that
+//! renders the markers through a calibration ([`camera`]); and that camera as
+//! a live device streaming JPEG frames on a Unix socket ([`stream`]).
+//! [`inprocess`] runs the core on a manual clock for the conformance suite.
 
-pub mod axis;
+pub mod board;
 pub mod camera;
-pub mod firmware;
+pub mod inprocess;
 pub mod physics;
 pub mod runtime;
 pub mod stream;

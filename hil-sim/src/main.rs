@@ -1,4 +1,4 @@
-//! `tetherlab-sim`: the simulated rig firmware on a pseudo-terminal. Prints
+//! `tetherlab-sim`: the simulated rig (the firmware core on emulated pins) on a pseudo-terminal. Prints
 //! the device path on stdout (first line), then runs until killed or until
 //! `--seconds` have passed; shutdowns are reported on stderr. With
 //! `--l1-start-m` the rig physics runs on the executed reel steps; with
@@ -6,8 +6,8 @@
 
 use anyhow::Context;
 use clap::Parser;
+use firmware_core::FirmwareConfig;
 use hil_sim::camera::{Camera, CameraOptions};
-use hil_sim::firmware::FirmwareConfig;
 use hil_sim::physics::Physics;
 use hil_sim::runtime::{Faults, Sim};
 use hil_sim::stream::{serve, StreamOptions};
@@ -40,6 +40,12 @@ struct Args {
     /// Probability that a reel step stalls.
     #[arg(long, default_value_t = 0.0)]
     sim_stall_rate: f64,
+    /// Press the e-stop button at this time [s].
+    #[arg(long)]
+    sim_estop_at_s: Option<f64>,
+    /// Data frames the MCU buffers (its advertised receive window, 1 to 16).
+    #[arg(long, default_value_t = 16)]
+    receive_window: u8,
     /// Seed of the fault generator.
     #[arg(long, default_value_t = 1)]
     sim_seed: u64,
@@ -99,6 +105,7 @@ fn main() -> anyhow::Result<()> {
         disconnect_at_s: a.sim_disconnect_at_s,
         reset_at_s: a.sim_reset_at_s,
         stall_rate: a.sim_stall_rate,
+        estop_at_s: a.sim_estop_at_s,
         seed: a.sim_seed,
         time_scale: a.sim_time_scale,
     };
@@ -115,7 +122,13 @@ fn main() -> anyhow::Result<()> {
         "--jpeg-quality must be 0 to 100, got {}",
         a.jpeg_quality
     );
+    anyhow::ensure!(
+        (1..=16).contains(&a.receive_window),
+        "--receive-window must be 1 to 16, got {}",
+        a.receive_window
+    );
     let mut cfg = FirmwareConfig::paper_rig();
+    cfg.receive_window = a.receive_window;
     anyhow::ensure!(
         a.reel_steps_per_m > 0.0 && a.shaft_steps_per_rev > 0.0,
         "--reel-steps-per-m and --shaft-steps-per-rev must be > 0"

@@ -1,6 +1,8 @@
 //! The simulated rig behind a real pseudo-terminal: a thread runs the
-//! emulated firmware on a wall-clock MCU clock, moves bytes between it and the
-//! pty master, and injects faults on the way.
+//! firmware core on the emulated board ([`SimBoard`]) on a wall-clock (or
+//! scaled) MCU clock, moves bytes between it and the pty master, injects
+//! faults on the way, and feeds the executed steps and the clamp pin to the
+//! physics.
 
 use std::collections::VecDeque;
 use std::fs::File;
@@ -12,11 +14,12 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use firmware_core::{Firmware, FirmwareConfig, Stats};
 use firmware_protocol::message::ShutdownReason;
 use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
-use crate::firmware::{Firmware, FirmwareConfig, Rng};
+use crate::board::{Pin, Rng, SimBoard};
 use crate::physics::{Physics, Truth};
 
 /// Faults to inject, all off by default.
@@ -36,6 +39,8 @@ pub struct Faults {
     pub reset_at_s: Option<f64>,
     /// Probability that a reel step is lost (the motor stalls).
     pub stall_rate: f64,
+    /// Press the e-stop button at this MCU time [s] (and keep it pressed).
+    pub estop_at_s: Option<f64>,
     /// Seed of the fault generator.
     pub seed: u64,
     /// Fast mode: the MCU clock runs this many times faster than the wall
@@ -60,6 +65,10 @@ pub struct Record {
     pub resets: u32,
     /// True rig state from the physics, every 10 ms after the clamp released.
     pub truth: Vec<Truth>,
+    /// MCU clock at which the clamp pin released, if it did.
+    pub released_at: Option<u64>,
+    /// The core's counters (receive overruns among them).
+    pub stats: Stats,
 }
 
 /// A running simulated rig.
@@ -207,7 +216,7 @@ impl Wire {
 
 fn run(
     master: File,
-    cfg: FirmwareConfig,
+    mut cfg: FirmwareConfig,
     faults: Faults,
     mut physics: Option<Physics>,
     record: &Mutex<Record>,
@@ -215,25 +224,23 @@ fn run(
 ) {
     let start = Instant::now();
     let scale = faults.time_scale.unwrap_or(1.0).max(1e-3);
-    let ticks = |t: Duration| (t.as_secs_f64() * f64::from(cfg.clock_hz) * scale) as u64;
-    let watchdog = (f64::from(cfg.heartbeat_timeout_ms) * 1e-3 * f64::from(cfg.clock_hz) * scale) as u64;
+    let hz = f64::from(cfg.clock_hz);
+    let ticks = |t: Duration| (t.as_secs_f64() * hz * scale) as u64;
+    // The watchdog stays in wall time when the MCU clock runs faster.
+    cfg.watchdog_ticks = Some((f64::from(cfg.heartbeat_timeout_ms) * 1e-3 * hz * scale) as u64);
     let mut master = Some(master);
     let mut fw = Firmware::boot(cfg, 0);
-    fw.stall_rate = faults.stall_rate;
-    fw.watchdog_ticks = Some(watchdog);
-    for i in 0..3 {
-        fw.axis_mut(i).log = Some(Vec::new());
-    }
+    let mut board = SimBoard::default();
+    board.stall_rate = faults.stall_rate;
     let mut rng = Rng(faults.seed.max(1));
     let (mut to_fw, mut to_host) = (Wire::new(), Wire::new());
     let mut buf = [0u8; 4096];
     let mut reset_done = false;
-    let mut base = [0i32; 3];
     while !stop.load(Ordering::SeqCst) {
         let elapsed = start.elapsed();
         let now = ticks(elapsed);
         let now_us = elapsed.as_micros() as u64;
-        let t_s = now as f64 / f64::from(cfg.clock_hz);
+        let t_s = now as f64 / hz;
         if faults.disconnect_at_s.is_some_and(|d| t_s >= d) && master.is_some() {
             master = None;
             if let Ok(mut r) = record.lock() {
@@ -241,20 +248,16 @@ fn run(
             }
         }
         if !reset_done && faults.reset_at_s.is_some_and(|r| t_s >= r) {
+            // A reboot: the core starts over; the motors stay where they are.
             reset_done = true;
-            let keep = collect_steps(&fw, &base);
-            base = std::array::from_fn(|i| keep[i].last().map_or(base[i], |s| s.1));
-            push_steps(record, &keep);
             fw = Firmware::boot(cfg, now);
-            fw.stall_rate = faults.stall_rate;
-            fw.watchdog_ticks = Some(watchdog);
-            for i in 0..3 {
-                fw.axis_mut(i).log = Some(Vec::new());
-            }
+            board.drivers_on = false;
+            board.clamp_hold = true;
             if let Ok(mut r) = record.lock() {
                 r.resets += 1;
             }
         }
+        board.estop = faults.estop_at_s.is_some_and(|e| t_s >= e);
         if let Some(m) = master.as_mut() {
             match m.read(&mut buf) {
                 Ok(n) if n > 0 => to_fw.push(&buf[..n], now_us, &faults, &mut rng),
@@ -266,10 +269,10 @@ fn run(
         }
         let incoming = to_fw.due(now_us);
         if !incoming.is_empty() {
-            fw.receive(&incoming, now);
+            fw.receive(&incoming, now, &mut board);
         }
-        fw.advance(now);
-        let out = fw.take_output();
+        fw.advance(now, &mut board);
+        let out = board.take_output();
         to_host.push(&out, now_us, &faults, &mut rng);
         let ready = to_host.due(now_us);
         if let Some(m) = master.as_mut() {
@@ -277,13 +280,17 @@ fn run(
                 let _ = m.write_all(&ready);
             }
         }
-        let steps = collect_steps(&fw, &base);
+        let steps = std::mem::take(&mut board.steps);
+        let release = board
+            .pins
+            .drain(..)
+            .find(|&(pin, hold, _)| pin == Pin::Clamp && !hold)
+            .map(|p| p.2);
         let mut new_truth = Vec::new();
         if let Some(ph) = physics.as_mut() {
-            let hz = f64::from(cfg.clock_hz);
             ph.add_steps(steps[0].iter().map(|&(t, p)| (t as f64 / hz, p)));
-            if !fw.clamp_hold() {
-                ph.release(now as f64 / hz);
+            if let Some(at) = release {
+                ph.release(at as f64 / hz);
             }
             ph.advance(now as f64 / hz);
             new_truth = std::mem::take(&mut ph.truth);
@@ -292,32 +299,15 @@ fn run(
             r.truth.extend(new_truth);
             r.now = now;
             r.last_host_frame = fw.last_host_frame();
-            r.shutdowns = fw.shutdowns.clone();
-        }
-        push_steps(record, &steps);
-        for i in 0..3 {
-            if let Some(log) = fw.axis_mut(i).log.as_mut() {
-                log.clear();
+            r.shutdowns.clone_from(&board.shutdowns);
+            r.stats = fw.stats();
+            if r.released_at.is_none() {
+                r.released_at = release;
+            }
+            for (log, new) in r.steps.iter_mut().zip(&steps) {
+                log.extend_from_slice(new);
             }
         }
         std::thread::sleep(Duration::from_micros(100));
-    }
-}
-
-fn collect_steps(fw: &Firmware, base: &[i32; 3]) -> [Vec<(u64, i32)>; 3] {
-    std::array::from_fn(|i| {
-        fw.axis(i)
-            .log
-            .as_ref()
-            .map(|l| l.iter().map(|&(t, p)| (t, p + base[i])).collect())
-            .unwrap_or_default()
-    })
-}
-
-fn push_steps(record: &Mutex<Record>, steps: &[Vec<(u64, i32)>; 3]) {
-    if let Ok(mut r) = record.lock() {
-        for (log, new) in r.steps.iter_mut().zip(steps) {
-            log.extend_from_slice(new);
-        }
     }
 }

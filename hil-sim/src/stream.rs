@@ -15,8 +15,8 @@ use opencv::imgcodecs;
 use tetherlab::dynamics::Model;
 use tetherlab::vision::socket::{encode_header, FrameHeader};
 
+use crate::board::Rng;
 use crate::camera::{Camera, MarkerTruth};
-use crate::firmware::Rng;
 use crate::runtime::TruthSource;
 
 /// How the camera streams.

@@ -1,8 +1,8 @@
 //! The host link against the simulated firmware over a real pseudo-terminal,
 //! through the serialport crate: clean and lossy runs, disconnect, reset, limits.
 
+use firmware_core::FirmwareConfig;
 use firmware_protocol::message::ShutdownReason;
-use hil_sim::firmware::FirmwareConfig;
 use hil_sim::runtime::{Faults, Record, Sim};
 use tetherlab::link::serial::SerialLink;
 use tetherlab::link::session::{Rig, StreamConfig, StreamReport};

@@ -107,6 +107,8 @@ pub struct Timing {
     pub speedup: f64,
     /// Streamer wake-up lateness p50, p99, max [ms].
     pub streaming_jitter_ms: [f64; 3],
+    /// Executed minus scheduled MCU clock of the clamp release, as the MCU reported it [ms].
+    pub release_error_ms: Option<f64>,
     /// Smallest lead of a segment over its first step [ms].
     pub min_segment_lead_ms: f64,
     /// Camera exposure to live estimate, p50, p99, max [ms].

@@ -160,13 +160,14 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     // Spin-up to the last frame recorded and logged.
     let wall_s = wall_start.elapsed().as_secs_f64();
     let latency = estimator.await.unwrap_or_default();
+    let clock_hz = f64::from(rig.info.clock_hz);
     drop(rig);
     drop(status_tx);
     let _ = view.await;
 
     summary.status = status.into();
     summary.reason = reason;
-    summary.timing = timing(rig_s, &stats, wall_s, &latency);
+    summary.timing = timing(rig_s, &stats, wall_s, &latency, clock_hz);
     let model = Model::new(&req.rig.params);
     let inputs = summary::Inputs {
         dir,

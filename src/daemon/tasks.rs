@@ -54,6 +54,14 @@ pub(super) fn event_handler(
             phase(&status, p, t);
         }
         StreamEvent::Steady { measured_radps } => info!(measured_radps, "table at a steady rate"),
+        StreamEvent::ActionRan {
+            action,
+            scheduled,
+            clock,
+        } => {
+            let late_ms = (scheduled > 0).then(|| (clock as f64 - scheduled as f64) / report_hz(&report) * 1e3);
+            info!(?action, scheduled, clock, late_ms, "the MCU ran a timed action");
+        }
         StreamEvent::Telemetry(t) => {
             let Some(r) = &report else { return };
             let t_run = r.run_time_s(t.clock as f64);
@@ -70,6 +78,10 @@ pub(super) fn event_handler(
             });
         }
     }
+}
+
+fn report_hz(r: &Option<StreamReport>) -> f64 {
+    r.as_ref().map_or(1e6, |r| f64::from(r.clock_hz))
 }
 
 /// The live estimator: a causal Kalman estimate per angle for the view, and
@@ -94,7 +106,7 @@ pub(super) async fn estimate(
     latency
 }
 
-pub(super) fn timing(rig_s: f64, stats: &StreamStats, wall_s: f64, latency: &[f64]) -> Timing {
+pub(super) fn timing(rig_s: f64, stats: &StreamStats, wall_s: f64, latency: &[f64], clock_hz: f64) -> Timing {
     let pct = |v: &[f64], scale: f64| -> [f64; 3] {
         let mut v: Vec<f64> = v.iter().map(|x| x * scale).collect();
         v.sort_by(f64::total_cmp);
@@ -111,6 +123,7 @@ pub(super) fn timing(rig_s: f64, stats: &StreamStats, wall_s: f64, latency: &[f6
         speedup: rig_s / wall_s,
         streaming_jitter_ms: pct(&stats.lateness_s, 1e3),
         min_segment_lead_ms: 1e3 * stats.min_lead_s,
+        release_error_ms: stats.release.and_then(|r| r.error_s(clock_hz)).map(|e| e * 1e3),
         camera_to_estimate_ms: (!latency.is_empty()).then(|| pct(latency, 1e3)),
         segments_sent: stats.segments_sent,
     }

@@ -1,7 +1,7 @@
 //! What a running stream reports: its phases, MCU telemetry, clock fits and
 //! its own timing health.
 
-use firmware_protocol::message::AXES;
+use firmware_protocol::message::{Action, AXES};
 
 use super::session::StreamReport;
 
@@ -47,6 +47,15 @@ pub enum StreamEvent {
     Telemetry(Telemetry),
     /// A new clock fit `(a, b)` of `mcu = a + b host_s`.
     ClockFit((f64, f64)),
+    /// The MCU ran a timed action.
+    ActionRan {
+        /// What.
+        action: Action,
+        /// Its scheduled MCU clock (0: at once) [ticks].
+        scheduled: u64,
+        /// When it ran [ticks].
+        clock: u64,
+    },
     /// The table rate measured before release [rad/s].
     Steady {
         /// Rate [rad/s].
@@ -89,4 +98,22 @@ pub struct StreamStats {
     pub min_lead_s: f64,
     /// Segments sent.
     pub segments_sent: u64,
+    /// The clamp release: scheduled and executed MCU clock.
+    pub release: Option<Release>,
+}
+
+/// The clamp release as scheduled and as the MCU reported it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Release {
+    /// Scheduled MCU clock [ticks].
+    pub scheduled: u64,
+    /// Executed MCU clock [ticks], once reported.
+    pub clock: Option<u64>,
+}
+
+impl Release {
+    /// Executed minus scheduled [s], once reported.
+    pub fn error_s(&self, clock_hz: f64) -> Option<f64> {
+        self.clock.map(|c| (c as f64 - self.scheduled as f64) / clock_hz)
+    }
 }

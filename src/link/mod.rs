@@ -15,7 +15,7 @@ pub mod steps;
 
 use std::time::Instant;
 
-use firmware_protocol::message::{HostMessage, McuMessage, ShutdownReason};
+use firmware_protocol::message::{HostMessage, McuMessage, RefuseReason, ShutdownReason};
 
 /// Why the link or a run over it stopped.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -44,6 +44,16 @@ pub enum LinkError {
         reason: ShutdownReason,
         /// When.
         clock: u64,
+    },
+    /// The MCU refused a message the run depends on.
+    #[error("the MCU refused {command} (frame seq {seq}): {reason:?}")]
+    Refused {
+        /// The refused message's name.
+        command: &'static str,
+        /// Its frame's sequence number.
+        seq: u8,
+        /// Why.
+        reason: RefuseReason,
     },
     /// The MCU rebooted during the session.
     #[error("the MCU was reset during the run")]

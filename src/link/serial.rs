@@ -1,15 +1,19 @@
 //! The rig's serial device: the protocol's framing and link layer on a
 //! dedicated I/O thread (the serialport crate is blocking), with tokio
-//! channels to the async side. The thread sends heartbeats by itself and
-//! treats `Ok(0)`, BrokenPipe, EIO and a dead link (no acks) as a disconnect.
+//! channels to the async side. The thread resets the link when it opens
+//! (spec section 3.1), sends at most the MCU's advertised receive window,
+//! sends heartbeats by itself, and treats `Ok(0)`, BrokenPipe, EIO and a
+//! dead link (no acks) as a disconnect and a link-reset frame from the MCU
+//! as its reboot.
 
+use std::collections::VecDeque;
 use std::io::ErrorKind;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use firmware_protocol::frame::Decoder;
-use firmware_protocol::link::{Link, LinkError as ProtoLinkError, Received};
-use firmware_protocol::message::{self, HostMessage, McuMessage, ShutdownReason};
+use firmware_protocol::frame::{encode_reset, Decoder};
+use firmware_protocol::link::{Link, Received};
+use firmware_protocol::message::{self, HostMessage, McuMessage};
 use firmware_protocol::MAX_FRAME;
 use tokio::sync::mpsc;
 
@@ -17,6 +21,9 @@ use super::{LinkError, MotionLink};
 
 /// Host silence after which the I/O thread sends a `Heartbeat`.
 const HEARTBEAT_EVERY: Duration = Duration::from_millis(50);
+
+/// The largest MCU receive window the host can use (the protocol allows < 128).
+const MAX_HOST_WINDOW: usize = 64;
 
 /// What the I/O thread reports.
 #[derive(Debug)]
@@ -89,6 +96,50 @@ fn send(port: &mut Box<dyn serialport::SerialPort>, bytes: &[u8]) -> Result<(), 
         .map_err(|e| LinkError::Disconnected(format!("write failed: {e}")))
 }
 
+/// How long the link reset may take before the device is declared silent.
+const RESET_PATIENCE: Duration = Duration::from_secs(2);
+
+/// The link reset of spec section 3.1: a reset frame with a fresh nonce
+/// every 50 ms until the MCU answers one with that nonce echoed. Frames of
+/// an earlier session that are still on the wire are ignored meanwhile.
+fn reset_link(port: &mut Box<dyn serialport::SerialPort>, decoder: &mut Decoder) -> Result<(), LinkError> {
+    let start = Instant::now();
+    let mut frame = [0u8; MAX_FRAME];
+    let mut read_buf = [0u8; 512];
+    let mut nonce = 0u8;
+    let mut sent = start - HEARTBEAT_EVERY;
+    while start.elapsed() < RESET_PATIENCE {
+        if sent.elapsed() >= HEARTBEAT_EVERY {
+            nonce = nonce % 255 + 1;
+            let n = encode_reset(nonce, 0, &mut frame);
+            send(port, &frame[..n])?;
+            sent = Instant::now();
+        }
+        match port.read(&mut read_buf) {
+            Ok(0) => return Err(LinkError::Disconnected("the device closed (read returned 0)".into())),
+            Ok(n) => {
+                let answered = read_buf[..n]
+                    .iter()
+                    .filter_map(|&b| decoder.push(b))
+                    .any(|f| f.is_ok_and(|f| f.reset && f.ack == nonce));
+                if answered {
+                    return Ok(());
+                }
+            }
+            Err(e) if is_quiet(&e) => {}
+            Err(e) => return Err(LinkError::Disconnected(format!("read failed: {e}"))),
+        }
+    }
+    Err(LinkError::Timeout("the MCU's answer to a link reset"))
+}
+
+fn is_quiet(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted
+    )
+}
+
 fn io_thread(
     mut port: Box<dyn serialport::SerialPort>,
     mut out: mpsc::Receiver<HostMessage>,
@@ -96,18 +147,21 @@ fn io_thread(
 ) {
     let start = Instant::now();
     let now_us = || start.elapsed().as_micros() as u64;
-    // Retransmissions must beat the MCU's 250 ms watchdog: cap the backoff at 200 ms.
-    let mut link: Link<16> = Link::with_rto(firmware_protocol::RtoEstimator::new(100_000, 25_000, 200_000));
+    // The window is the MCU's advertised receive window once `Identify` arrives.
+    let mut link: Link<{ MAX_HOST_WINDOW }> = Link::new();
+    link.set_peer_window(1);
     let mut decoder = Decoder::new();
     let mut frame = [0u8; MAX_FRAME];
     let mut read_buf = [0u8; 512];
     let mut last_sent = Instant::now();
-    let mut backlog: std::collections::VecDeque<HostMessage> = std::collections::VecDeque::new();
+    let mut backlog: VecDeque<HostMessage> = VecDeque::new();
+    // What went out under which seq, to name the message of a `Refused`.
+    let mut sent_log: VecDeque<(u8, HostMessage)> = VecDeque::new();
     let close = |e: LinkError| {
         let _ = events.blocking_send(Event::Closed(e));
     };
-    // Flush a receiver that may have started mid-frame.
-    if let Err(e) = send(&mut port, &[0]) {
+    // Flush a receiver that may have started mid-frame, then start a session.
+    if let Err(e) = send(&mut port, &[0]).and_then(|()| reset_link(&mut port, &mut decoder)) {
         return close(e);
     }
     loop {
@@ -133,12 +187,17 @@ fn io_thread(
         while link.can_send() {
             let Some(m) = backlog.pop_front() else { break };
             let Ok(payload) = message::encode(&m) else { continue };
+            let seq = link.next_seq();
             match link.send(&payload, now_us(), &mut frame) {
                 Ok(n) => {
                     if let Err(e) = send(&mut port, &frame[..n]) {
                         return close(e);
                     }
                     last_sent = Instant::now();
+                    sent_log.push_back((seq, m));
+                    if sent_log.len() > 256 {
+                        sent_log.pop_front();
+                    }
                 }
                 Err(_) => {
                     backlog.push_front(m);
@@ -146,19 +205,15 @@ fn io_thread(
                 }
             }
         }
-        match link.poll(now_us(), &mut frame) {
-            Ok(Some(n)) => {
-                if let Err(e) = send(&mut port, &frame[..n]) {
-                    return close(e);
-                }
+        if let Some(n) = link.poll(now_us(), &mut frame) {
+            if let Err(e) = send(&mut port, &frame[..n]) {
+                return close(e);
             }
-            Ok(None) => {}
-            Err(ProtoLinkError::Timeout) => {
-                return close(LinkError::Disconnected(
-                    "no acknowledgement from the MCU (link timeout)".into(),
-                ))
-            }
-            Err(ProtoLinkError::WindowFull) => {}
+        }
+        if link.dead() {
+            return close(LinkError::Disconnected(
+                "no acknowledgement from the MCU (link dead after 8 retransmission timeouts)".into(),
+            ));
         }
         match port.read(&mut read_buf) {
             Ok(0) => return close(LinkError::Disconnected("the device closed (read returned 0)".into())),
@@ -166,42 +221,30 @@ fn io_thread(
                 let at = Instant::now();
                 for &b in &read_buf[..n] {
                     let Some(Ok(f)) = decoder.push(b) else { continue };
-                    let received = link.receive(&f, now_us());
-                    let payload: &[u8] = match received {
+                    let payload: &[u8] = match link.receive(&f, now_us()) {
                         Received::Data(p) => p,
-                        // The MCU's sequence numbers restart at boot: recognise its reset report anyway.
-                        Received::Duplicate | Received::OutOfOrder => match message::decode::<McuMessage>(&f.payload) {
-                            Ok(McuMessage::Shutdown {
-                                reason: ShutdownReason::Reset,
-                                clock,
-                            }) => {
-                                let _ = events.blocking_send(Event::Message(
-                                    McuMessage::Shutdown {
-                                        reason: ShutdownReason::Reset,
-                                        clock,
-                                    },
-                                    at,
-                                ));
-                                continue;
-                            }
-                            _ => continue,
-                        },
-                        Received::AckOnly => continue,
+                        // An answer to an earlier reset of ours is stale; nonce 0 means the MCU lost the session.
+                        Received::Reset(_, 0) => return close(LinkError::Reset),
+                        _ => continue,
                     };
-                    match message::decode::<McuMessage>(payload) {
-                        Ok(m) => {
-                            if events.blocking_send(Event::Message(m, at)).is_err() {
-                                return;
-                            }
-                        }
+                    let msg = match message::decode::<McuMessage>(payload) {
+                        Ok(m) => m,
                         Err(_) => return close(LinkError::Protocol("malformed message from the MCU".into())),
+                    };
+                    match msg {
+                        McuMessage::Identify { receive_window, .. } => link.set_peer_window(receive_window),
+                        McuMessage::Refused { seq, reason, .. } => {
+                            let what = sent_log.iter().rev().find(|s| s.0 == seq).map(|s| s.1);
+                            tracing::warn!(seq, ?what, ?reason, "the MCU refused a message");
+                        }
+                        _ => {}
+                    }
+                    if events.blocking_send(Event::Message(msg, at)).is_err() {
+                        return;
                     }
                 }
             }
-            Err(e)
-                if e.kind() == ErrorKind::TimedOut
-                    || e.kind() == ErrorKind::WouldBlock
-                    || e.kind() == ErrorKind::Interrupted => {}
+            Err(e) if is_quiet(&e) => {}
             Err(e) => return close(LinkError::Disconnected(format!("read failed: {e}"))),
         }
     }

@@ -4,12 +4,12 @@
 
 use std::time::{Duration, Instant};
 
-use firmware_protocol::message::{AxisCaps, HostMessage, McuMessage, ShutdownReason, AXES};
+use firmware_protocol::message::{AxisCaps, HostMessage, McuMessage, RefuseReason, ShutdownReason, AXES};
 use firmware_protocol::PROTOCOL_VERSION;
 
 use super::axes::{check_limits, ShaftMotion, STEP_DT_S};
 use super::clock::ClockSync;
-pub use super::events::{Phase, StreamEnd, StreamEvent, StreamStats, Telemetry};
+pub use super::events::{Phase, Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
 use crate::profile::Profile;
@@ -29,6 +29,8 @@ pub struct McuInfo {
     pub axes: [AxisCaps; AXES],
     /// Firmware build.
     pub firmware_version: u16,
+    /// Why it was shut down when the host connected (`Reset` after boot).
+    pub shutdown_at_connect: Option<ShutdownReason>,
 }
 
 /// How to run a transit on the rig.
@@ -48,6 +50,8 @@ pub struct StreamConfig {
     pub lookahead_s: f64,
     /// Release the clamp this long before the transit [s].
     pub release_lead_s: f64,
+    /// Largest error of the clamp release's executed MCU clock against its schedule [s].
+    pub release_tolerance_s: f64,
     /// Telemetry period on the MCU clock [s].
     pub telemetry_period_s: f64,
     /// Largest relative error of the measured table rate at release; `None`: not checked.
@@ -64,6 +68,7 @@ impl Default for StreamConfig {
             lead_s: 0.5,
             lookahead_s: 1.0,
             release_lead_s: 0.05,
+            release_tolerance_s: 1e-3,
             telemetry_period_s: 0.02,
             steady_tolerance: Some(0.01),
         }
@@ -134,6 +139,7 @@ impl<L: MotionLink> Rig<L> {
                     heartbeat_timeout_ms,
                     axes,
                     firmware_version,
+                    shutdown,
                     ..
                 } => {
                     break McuInfo {
@@ -142,10 +148,12 @@ impl<L: MotionLink> Rig<L> {
                         heartbeat_timeout_ms,
                         axes,
                         firmware_version,
+                        shutdown_at_connect: shutdown,
                     };
                 }
                 McuMessage::Refused {
-                    reason: ShutdownReason::VersionMismatch,
+                    reason: RefuseReason::VersionMismatch,
+                    ..
                 } => {
                     return Err(LinkError::Protocol(format!(
                         "the MCU does not speak protocol version {PROTOCOL_VERSION}"
@@ -154,7 +162,10 @@ impl<L: MotionLink> Rig<L> {
                 _ => continue,
             }
         };
-        link.send(HostMessage::ClearShutdown).await?;
+        if let Some(reason) = info.shutdown_at_connect {
+            tracing::info!(?reason, "the MCU was shut down at connect: clearing it");
+            link.send(HostMessage::ClearShutdown).await?;
+        }
         let mut rig = Self {
             link,
             info,
@@ -184,6 +195,7 @@ impl<L: MotionLink> Rig<L> {
                     return Ok(());
                 }
                 McuMessage::Shutdown { reason, clock } => return Err(shutdown(reason, clock)),
+                McuMessage::Refused { seq, command, reason } => return Err(refused(seq, command, reason)),
                 _ => {}
             }
         }
@@ -244,6 +256,14 @@ fn shutdown(reason: ShutdownReason, clock: u64) -> LinkError {
         LinkError::Reset
     } else {
         LinkError::Shutdown { reason, clock }
+    }
+}
+
+fn refused(seq: u8, command: u8, reason: RefuseReason) -> LinkError {
+    LinkError::Refused {
+        command: HostMessage::name_of(command),
+        seq,
+        reason,
     }
 }
 

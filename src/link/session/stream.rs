@@ -3,9 +3,11 @@
 
 use std::time::{Duration, Instant};
 
-use firmware_protocol::message::{Axis, HostMessage, McuMessage};
+use firmware_protocol::message::{Action, Axis, HostMessage, McuMessage};
 
-use super::{shutdown, Phase, Rig, StreamConfig, StreamEnd, StreamEvent, StreamReport, StreamStats, Telemetry};
+use super::{
+    refused, shutdown, Phase, Release, Rig, StreamConfig, StreamEnd, StreamEvent, StreamReport, StreamStats, Telemetry,
+};
 use crate::link::axes::{spin_down_plan, AxisStream};
 use crate::link::{LinkError, MotionLink};
 use crate::profile::Profile;
@@ -55,12 +57,16 @@ impl<L: MotionLink> Rig<L> {
         if let Some(fit) = self.sync.fit() {
             on_event(StreamEvent::ClockFit(fit));
         }
-        self.link.send(HostMessage::Clamp { hold: true }).await?;
+        self.link.send(schedule(0, Action::Clamp { hold: true })).await?;
         let period = ((cfg.telemetry_period_s * hz) as u32).max(1);
         self.link
             .send(HostMessage::ConfigureTelemetry { period_ticks: period })
             .await?;
-        self.link.send(HostMessage::EnableDrivers { on: true }).await?;
+        // The drivers come on at a set clock, shortly before the first step.
+        let enable_at = start_clock - (0.1 * cfg.lead_s * hz) as u64;
+        self.link
+            .send(schedule(enable_at, Action::EnableDrivers { on: true }))
+            .await?;
         let mut shaft = AxisStream::new(Axis::MainShaft, &report.shaft, self.info.axes[1].queue_capacity);
         let mut reel = AxisStream::new(Axis::Reel, &report.reel, self.info.axes[0].queue_capacity);
         for a in [&shaft, &reel] {
@@ -84,10 +90,13 @@ impl<L: MotionLink> Rig<L> {
         let mut shaft_log: std::collections::VecDeque<(u64, i32)> = Default::default();
         let mut last_sync = Instant::now();
         let mut clock_request: Option<f64> = None;
+        let mut release: Option<Release> = None;
         let mut tick = tokio::time::interval(Duration::from_millis(2));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
             let now = self.mcu_now();
+            // Host time the scheduled release needs to reach the MCU ahead of its clock, in ticks.
+            let release_margin = 0.02 * self.sync.fit().map_or(hz, |f| f.1);
             let next = match phase {
                 Phase::SpinUp if now >= release_at => Some(Phase::Release),
                 Phase::Release if now >= report.reel.start_clock as f64 => Some(Phase::Transit),
@@ -95,33 +104,36 @@ impl<L: MotionLink> Rig<L> {
                 Phase::Observe if now >= observe_end => Some(Phase::Stop),
                 _ => None,
             };
-            let mut next = next;
-            if next == Some(Phase::Release) {
-                if let Some(tol) = cfg.steady_tolerance {
-                    let steady_from = report.shaft.start_clock as f64 + report.motion.ramp_s * hz;
-                    let spr = f64::from(self.info.axes[1].steps_per_unit);
-                    match shaft_rate(&shaft_log, steady_from, hz, spr) {
-                        Some(r) if (r / cfg.omega_radps - 1.0).abs() <= tol => {
-                            on_event(StreamEvent::Steady { measured_radps: r })
-                        }
-                        // Telemetry lags (a lossy link): release as soon as it shows the rate, before the transit.
-                        None if now < report.reel.start_clock as f64 => next = None,
-                        rate => {
-                            return Err(LinkError::Fault(format!(
-                                "the main shaft is not at a steady {:.4} rad/s before release (measured {})",
-                                cfg.omega_radps,
-                                rate.map_or("nothing: no telemetry of 0.2 s at speed".into(), |r| format!(
-                                    "{r:.4} rad/s"
-                                ))
-                            )))
-                        }
+            // The release is a timed action on the MCU clock, scheduled once the table is steady.
+            if release.is_none() {
+                match self.steady_rate(cfg, &report, &shaft_log, now) {
+                    Ok(Some(measured_radps)) => {
+                        on_event(StreamEvent::Steady { measured_radps });
+                        self.link
+                            .send(schedule(release_at as u64, Action::Clamp { hold: false }))
+                            .await?;
+                        release = Some(Release {
+                            scheduled: release_at as u64,
+                            clock: None,
+                        });
                     }
+                    Ok(None) if now < release_at - release_margin => {}
+                    Ok(None) => {
+                        return Err(LinkError::Fault(
+                            "no telemetry of the main shaft at speed in time to schedule the clamp release".into(),
+                        ))
+                    }
+                    Err(e) => return Err(e),
+                }
+            }
+            if let Some(Release { scheduled, clock: None }) = release {
+                if now > scheduled as f64 + 4.0 * release_margin {
+                    return Err(LinkError::Fault(format!(
+                        "the MCU did not report the clamp release scheduled at MCU clock {scheduled}"
+                    )));
                 }
             }
             if let Some(p) = next {
-                if p == Phase::Release {
-                    self.link.send(HostMessage::Clamp { hold: false }).await?;
-                }
                 phase = p;
                 on_event(StreamEvent::Phase {
                     phase,
@@ -168,6 +180,22 @@ impl<L: MotionLink> Rig<L> {
                 at = tick.tick() => stats.lateness_s.push(at.elapsed().as_secs_f64()),
                 r = self.link.recv() => match r? {
                     (McuMessage::Shutdown { reason, clock }, _) => return Err(shutdown(reason, clock)),
+                    (McuMessage::Refused { seq, command, reason }, _) => return Err(refused(seq, command, reason)),
+                    (McuMessage::ActionRan { action, scheduled, clock }, _) => {
+                        on_event(StreamEvent::ActionRan { action, scheduled, clock });
+                        if let (Action::Clamp { hold: false }, Some(r)) = (action, release.as_mut()) {
+                            r.clock = Some(clock);
+                            stats.release = Some(*r);
+                            let error_s = r.error_s(hz).unwrap_or(0.0);
+                            if error_s.abs() > cfg.release_tolerance_s {
+                                return Err(LinkError::Fault(format!(
+                                    "the clamp released {:.3} ms from its schedule (MCU clock {clock}, scheduled {scheduled}); limit {:.3} ms",
+                                    error_s * 1e3,
+                                    cfg.release_tolerance_s * 1e3
+                                )));
+                            }
+                        }
+                    }
                     (McuMessage::Clock { clock }, at) => {
                         if let Some(sent) = clock_request.take() {
                             self.sync.add(sent, (at - self.epoch).as_secs_f64(), clock);
@@ -198,10 +226,45 @@ impl<L: MotionLink> Rig<L> {
         self.link
             .send(HostMessage::ConfigureTelemetry { period_ticks: 0 })
             .await?;
-        self.link.send(HostMessage::EnableDrivers { on: false }).await?;
+        self.link.send(schedule(0, Action::EnableDrivers { on: false })).await?;
         stats.min_lead_s = shaft.min_lead_ticks.min(reel.min_lead_ticks) / hz;
         Ok((report, end_kind, stats))
     }
+}
+
+impl<L: MotionLink> Rig<L> {
+    /// The table rate measured after the spin-up, if telemetry covers 0.2 s
+    /// of it; a rate off by more than the tolerance is a fault. With no
+    /// tolerance configured, the rate is taken as planned.
+    fn steady_rate(
+        &self,
+        cfg: &StreamConfig,
+        report: &StreamReport,
+        log: &std::collections::VecDeque<(u64, i32)>,
+        now: f64,
+    ) -> Result<Option<f64>, LinkError> {
+        let hz = f64::from(self.info.clock_hz);
+        let steady_from = report.shaft.start_clock as f64 + report.motion.ramp_s * hz;
+        let Some(tol) = cfg.steady_tolerance else {
+            return Ok(Some(cfg.omega_radps));
+        };
+        if now < steady_from {
+            return Ok(None);
+        }
+        let spr = f64::from(self.info.axes[1].steps_per_unit);
+        match shaft_rate(log, steady_from, hz, spr) {
+            Some(r) if (r / cfg.omega_radps - 1.0).abs() <= tol => Ok(Some(r)),
+            Some(r) => Err(LinkError::Fault(format!(
+                "the main shaft is not at a steady {:.4} rad/s before release (measured {r:.4} rad/s)",
+                cfg.omega_radps
+            ))),
+            None => Ok(None),
+        }
+    }
+}
+
+fn schedule(clock: u64, action: Action) -> HostMessage {
+    HostMessage::Schedule { clock, action }
 }
 
 /// Table rate [rad/s] from shaft telemetry after `from_clock` (the end of the

@@ -1,0 +1,170 @@
+//! One stepper axis: its segment queue and the step-time generator
+//! (`t(i) = t(i-1) + interval + (i-1) add`, Klipper's `queue_step`).
+
+use firmware_protocol::message::{AxisCaps, Direction, ShutdownReason};
+
+use crate::config::MAX_QUEUE;
+
+/// A queued segment (see `QueueStep` in the spec).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Segment {
+    forward: bool,
+    interval: u32,
+    count: u16,
+    add: i32,
+    more: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Active {
+    seg: Segment,
+    remaining: u16,
+    next_interval: i64,
+}
+
+/// What executing the next due step did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Stepped {
+    /// Direction of the step.
+    pub forward: bool,
+    /// The axis ran out of segments after one sent with `more = true`.
+    pub underrun: bool,
+}
+
+/// State of one axis.
+#[derive(Debug, Clone)]
+pub(crate) struct Axis {
+    caps: AxisCaps,
+    /// Shortest allowed interval: `ceil(clock_hz / max_step_rate_hz)` [ticks].
+    min_interval: u64,
+    position: i32,
+    /// Position after every queued and running segment [steps].
+    end_position: i64,
+    last_step_clock: u64,
+    queue: heapless::Deque<Segment, MAX_QUEUE>,
+    active: Option<Active>,
+}
+
+impl Axis {
+    pub fn new(caps: AxisCaps, clock_hz: u32) -> Self {
+        let rate = u64::from(caps.max_step_rate_hz.max(1));
+        Self {
+            caps,
+            min_interval: u64::from(clock_hz).div_ceil(rate),
+            position: 0,
+            end_position: 0,
+            last_step_clock: 0,
+            queue: heapless::Deque::new(),
+            active: None,
+        }
+    }
+
+    pub fn position(&self) -> i32 {
+        self.position
+    }
+
+    /// Segments waiting, the executing one included.
+    pub fn queue_depth(&self) -> u16 {
+        (self.queue.len() + usize::from(self.active.is_some())) as u16
+    }
+
+    pub fn is_busy(&self) -> bool {
+        self.active.is_some() || !self.queue.is_empty()
+    }
+
+    /// Sets the time of the last step; the caller checks the axis is idle.
+    pub fn reset_step_clock(&mut self, clock: u64) {
+        self.last_step_clock = clock;
+    }
+
+    /// Checks a segment received at `now` and queues it (section 6 of the spec).
+    pub fn queue(
+        &mut self,
+        dir: Direction,
+        interval: u32,
+        count: u16,
+        add: i32,
+        more: bool,
+        now: u64,
+    ) -> Result<(), ShutdownReason> {
+        if !self.caps.present {
+            return Err(ShutdownReason::AxisAbsent);
+        }
+        if count == 0 {
+            return Err(ShutdownReason::EmptySegment);
+        }
+        let capacity = usize::from(self.caps.queue_capacity).min(MAX_QUEUE);
+        if usize::from(self.queue_depth()) >= capacity {
+            return Err(ShutdownReason::QueueOverflow);
+        }
+        let forward = dir == Direction::Forward;
+        let end = self.end_position + if forward { 1 } else { -1 } * i64::from(count);
+        if end < i64::from(self.caps.min_position) || end > i64::from(self.caps.max_position) {
+            return Err(ShutdownReason::PositionLimit);
+        }
+        let first = i64::from(interval);
+        let last = first + i64::from(add) * (i64::from(count) - 1);
+        if first.min(last) < self.min_interval as i64 {
+            return Err(ShutdownReason::StepRate);
+        }
+        if !self.is_busy() && self.last_step_clock + u64::from(interval) < now {
+            return Err(ShutdownReason::SegmentInPast);
+        }
+        let seg = Segment {
+            forward,
+            interval,
+            count,
+            add,
+            more,
+        };
+        self.queue.push_back(seg).map_err(|_| ShutdownReason::QueueOverflow)?;
+        self.end_position = end;
+        Ok(())
+    }
+
+    /// Clock of the next step, if any is queued.
+    pub fn next_due(&self) -> Option<u64> {
+        match (&self.active, self.queue.front()) {
+            (Some(a), _) => Some(self.last_step_clock + a.next_interval as u64),
+            (None, Some(s)) => Some(self.last_step_clock + u64::from(s.interval)),
+            (None, None) => None,
+        }
+    }
+
+    /// Executes the next step (due at [`Axis::next_due`]).
+    pub fn step(&mut self) -> Option<Stepped> {
+        let at = self.next_due()?;
+        let mut a = match self.active.take() {
+            Some(a) => a,
+            None => {
+                let seg = self.queue.pop_front()?;
+                Active {
+                    seg,
+                    remaining: seg.count,
+                    next_interval: i64::from(seg.interval),
+                }
+            }
+        };
+        self.position += if a.seg.forward { 1 } else { -1 };
+        self.last_step_clock = at;
+        a.remaining -= 1;
+        a.next_interval += i64::from(a.seg.add);
+        let mut underrun = false;
+        if a.remaining > 0 {
+            self.active = Some(a);
+        } else {
+            underrun = a.seg.more && self.queue.is_empty();
+        }
+        Some(Stepped {
+            forward: a.seg.forward,
+            underrun,
+        })
+    }
+
+    /// Drops all queued and running motion after the last executed step (Halt, shutdown).
+    pub fn stop(&mut self) {
+        self.queue.clear();
+        self.active = None;
+        self.end_position = i64::from(self.position);
+    }
+}

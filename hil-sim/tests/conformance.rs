@@ -1,0 +1,76 @@
+//! The protocol conformance suite against (a) the firmware core in-process
+//! on a manual clock and (b) `tetherlab-sim` over its pty. One line per
+//! check is printed (`--nocapture` shows them).
+
+use std::io::BufRead;
+use std::process::{Child, Command, Stdio};
+
+use firmware_core::FirmwareConfig;
+use hil_sim::inprocess::InProcess;
+use tetherlab::conformance::{self, pty::SerialTransport, Outcome};
+
+fn assert_all_pass(target: &str, results: &[conformance::CheckResult]) {
+    let failed: Vec<String> = results
+        .iter()
+        .filter_map(|r| match &r.outcome {
+            Outcome::Fail(d) => Some(format!("{}: {d}", r.name)),
+            Outcome::Pass(_) => None,
+        })
+        .collect();
+    assert!(failed.is_empty(), "{target}: {failed:#?}");
+    assert_eq!(results.len(), conformance::check_names().len(), "every check ran");
+}
+
+#[test]
+fn the_core_in_process_conforms() {
+    let mut t = InProcess::boot(FirmwareConfig::paper_rig());
+    let results = conformance::run(&mut t, &[]);
+    assert_all_pass("in-process", &results);
+    assert_eq!(t.stats().rx_overruns, 0, "the suite honours the window");
+}
+
+#[test]
+fn the_core_advertising_a_window_of_2_conforms() {
+    let mut cfg = FirmwareConfig::paper_rig();
+    cfg.receive_window = 2;
+    let mut t = InProcess::boot(cfg);
+    let results = conformance::run(&mut t, &["handshake", "window", "stepping", "host-restart"]);
+    assert!(
+        results.iter().all(|r| matches!(r.outcome, Outcome::Pass(_))),
+        "{results:#?}"
+    );
+    assert_eq!(t.stats().rx_overruns, 0);
+}
+
+/// `tetherlab-sim` as a user starts it; killed on drop.
+struct SimProcess(Child, String);
+
+impl SimProcess {
+    fn start(args: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_tetherlab-sim"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("tetherlab-sim starts");
+        let mut line = String::new();
+        let out = child.stdout.take().expect("stdout");
+        std::io::BufReader::new(out).read_line(&mut line).expect("pty path");
+        Self(child, line.trim().to_string())
+    }
+}
+
+impl Drop for SimProcess {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn tetherlab_sim_over_its_pty_conforms() {
+    let sim = SimProcess::start(&[]);
+    let mut t = SerialTransport::open(std::path::Path::new(&sim.1), 250_000).expect("open the pty");
+    let results = conformance::run(&mut t, &[]);
+    assert_all_pass("tetherlab-sim", &results);
+}

@@ -1,0 +1,279 @@
+//! The suite's own host: the protocol crate's link layer over a
+//! [`Transport`], with switches for what a good host never does.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use firmware_protocol::frame::{encode, encode_reset, Decoder, Frame};
+use firmware_protocol::link::{Link, Received};
+use firmware_protocol::message::{self, AxisCaps, HostMessage, McuMessage, ShutdownReason, AXES};
+use firmware_protocol::{MAX_FRAME, PROTOCOL_VERSION};
+
+use super::Transport;
+
+/// What `Identify` said.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Identity {
+    /// MCU clock [Hz].
+    pub clock_hz: u32,
+    /// Its receive window [frames].
+    pub receive_window: u8,
+    /// Its watchdog [ms].
+    pub heartbeat_timeout_ms: u16,
+    /// Shut down at connect, and why.
+    pub shutdown: Option<ShutdownReason>,
+    /// General-purpose outputs.
+    pub outputs: u8,
+    /// Axes.
+    pub axes: [AxisCaps; AXES],
+}
+
+/// The suite's host on one transport.
+pub struct Probe<'t> {
+    t: &'t mut dyn Transport,
+    /// The link state (public for checks that craft frames by hand).
+    pub link: Link<64>,
+    decoder: Decoder,
+    /// Messages delivered, with their arrival [host s].
+    pub inbox: VecDeque<(f64, McuMessage)>,
+    /// Every intact frame from the MCU, with its arrival [host s].
+    pub frames: Vec<(f64, Frame)>,
+    /// Feed MCU frames to the link and acknowledge them (off: the MCU's
+    /// frames go unacknowledged, as from a host that stopped listening).
+    pub acking: bool,
+    /// Send a heartbeat after 50 ms of silence (off: total silence).
+    pub keepalive: bool,
+    last_sent_s: f64,
+    nonce: u8,
+    /// The handshake's answer, once connected.
+    pub id: Option<Identity>,
+}
+
+impl std::fmt::Debug for Probe<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Probe").field("id", &self.id).finish_non_exhaustive()
+    }
+}
+
+impl<'t> Probe<'t> {
+    /// A host that has not spoken yet.
+    pub fn new(t: &'t mut dyn Transport) -> Self {
+        Self {
+            t,
+            link: Link::new(),
+            decoder: Decoder::new(),
+            inbox: VecDeque::new(),
+            frames: Vec::new(),
+            acking: true,
+            keepalive: true,
+            last_sent_s: 0.0,
+            nonce: 0,
+            id: None,
+        }
+    }
+
+    /// Host time [s].
+    pub fn now_s(&self) -> f64 {
+        self.t.now_s()
+    }
+
+    /// The target's timing tolerance [s].
+    pub fn jitter_s(&self) -> f64 {
+        self.t.jitter_s()
+    }
+
+    /// Presses or releases the e-stop input, if the target can.
+    pub fn set_estop(&mut self, pressed: bool) -> bool {
+        self.t.set_estop(pressed)
+    }
+
+    /// Raw bytes to the MCU.
+    pub fn write(&mut self, bytes: &[u8]) -> Result<(), String> {
+        self.last_sent_s = self.t.now_s();
+        self.t.write(bytes).map_err(|e| format!("write failed: {e}"))
+    }
+
+    /// A frame with `seq`, the current ack and `payload`, built by hand.
+    pub fn craft(&self, seq: u8, payload: &[u8]) -> Vec<u8> {
+        let mut buf = [0u8; MAX_FRAME];
+        let n = encode(seq, self.link.expected(), payload, &mut buf);
+        buf[..n].to_vec()
+    }
+
+    /// The link reset of spec section 3.1: returns once the MCU echoed the nonce.
+    pub fn reset(&mut self) -> Result<(), String> {
+        self.link = Link::new();
+        self.inbox.clear();
+        let start = self.now_s();
+        let mut buf = [0u8; MAX_FRAME];
+        while self.now_s() - start < 2.0 {
+            self.nonce = self.nonce % 255 + 1;
+            let n = encode_reset(self.nonce, 0, &mut buf);
+            self.write(&[0])?;
+            self.write(&buf[..n])?;
+            let sent = self.now_s();
+            while self.now_s() - sent < 0.05 {
+                let seen = self.frames.len();
+                self.pump(Duration::from_millis(5))?;
+                if self.frames[seen..].iter().any(|f| f.1.reset && f.1.ack == self.nonce) {
+                    self.inbox.clear();
+                    return Ok(());
+                }
+            }
+        }
+        Err("no answer to a link reset within 2 s".into())
+    }
+
+    /// Reset, `Identify`, and the window it advertises.
+    pub fn connect(&mut self) -> Result<Identity, String> {
+        self.reset()?;
+        self.send(HostMessage::Identify {
+            protocol_version: PROTOCOL_VERSION,
+        })?;
+        let reply = self.expect("Identify", 1.0, |m| matches!(m, McuMessage::Identify { .. }))?;
+        let McuMessage::Identify {
+            clock_hz,
+            receive_window,
+            heartbeat_timeout_ms,
+            shutdown,
+            outputs,
+            axes,
+            ..
+        } = reply
+        else {
+            unreachable!("matched above")
+        };
+        self.link.set_peer_window(receive_window);
+        let id = Identity {
+            clock_hz,
+            receive_window,
+            heartbeat_timeout_ms,
+            shutdown,
+            outputs,
+            axes,
+        };
+        self.id = Some(id);
+        Ok(id)
+    }
+
+    /// Queues `msg` as a data frame (waiting for room in the window); returns its seq.
+    pub fn send(&mut self, msg: HostMessage) -> Result<u8, String> {
+        let payload = message::encode(&msg).map_err(|e| format!("{e:?}"))?;
+        self.send_payload(&payload)
+    }
+
+    /// Sends any payload as the next data frame; returns its seq.
+    pub fn send_payload(&mut self, payload: &[u8]) -> Result<u8, String> {
+        let start = self.now_s();
+        while !self.link.can_send() {
+            if self.now_s() - start > 2.0 {
+                return Err("the send window stayed full for 2 s".into());
+            }
+            self.pump(Duration::from_millis(2))?;
+        }
+        let seq = self.link.next_seq();
+        let mut buf = [0u8; MAX_FRAME];
+        let n = self
+            .link
+            .send(payload, (self.now_s() * 1e6) as u64, &mut buf)
+            .map_err(|e| format!("{e:?}"))?;
+        self.write(&buf[..n])?;
+        Ok(seq)
+    }
+
+    /// Reads what the MCU sent within `wait`, then acknowledges and keeps alive as configured.
+    pub fn pump(&mut self, wait: Duration) -> Result<(), String> {
+        let mut bytes = Vec::new();
+        self.t.read(&mut bytes, wait).map_err(|e| format!("read failed: {e}"))?;
+        let now = self.now_s();
+        for b in bytes {
+            let Some(Ok(frame)) = self.decoder.push(b) else {
+                continue;
+            };
+            self.frames.push((now, frame.clone()));
+            if !self.acking {
+                // Not acknowledging: the MCU's acks of our frames are taken,
+                // its data is read but never acknowledged.
+                if !frame.payload.is_empty() && !frame.reset {
+                    if let Ok(m) = message::decode::<McuMessage>(&frame.payload) {
+                        self.inbox.push_back((now, m));
+                    }
+                }
+                let mut ack_only = frame;
+                ack_only.payload.clear();
+                let _ = self.link.receive(&ack_only, (now * 1e6) as u64);
+                continue;
+            }
+            if let Received::Data(p) = self.link.receive(&frame, (now * 1e6) as u64) {
+                let m = message::decode::<McuMessage>(p).map_err(|_| "a malformed MCU message".to_string())?;
+                self.inbox.push_back((now, m));
+            }
+        }
+        let mut buf = [0u8; MAX_FRAME];
+        if self.acking {
+            while let Some(n) = self.link.poll((now * 1e6) as u64, &mut buf) {
+                self.write(&buf[..n])?;
+            }
+        }
+        if self.keepalive && self.now_s() - self.last_sent_s >= 0.05 {
+            if self.link.can_send() {
+                self.send(HostMessage::Heartbeat)?;
+            } else {
+                let n = self.link.keepalive(&mut buf);
+                self.write(&buf[..n])?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Lets `seconds` pass, pumping.
+    pub fn wait(&mut self, seconds: f64) -> Result<(), String> {
+        let until = self.now_s() + seconds;
+        while self.now_s() < until {
+            let left = (until - self.now_s()).clamp(0.0, 0.005);
+            self.pump(Duration::from_secs_f64(left))?;
+        }
+        Ok(())
+    }
+
+    /// The first message (oldest first) matching `pred` within `timeout_s`, taken out of the inbox.
+    pub fn expect(
+        &mut self,
+        what: &str,
+        timeout_s: f64,
+        pred: impl Fn(&McuMessage) -> bool,
+    ) -> Result<McuMessage, String> {
+        let until = self.now_s() + timeout_s;
+        loop {
+            if let Some(i) = self.inbox.iter().position(|m| pred(&m.1)) {
+                return Ok(self.inbox.remove(i).map(|m| m.1).expect("index found"));
+            }
+            if self.now_s() >= until {
+                let seen: Vec<String> = self.inbox.iter().rev().take(3).map(|m| format!("{:?}", m.1)).collect();
+                return Err(format!(
+                    "no {what} within {timeout_s} s (last seen: {})",
+                    seen.join("; ")
+                ));
+            }
+            self.pump(Duration::from_millis(2))?;
+        }
+    }
+
+    /// `true` if a message matching `pred` arrives within `seconds`.
+    pub fn arrives(&mut self, seconds: f64, pred: impl Fn(&McuMessage) -> bool) -> Result<bool, String> {
+        match self.expect("", seconds, pred) {
+            Ok(_) => Ok(true),
+            Err(e) if e.starts_with("no ") => Ok(false),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// The MCU clock now (a `GetClock` round trip).
+    pub fn mcu_clock(&mut self) -> Result<u64, String> {
+        self.send(HostMessage::GetClock)?;
+        match self.expect("Clock", 1.0, |m| matches!(m, McuMessage::Clock { .. }))? {
+            McuMessage::Clock { clock } => Ok(clock),
+            _ => unreachable!("matched above"),
+        }
+    }
+}
