@@ -15,7 +15,7 @@ pub fn examples() -> Vec<(&'static str, String, String)> {
     let n = encode_reset(1, 0, &mut buf);
     out.push(("host link reset, nonce 1", "(none)".into(), hex(&buf[..n])));
     let n = encode_reset(0, 1, &mut buf);
-    out.push(("MCU link reset answer to nonce 1", "(none)".into(), hex(&buf[..n])));
+    out.push(("MCU answer to the reset with nonce 1", "(none)".into(), hex(&buf[..n])));
     let mut push = |name: &'static str, seq: u8, ack: u8, payload: &[u8]| {
         let n = encode(seq, ack, payload, &mut buf);
         out.push((name, hex(payload), hex(&buf[..n])));

@@ -173,7 +173,7 @@ fn silent_peer_is_declared_dead_after_the_retries_and_is_still_acknowledged() {
         assert!(now < 20_000_000, "must give up");
     }
     // Backoff per the spec: 100 ms doubled up to 200 ms: 0.2 + 0.2 + ... seconds.
-    assert_eq!(resent.len(), 7, "dead at the 8th expiry");
+    assert_eq!(resent.len(), 8, "dead at the 8th expiry, which still retransmits");
     let gaps: Vec<u64> = resent.windows(2).map(|w| w[1] - w[0]).collect();
     assert_eq!(resent[0], 100_000);
     assert!(gaps.iter().all(|&g| g == 200_000), "capped at 200 ms: {gaps:?}");
