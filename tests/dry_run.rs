@@ -217,6 +217,12 @@ fn every_paper_profile_completes_a_dry_run_and_its_recording_replays_exactly() {
         let reel = f(&s["reel"]["max_error_steps"]);
         assert!(reel <= 1.0, "{name}: reel off the plan by {reel} steps");
         assert!(f(&s["reel"]["samples"]) > 500.0, "{name}: telemetry all along");
+        // The MCU's report of the timed clamp release against its schedule.
+        let release_ms = f(&s["timing"]["release_error_ms"]);
+        assert!(
+            release_ms.abs() <= 1.0,
+            "{name}: clamp released {release_ms} ms from its schedule"
+        );
         for file in [
             "run.toml",
             "calibration.toml",
@@ -246,7 +252,7 @@ fn every_paper_profile_completes_a_dry_run_and_its_recording_replays_exactly() {
             "{name}: replay differs from the live tracking by {worst} rad"
         );
         eprintln!(
-            "{}: {:.2}x real time, camera-truth {:.2}/{:.2} mrad, reel {reel:.2} steps",
+            "{}: {:.2}x real time, camera-truth {:.2}/{:.2} mrad, reel {reel:.2} steps, release {release_ms:+.3} ms",
             dir.file_name().and_then(|n| n.to_str()).unwrap_or(""),
             f(&s["timing"]["speedup"]),
             1e3 * f(&s["truth"]["rms_filtered_rad"][0]),

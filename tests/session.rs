@@ -4,7 +4,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use firmware_protocol::message::{Action, AxisCaps, HostMessage, McuMessage, ShutdownReason};
+use firmware_protocol::message::{Action, AxisCaps, HostMessage, McuMessage, RefuseReason, ShutdownReason};
 use tetherlab::link::session::{Rig, StreamConfig};
 use tetherlab::link::{LinkError, MotionLink};
 use tetherlab::profile::ConstantSpeed;
@@ -17,6 +17,25 @@ struct FakeMcu {
     sent: Arc<Mutex<Vec<(u64, HostMessage)>>>,
     replies: std::collections::VecDeque<McuMessage>,
     caps: [AxisCaps; 3],
+    /// How late the double reports the clamp release [ticks].
+    release_late: u64,
+    /// Refuse every message with this wire index.
+    refuse: Option<(u8, RefuseReason)>,
+    seq: u8,
+}
+
+impl FakeMcu {
+    fn new(sent: Arc<Mutex<Vec<(u64, HostMessage)>>>, caps: [AxisCaps; 3]) -> Self {
+        Self {
+            start: Instant::now(),
+            sent,
+            replies: Default::default(),
+            caps,
+            release_late: 0,
+            refuse: None,
+            seq: 0,
+        }
+    }
 }
 
 impl FakeMcu {
@@ -29,6 +48,15 @@ impl MotionLink for FakeMcu {
     async fn send(&mut self, msg: HostMessage) -> Result<(), LinkError> {
         let now = self.clock();
         self.sent.lock().expect("lock").push((now, msg));
+        self.seq = self.seq.wrapping_add(1);
+        if let Some((command, reason)) = self.refuse.filter(|r| r.0 == msg.index()) {
+            self.replies.push_back(McuMessage::Refused {
+                seq: self.seq.wrapping_sub(1),
+                command,
+                reason,
+            });
+            return Ok(());
+        }
         match msg {
             HostMessage::Identify { .. } => {
                 self.replies.push_back(McuMessage::Identify {
@@ -46,7 +74,12 @@ impl MotionLink for FakeMcu {
             HostMessage::Schedule { clock, action } => self.replies.push_back(McuMessage::ActionRan {
                 action,
                 scheduled: clock,
-                clock: clock.max(now * u64::from(clock == 0)),
+                clock: clock.max(now * u64::from(clock == 0))
+                    + if action == (Action::Clamp { hold: false }) {
+                        self.release_late
+                    } else {
+                        0
+                    },
             }),
             _ => {}
         }
@@ -96,12 +129,7 @@ fn quick() -> StreamConfig {
 #[tokio::test]
 async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
     let sent = Arc::new(Mutex::new(Vec::new()));
-    let mcu = FakeMcu {
-        start: Instant::now(),
-        sent: sent.clone(),
-        replies: Default::default(),
-        caps: caps(16, 20_000),
-    };
+    let mcu = FakeMcu::new(sent.clone(), caps(16, 20_000));
     let mut rig = Rig::connect(mcu).await.expect("handshake");
     assert_eq!(rig.info.receive_window, 8);
     let profile = ConstantSpeed {
@@ -176,12 +204,7 @@ async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
 #[tokio::test]
 async fn limits_are_checked_before_anything_moves() {
     let sent = Arc::new(Mutex::new(Vec::new()));
-    let mcu = FakeMcu {
-        start: Instant::now(),
-        sent: sent.clone(),
-        replies: Default::default(),
-        caps: caps(16, 500),
-    };
+    let mcu = FakeMcu::new(sent.clone(), caps(16, 500));
     let mut rig = Rig::connect(mcu).await.expect("handshake");
     let profile = ConstantSpeed {
         l1_start_m: 0.04,
@@ -201,4 +224,58 @@ async fn limits_are_checked_before_anything_moves() {
         )),
         "{log:?}"
     );
+}
+
+#[tokio::test]
+async fn a_release_more_than_1_ms_from_its_schedule_aborts_the_run() {
+    let profile = ConstantSpeed {
+        l1_start_m: 0.04,
+        l1_end_m: 0.06,
+        duration_s: 0.5,
+    };
+    for (late, aborts) in [(900, false), (1_100, true)] {
+        let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(16, 20_000));
+        mcu.release_late = late;
+        let mut rig = Rig::connect(mcu).await.expect("handshake");
+        let r = rig.stream(&profile, &quick()).await;
+        match r {
+            Err(LinkError::Fault(m)) if aborts => assert!(m.contains("clamp released 1.100 ms"), "{m}"),
+            Ok(_) if !aborts => {}
+            other => panic!("release {late} us late: {other:?}"),
+        }
+    }
+}
+
+#[tokio::test]
+async fn a_refusal_names_the_refused_command_and_ends_the_stream() {
+    let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(16, 20_000));
+    mcu.refuse = Some((4, RefuseReason::ShutDown));
+    let mut rig = Rig::connect(mcu).await.expect("handshake");
+    let profile = ConstantSpeed {
+        l1_start_m: 0.04,
+        l1_end_m: 0.06,
+        duration_s: 0.5,
+    };
+    let err = rig.stream(&profile, &quick()).await.expect_err("refused");
+    assert!(
+        matches!(
+            err,
+            LinkError::Refused {
+                command: "QueueStep",
+                reason: RefuseReason::ShutDown,
+                ..
+            }
+        ),
+        "{err}"
+    );
+}
+
+#[tokio::test]
+async fn an_mcu_refusing_the_protocol_version_is_reported() {
+    let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(16, 20_000));
+    mcu.refuse = Some((0, RefuseReason::VersionMismatch));
+    let Err(err) = Rig::connect(mcu).await else {
+        panic!("connected to an MCU that refused the version")
+    };
+    assert!(err.to_string().contains("does not speak protocol version 2"), "{err}");
 }

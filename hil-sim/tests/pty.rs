@@ -103,13 +103,12 @@ async fn clean_run_tracks_the_profile_within_one_step() {
     let p = profile(6.0);
     let report = run(&sim, &p).await.expect("streams");
     let rec = sim.stop();
-    assert!(
-        rec.shutdowns.iter().all(|s| s.0 == ShutdownReason::Reset),
-        "no fault shutdown: {:?}",
-        rec.shutdowns
-    );
+    assert!(rec.shutdowns.is_empty(), "no shutdown: {:?}", rec.shutdowns);
     let final_pos = rec.steps[0].last().map(|s| s.1).expect("reel moved");
     assert_eq!(final_pos, 12_800, "0.32 m at 40000 steps/m");
+    // The clamp pin moved exactly at the MCU clock the host scheduled, however late its message came.
+    let scheduled = report.reel.start_clock - (stream_config().release_lead_s * f64::from(HZ)) as u64;
+    assert_eq!(rec.released_at, Some(scheduled), "release on the MCU clock");
     let worst = reel_error(&rec, &report, &p);
     assert!(worst <= 1.0, "executed reel position off by {worst} steps");
     let rate = worst_rate_error(&rec, &report, &stream_config());
@@ -366,4 +365,65 @@ async fn a_stop_request_halts_the_reel_and_ramps_the_shaft_down_without_a_shutdo
         stats.min_lead_s > 0.0,
         "every segment reached the MCU before its first step"
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_host_honours_an_mcu_window_of_two() {
+    let mut cfg = config(20_000);
+    cfg.receive_window = 2;
+    let sim = Sim::start(cfg, Faults::default()).expect("pty");
+    let p = profile(3.0);
+    run(&sim, &p).await.expect("streams through a window of 2");
+    let rec = sim.stop();
+    assert!(rec.shutdowns.is_empty(), "{:?}", rec.shutdowns);
+    assert_eq!(rec.steps[0].last().map(|s| s.1), Some(12_800));
+    assert_eq!(
+        rec.stats.rx_overruns, 0,
+        "never more data frames in flight than the MCU buffers"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_host_connects_to_the_running_mcu_and_runs_a_profile() {
+    let sim = Sim::start(config(20_000), Faults::default()).expect("pty");
+    // The first host dies in the middle of a transit (its process gone: the port closes).
+    let first = async {
+        let link = SerialLink::open(&sim.device)?;
+        let mut rig = Rig::connect(link).await?;
+        rig.stream(&profile(3.0), &stream_config()).await
+    };
+    let cut = tokio::time::timeout(std::time::Duration::from_secs(3), first).await;
+    assert!(cut.is_err(), "the first host was cut off mid-run");
+    let at_cut = sim.record();
+    assert!(at_cut.steps[0].len() > 100, "the reel had moved");
+    // A new host at once: it starts its link at seq 0; the MCU expects the old host's next seq.
+    // The dead host's I/O thread releases the port's lock as it ends.
+    let mut link = SerialLink::open(&sim.device);
+    for _ in 0..50 {
+        if link.is_ok() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        link = SerialLink::open(&sim.device);
+    }
+    let link = link.expect("reopen the port");
+    let mut rig = Rig::connect(link).await.expect("the restarted host connects");
+    assert!(
+        matches!(
+            rig.info.shutdown_at_connect,
+            Some(ShutdownReason::SessionReset | ShutdownReason::HeartbeatTimeout)
+        ),
+        "the old motion was stopped: {:?}",
+        rig.info.shutdown_at_connect
+    );
+    let start = sim.record().steps[0].last().map_or(0, |s| s.1);
+    // The climber is wherever the cut left it: run back from there.
+    let back = start as f64 / f64::from(REEL_STEPS_PER_M);
+    let p = SampledProfile::from_knots(vec![0.0, 2.0], vec![0.04 + back, 0.04], None, None);
+    rig.stream(&p, &stream_config())
+        .await
+        .expect("the second host runs a profile");
+    drop(rig);
+    let rec = sim.stop();
+    assert_eq!(rec.steps[0].last().map(|s| s.1), Some(0), "back at the start");
 }

@@ -1,6 +1,7 @@
 //! Subcommands and the model/parameter selection they share.
 
 mod calibrate;
+mod conformance;
 mod plan;
 mod replay;
 mod reproduce;
@@ -41,6 +42,8 @@ enum Command {
     Run(run::RunArgs),
     /// The same experiment on the simulated rig (tetherlab-sim on a pty, synthetic camera).
     DryRun(run::DryRunArgs),
+    /// Check a motion controller against the wire protocol, one line per check.
+    Conformance(conformance::ConformanceArgs),
     /// Print the table inclination that emulates the orbit (eq. 47).
     Inclination {
         /// Rig parameter file (TOML, `model = "rig"`); default: the paper's rig.
@@ -61,6 +64,7 @@ impl Cli {
             Command::Calibrate(args) => calibrate::run(args),
             Command::Run(args) => run::run(args),
             Command::DryRun(args) => run::dry_run(args),
+            Command::Conformance(args) => conformance::run(args),
             Command::Inclination { params } => inclination(params.as_deref()),
         }
     }

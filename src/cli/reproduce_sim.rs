@@ -27,7 +27,7 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
     let mut csv = String::from(
         "direction,tf_orbits,profile,sim_theta1_tf_rad,sim_theta2_tf_rad,sim_residual_theta1_rad,sim_residual_theta2_rad,\
          exp_theta1_tf_rad,exp_theta2_tf_rad,exp_residual_theta1_rad,exp_residual_theta2_rad,\
-         camera_vs_truth_rms_theta1_rad,camera_vs_truth_rms_theta2_rad,reel_max_error_steps,speedup,run_dir\n",
+         camera_vs_truth_rms_theta1_rad,camera_vs_truth_rms_theta2_rad,reel_max_error_steps,speedup,release_error_ms,run_dir\n",
     );
     let mut md = String::from(
         "# Table 1 (rig): simulation and experiment on the simulated rig\n\n\
@@ -67,7 +67,7 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                 let truth = s.truth.as_ref().map(|t| t.rms_filtered_rad);
                 writeln!(
                     csv,
-                    "{dir},{tf},{label},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    "{dir},{tf},{label},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                     m.theta1_tf_rad,
                     m.theta2_tf_rad,
                     m.residual_theta1_rad,
@@ -80,6 +80,7 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                     opt(truth.map(|t| t[1])),
                     opt(s.reel.max_error_steps),
                     s.timing.speedup,
+                    opt(s.timing.release_error_ms),
                     o.dir.display()
                 )?;
                 writeln!(
@@ -103,10 +104,11 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                 ));
                 series.push(measured(&o.dir, &format!("{label}: experiment"), &path, &model)?);
                 eprintln!(
-                    "{name}: {} in {:.1} s ({:.1}x real time), {}",
+                    "{name}: {} in {:.1} s ({:.1}x real time), clamp release {} ms from its schedule, {}",
                     s.status,
                     s.timing.wall_time_s,
                     s.timing.speedup,
+                    s.timing.release_error_ms.map_or("--".into(), |e| format!("{e:+.3}")),
                     o.dir.display()
                 );
             }
