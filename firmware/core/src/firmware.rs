@@ -331,10 +331,7 @@ impl Firmware {
     }
 
     fn run_event<B: Board>(&mut self, t: u64, board: &mut B) {
-        for i in 0..AXES {
-            if self.axes[i].next_due() != Some(t) {
-                continue;
-            }
+        if let Some(i) = self.axes.iter().position(|a| a.next_due() == Some(t)) {
             if !self.drivers_on {
                 return self.shut_down(ShutdownReason::DriversOff, t, board);
             }

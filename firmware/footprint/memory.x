@@ -1,0 +1,6 @@
+/* STM32F446RE: 512 KiB flash, 128 KiB SRAM (the board issue 11 suggests). */
+MEMORY
+{
+  FLASH : ORIGIN = 0x08000000, LENGTH = 512K
+  RAM   : ORIGIN = 0x20000000, LENGTH = 128K
+}

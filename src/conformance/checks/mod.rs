@@ -1,0 +1,105 @@
+//! The checks, one function each, from the spec's sections 2 to 6.
+
+use firmware_protocol::message::{Action, Axis, Direction, HostMessage, McuMessage, RefuseReason, ShutdownReason};
+
+use super::probe::{Identity, Probe};
+
+mod link;
+mod motion;
+mod safety;
+mod session;
+
+use link::*;
+use motion::*;
+use safety::*;
+use session::*;
+
+/// A check that held, and what it measured.
+pub(super) enum Done {
+    Pass(String),
+}
+
+type Check = fn(&mut Probe) -> Result<Done, String>;
+
+/// Every check, in order (the handshake first: it sees a freshly booted MCU).
+pub(super) const ALL: &[(&str, Check)] = &[
+    ("handshake", handshake),
+    ("version", version),
+    ("clock-rate", clock_rate),
+    ("stepping", stepping),
+    ("telemetry-grid", telemetry_grid),
+    ("timed-actions", timed_actions),
+    ("watchdog", watchdog),
+    ("estop-and-clear", estop_and_clear),
+    ("link-robustness", link_robustness),
+    ("retransmission", retransmission),
+    ("refusals", refusals),
+    ("fail-safes", fail_safes),
+    ("host-restart", host_restart),
+    ("window", window),
+];
+
+pub(super) fn pass(s: impl Into<String>) -> Result<Done, String> {
+    Ok(Done::Pass(s.into()))
+}
+
+pub(super) fn ensure(ok: bool, msg: impl FnOnce() -> String) -> Result<(), String> {
+    if ok {
+        Ok(())
+    } else {
+        Err(msg())
+    }
+}
+
+/// Connected, cleared, idle, drivers on, telemetry off.
+pub(super) fn ready(p: &mut Probe) -> Result<Identity, String> {
+    let id = p.connect()?;
+    p.send(HostMessage::ClearShutdown)?;
+    p.send(HostMessage::ConfigureTelemetry { period_ticks: 0 })?;
+    for axis in [Axis::Reel, Axis::MainShaft, Axis::Slider] {
+        p.send(HostMessage::Halt { axis })?;
+    }
+    p.send(schedule(0, Action::EnableDrivers { on: true }))?;
+    p.expect("drivers on", 1.0, |m| {
+        matches!(
+            m,
+            McuMessage::ActionRan {
+                action: Action::EnableDrivers { on: true },
+                ..
+            }
+        )
+    })?;
+    Ok(id)
+}
+
+pub(super) fn schedule(clock: u64, action: Action) -> HostMessage {
+    HostMessage::Schedule { clock, action }
+}
+
+pub(super) fn step(axis: Axis, forward: bool, interval: u32, count: u16, add: i32, more: bool) -> HostMessage {
+    let dir = if forward {
+        Direction::Forward
+    } else {
+        Direction::Backward
+    };
+    HostMessage::QueueStep {
+        axis,
+        dir,
+        interval,
+        count,
+        add,
+        more,
+    }
+}
+
+pub(super) fn ms(id: &Identity, ms: f64) -> u64 {
+    (ms * 1e-3 * f64::from(id.clock_hz)) as u64
+}
+
+pub(super) fn is_shutdown(m: &McuMessage, want: ShutdownReason) -> bool {
+    matches!(m, McuMessage::Shutdown { reason, .. } if *reason == want)
+}
+
+pub(super) fn refused_with(m: &McuMessage, want_seq: u8, want: RefuseReason) -> bool {
+    matches!(m, McuMessage::Refused { seq, reason, .. } if *seq == want_seq && *reason == want)
+}

@@ -1,0 +1,285 @@
+//! Motion: step-exact execution, the telemetry grid, timed actions, the fail-safes of segments.
+
+use firmware_protocol::message::{Action, Axis, HostMessage, McuMessage, ShutdownReason};
+
+use super::*;
+use crate::conformance::probe::{Identity, Probe};
+
+/// Step times of segments `(forward, interval, count, add)` from `base` [ticks].
+pub(super) fn step_times(base: u64, segs: &[(bool, u32, u16, i32)]) -> Vec<(u64, i32)> {
+    let (mut t, mut pos, mut out) = (base, 0i32, Vec::new());
+    for &(fwd, interval, count, add) in segs {
+        let mut iv = i64::from(interval);
+        for _ in 0..count {
+            t = (t as i64 + iv) as u64;
+            pos += if fwd { 1 } else { -1 };
+            out.push((t, pos));
+            iv += i64::from(add);
+        }
+    }
+    out
+}
+
+pub(super) fn telemetry(m: &McuMessage) -> Option<(u64, [i32; 3], [u16; 3], bool)> {
+    match *m {
+        McuMessage::Telemetry {
+            clock,
+            position,
+            queue_depth,
+            clamp_hold,
+            ..
+        } => Some((clock, position, queue_depth, clamp_hold)),
+        _ => None,
+    }
+}
+
+pub(super) fn stepping(p: &mut Probe) -> Result<Done, String> {
+    let id = ready(p)?;
+    let scale = f64::from(id.clock_hz) / 1e6;
+    let us = |x: f64| (x * scale) as u32;
+    let segs = [
+        (true, us(1000.0), 50, 0),
+        (true, us(800.0), 100, -(us(2.0) as i32)),
+        (false, us(500.0), 60, us(3.0) as i32),
+    ];
+    let start_pos = match p.inbox.iter().find_map(|m| telemetry(&m.1)) {
+        Some(t) => t.1[0],
+        None => 0,
+    };
+    let base = p.mcu_clock()? + ms(&id, 50.0);
+    p.send(HostMessage::ConfigureTelemetry {
+        period_ticks: ms(&id, 5.0) as u32,
+    })?;
+    p.send(HostMessage::ResetStepClock {
+        axis: Axis::Reel,
+        clock: base,
+    })?;
+    for (i, &(fwd, interval, count, add)) in segs.iter().enumerate() {
+        p.send(step(Axis::Reel, fwd, interval, count, add, i + 1 < segs.len()))?;
+    }
+    let want = step_times(base, &segs);
+    let end = want.last().map_or(base, |w| w.0);
+    let mut compared = 0;
+    let mut origin = None;
+    while p.mcu_clock()? < end + ms(&id, 30.0) {
+        p.wait(0.02)?;
+        if let Some(s) = p.inbox.iter().find(|m| matches!(m.1, McuMessage::Shutdown { .. })) {
+            return Err(format!("shut down while stepping: {:?}", s.1));
+        }
+        while let Some(i) = p.inbox.iter().position(|m| telemetry(&m.1).is_some()) {
+            let (clock, position, ..) = p.inbox.remove(i).and_then(|m| telemetry(&m.1)).expect("telemetry");
+            let o = *origin.get_or_insert(if clock < base { position[0] } else { start_pos });
+            let expected = want.iter().take_while(|w| w.0 <= clock).last().map_or(0, |w| w.1);
+            ensure(position[0] - o == expected, || {
+                format!(
+                    "at MCU clock {clock} the reel is at {} steps, the segments say {expected}",
+                    position[0] - o
+                )
+            })?;
+            compared += 1;
+        }
+    }
+    p.send(HostMessage::ConfigureTelemetry { period_ticks: 0 })?;
+    ensure(compared >= 10, || format!("only {compared} telemetry samples"))?;
+    pass(format!(
+        "{} steps, position exact at {compared} telemetry samples",
+        want.len()
+    ))
+}
+
+pub(super) fn telemetry_grid(p: &mut Probe) -> Result<Done, String> {
+    let id = p.connect()?;
+    let mut report = Vec::new();
+    for period_ms in [1.0, 5.0, 20.0] {
+        let period = ms(&id, period_ms);
+        p.inbox.clear();
+        p.send(HostMessage::ConfigureTelemetry {
+            period_ticks: period as u32,
+        })?;
+        p.wait((40.0 * period_ms * 1e-3).max(0.5))?;
+        p.send(HostMessage::ConfigureTelemetry { period_ticks: 0 })?;
+        p.wait(0.05)?;
+        let clocks: Vec<u64> = p.inbox.iter().filter_map(|m| telemetry(&m.1)).map(|t| t.0).collect();
+        ensure(clocks.len() >= 20, || {
+            format!("{period_ms} ms: only {} samples", clocks.len())
+        })?;
+        let off_grid = clocks.iter().filter(|&&c| (c - clocks[0]) % period != 0).count();
+        ensure(off_grid == 0, || {
+            format!("{period_ms} ms: {off_grid} samples off the grid")
+        })?;
+        let mean = (clocks[clocks.len() - 1] - clocks[0]) as f64 / (clocks.len() - 1) as f64;
+        let err = mean / period as f64 - 1.0;
+        ensure(err.abs() <= 1e-3, || {
+            format!(
+                "{period_ms} ms: mean interval {:+.3} % off ({} samples)",
+                err * 100.0,
+                clocks.len()
+            )
+        })?;
+        report.push(format!("{period_ms} ms {:+.3} % over {}", err * 100.0, clocks.len()));
+    }
+    pass(format!("on the grid, mean interval: {}", report.join(", ")))
+}
+
+pub(super) fn timed_actions(p: &mut Probe) -> Result<Done, String> {
+    let id = ready(p)?;
+    let now = p.mcu_clock()?;
+    let mut plan = vec![
+        (now + ms(&id, 60.0), Action::EnableDrivers { on: true }),
+        (now + ms(&id, 100.0), Action::Clamp { hold: false }),
+        (now + ms(&id, 140.0), Action::Clamp { hold: true }),
+    ];
+    if id.outputs > 0 {
+        plan.push((now + ms(&id, 120.0), Action::Output { index: 0, high: true }));
+    }
+    for &(clock, action) in &plan {
+        p.send(schedule(clock, action))?;
+    }
+    let tol = ms(&id, 1.0);
+    let mut worst = 0i64;
+    for &(at, action) in &plan {
+        let got = p.expect(
+            "ActionRan",
+            1.0,
+            |m| matches!(m, McuMessage::ActionRan { action: a, scheduled, .. } if *a == action && *scheduled == at),
+        )?;
+        if let McuMessage::ActionRan { clock, .. } = got {
+            let err = clock as i64 - at as i64;
+            ensure(err.unsigned_abs() <= tol, || {
+                format!("{action:?} ran {err} ticks from its schedule")
+            })?;
+            worst = worst.max(err.abs());
+        }
+    }
+    pass(format!(
+        "{} actions, each within {worst} ticks of its clock",
+        plan.len()
+    ))
+}
+
+pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
+    let id = ready(p)?;
+    let reel = id.axes[0];
+    let min_iv = u64::from(id.clock_hz).div_ceil(u64::from(reel.max_step_rate_hz.max(1))) as u32;
+    type Case = (
+        &'static str,
+        ShutdownReason,
+        fn(&Identity, u64, u32) -> Vec<HostMessage>,
+    );
+    let cases: [Case; 9] = [
+        ("segment in the past", ShutdownReason::SegmentInPast, |id, c, _| {
+            vec![
+                HostMessage::ResetStepClock {
+                    axis: Axis::Reel,
+                    clock: c - ms(id, 50.0),
+                },
+                step(Axis::Reel, true, ms(id, 1.0) as u32, 5, 0, false),
+            ]
+        }),
+        ("underrun", ShutdownReason::QueueUnderrun, |id, c, _| {
+            vec![
+                HostMessage::ResetStepClock {
+                    axis: Axis::Reel,
+                    clock: c + ms(id, 20.0),
+                },
+                step(Axis::Reel, true, ms(id, 1.0) as u32, 5, 0, true),
+            ]
+        }),
+        ("position limit", ShutdownReason::PositionLimit, |id, c, _| {
+            let n = (id.axes[0].max_position.min(60_000) + 1) as u16;
+            vec![
+                HostMessage::ResetStepClock {
+                    axis: Axis::Reel,
+                    clock: c + ms(id, 500.0),
+                },
+                step(Axis::Reel, true, ms(id, 1.0) as u32, n, 0, false),
+            ]
+        }),
+        (
+            "one tick above max_step_rate_hz",
+            ShutdownReason::StepRate,
+            |id, c, min_iv| {
+                vec![
+                    HostMessage::ResetStepClock {
+                        axis: Axis::Reel,
+                        clock: c + ms(id, 20.0),
+                    },
+                    step(Axis::Reel, true, min_iv, 2, 0, false),
+                    step(Axis::Reel, true, min_iv - 1, 2, 0, false),
+                ]
+            },
+        ),
+        ("count 0", ShutdownReason::EmptySegment, |id, c, _| {
+            vec![
+                HostMessage::ResetStepClock {
+                    axis: Axis::Reel,
+                    clock: c + ms(id, 20.0),
+                },
+                step(Axis::Reel, true, ms(id, 1.0) as u32, 0, 0, false),
+            ]
+        }),
+        ("queue overflow", ShutdownReason::QueueOverflow, |id, c, _| {
+            let mut v = vec![HostMessage::ResetStepClock {
+                axis: Axis::Reel,
+                clock: c + ms(id, 5_000.0),
+            }];
+            let n = usize::from(id.axes[0].queue_capacity) + 1;
+            v.extend((0..n).map(|_| step(Axis::Reel, true, ms(id, 1.0) as u32, 1, 0, true)));
+            v
+        }),
+        ("step with drivers off", ShutdownReason::DriversOff, |id, c, _| {
+            vec![
+                HostMessage::Schedule {
+                    clock: 0,
+                    action: Action::EnableDrivers { on: false },
+                },
+                HostMessage::ResetStepClock {
+                    axis: Axis::Reel,
+                    clock: c + ms(id, 20.0),
+                },
+                step(Axis::Reel, true, ms(id, 1.0) as u32, 5, 0, false),
+            ]
+        }),
+        ("action in the past", ShutdownReason::ActionInPast, |id, c, _| {
+            vec![HostMessage::Schedule {
+                clock: c - ms(id, 10.0),
+                action: Action::Clamp { hold: true },
+            }]
+        }),
+        ("absent slider", ShutdownReason::AxisAbsent, |id, c, _| {
+            vec![
+                step(Axis::Slider, true, ms(id, 1.0) as u32, 1, 0, false),
+                HostMessage::ResetStepClock {
+                    axis: Axis::Slider,
+                    clock: c,
+                },
+            ]
+        }),
+    ];
+    let mut done = Vec::new();
+    for (name, want, msgs) in cases {
+        if want == ShutdownReason::AxisAbsent && id.axes[2].present {
+            continue;
+        }
+        ready(p)?;
+        let c = p.mcu_clock()?;
+        for m in msgs(&id, c, min_iv) {
+            p.send(m)?;
+        }
+        p.expect(name, 1.5, |m| is_shutdown(m, want))
+            .map_err(|e| format!("{name}: {e}"))?;
+        done.push(name);
+    }
+    // Exactly max_step_rate_hz is allowed.
+    ready(p)?;
+    let c = p.mcu_clock()?;
+    p.send(HostMessage::ResetStepClock {
+        axis: Axis::Reel,
+        clock: c + ms(&id, 20.0),
+    })?;
+    p.send(step(Axis::Reel, true, min_iv, 20, 0, false))?;
+    ensure(!p.arrives(0.1, |m| matches!(m, McuMessage::Shutdown { .. }))?, || {
+        format!("a segment at exactly {} steps/s shut down", reel.max_step_rate_hz)
+    })?;
+    pass(format!("{}; exactly max_step_rate_hz accepted", done.join(", ")))
+}
