@@ -69,10 +69,7 @@ pub(super) fn link_robustness(p: &mut Probe) -> Result<Done, String> {
 pub(super) fn retransmission(p: &mut Probe) -> Result<Done, String> {
     let id = ready(p)?;
     let c = p.mcu_clock()?;
-    p.send(HostMessage::ResetStepClock {
-        axis: Axis::MainShaft,
-        clock: c + ms(&id, 20.0),
-    })?;
+    p.send(reset_clock(Axis::MainShaft, c + ms(&id, 20.0)))?;
     p.send(step(Axis::MainShaft, true, ms(&id, 1.0) as u32, 60_000, 0, false))?;
     p.wait(0.05)?;
     // Stop acknowledging the MCU, keep sending heartbeats (data) so the watchdog is fed.

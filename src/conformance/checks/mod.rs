@@ -76,6 +76,11 @@ pub(super) fn schedule(clock: u64, action: Action) -> HostMessage {
     HostMessage::Schedule { clock, action }
 }
 
+/// `ResetStepClock`: the next segment of `axis` counts from `clock`.
+pub(super) fn reset_clock(axis: Axis, clock: u64) -> HostMessage {
+    HostMessage::ResetStepClock { axis, clock }
+}
+
 pub(super) fn step(axis: Axis, forward: bool, interval: u32, count: u16, add: i32, more: bool) -> HostMessage {
     let dir = if forward {
         Direction::Forward

@@ -50,10 +50,7 @@ pub(super) fn stepping(p: &mut Probe) -> Result<Done, String> {
     p.send(HostMessage::ConfigureTelemetry {
         period_ticks: ms(&id, 5.0) as u32,
     })?;
-    p.send(HostMessage::ResetStepClock {
-        axis: Axis::Reel,
-        clock: base,
-    })?;
+    p.send(reset_clock(Axis::Reel, base))?;
     for (i, &(fwd, interval, count, add)) in segs.iter().enumerate() {
         p.send(step(Axis::Reel, fwd, interval, count, add, i + 1 < segs.len()))?;
     }
@@ -169,29 +166,20 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
     let cases: [Case; 9] = [
         ("segment in the past", ShutdownReason::SegmentInPast, |id, c, _| {
             vec![
-                HostMessage::ResetStepClock {
-                    axis: Axis::Reel,
-                    clock: c - ms(id, 50.0),
-                },
+                reset_clock(Axis::Reel, c - ms(id, 50.0)),
                 step(Axis::Reel, true, ms(id, 1.0) as u32, 5, 0, false),
             ]
         }),
         ("underrun", ShutdownReason::QueueUnderrun, |id, c, _| {
             vec![
-                HostMessage::ResetStepClock {
-                    axis: Axis::Reel,
-                    clock: c + ms(id, 20.0),
-                },
+                reset_clock(Axis::Reel, c + ms(id, 20.0)),
                 step(Axis::Reel, true, ms(id, 1.0) as u32, 5, 0, true),
             ]
         }),
         ("position limit", ShutdownReason::PositionLimit, |id, c, _| {
             let n = (id.axes[0].max_position.min(60_000) + 1) as u16;
             vec![
-                HostMessage::ResetStepClock {
-                    axis: Axis::Reel,
-                    clock: c + ms(id, 500.0),
-                },
+                reset_clock(Axis::Reel, c + ms(id, 500.0)),
                 step(Axis::Reel, true, ms(id, 1.0) as u32, n, 0, false),
             ]
         }),
@@ -200,10 +188,7 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
             ShutdownReason::StepRate,
             |id, c, min_iv| {
                 vec![
-                    HostMessage::ResetStepClock {
-                        axis: Axis::Reel,
-                        clock: c + ms(id, 20.0),
-                    },
+                    reset_clock(Axis::Reel, c + ms(id, 20.0)),
                     step(Axis::Reel, true, min_iv, 2, 0, false),
                     step(Axis::Reel, true, min_iv - 1, 2, 0, false),
                 ]
@@ -211,18 +196,12 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
         ),
         ("count 0", ShutdownReason::EmptySegment, |id, c, _| {
             vec![
-                HostMessage::ResetStepClock {
-                    axis: Axis::Reel,
-                    clock: c + ms(id, 20.0),
-                },
+                reset_clock(Axis::Reel, c + ms(id, 20.0)),
                 step(Axis::Reel, true, ms(id, 1.0) as u32, 0, 0, false),
             ]
         }),
         ("queue overflow", ShutdownReason::QueueOverflow, |id, c, _| {
-            let mut v = vec![HostMessage::ResetStepClock {
-                axis: Axis::Reel,
-                clock: c + ms(id, 5_000.0),
-            }];
+            let mut v = vec![reset_clock(Axis::Reel, c + ms(id, 5_000.0))];
             let n = usize::from(id.axes[0].queue_capacity) + 1;
             v.extend((0..n).map(|_| step(Axis::Reel, true, ms(id, 1.0) as u32, 1, 0, true)));
             v
@@ -233,10 +212,7 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
                     clock: 0,
                     action: Action::EnableDrivers { on: false },
                 },
-                HostMessage::ResetStepClock {
-                    axis: Axis::Reel,
-                    clock: c + ms(id, 20.0),
-                },
+                reset_clock(Axis::Reel, c + ms(id, 20.0)),
                 step(Axis::Reel, true, ms(id, 1.0) as u32, 5, 0, false),
             ]
         }),
@@ -249,10 +225,7 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
         ("absent slider", ShutdownReason::AxisAbsent, |id, c, _| {
             vec![
                 step(Axis::Slider, true, ms(id, 1.0) as u32, 1, 0, false),
-                HostMessage::ResetStepClock {
-                    axis: Axis::Slider,
-                    clock: c,
-                },
+                reset_clock(Axis::Slider, c),
             ]
         }),
     ];
@@ -273,10 +246,7 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
     // Exactly max_step_rate_hz is allowed.
     ready(p)?;
     let c = p.mcu_clock()?;
-    p.send(HostMessage::ResetStepClock {
-        axis: Axis::Reel,
-        clock: c + ms(&id, 20.0),
-    })?;
+    p.send(reset_clock(Axis::Reel, c + ms(&id, 20.0)))?;
     p.send(step(Axis::Reel, true, min_iv, 20, 0, false))?;
     ensure(!p.arrives(0.1, |m| matches!(m, McuMessage::Shutdown { .. }))?, || {
         format!("a segment at exactly {} steps/s shut down", reel.max_step_rate_hz)

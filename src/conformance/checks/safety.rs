@@ -10,10 +10,7 @@ use crate::conformance::probe::Probe;
 pub(super) fn watchdog(p: &mut Probe) -> Result<Done, String> {
     let id = ready(p)?;
     let c = p.mcu_clock()?;
-    p.send(HostMessage::ResetStepClock {
-        axis: Axis::MainShaft,
-        clock: c + ms(&id, 20.0),
-    })?;
+    p.send(reset_clock(Axis::MainShaft, c + ms(&id, 20.0)))?;
     p.send(step(Axis::MainShaft, true, ms(&id, 1.0) as u32, 5000, 0, true))?;
     p.send(HostMessage::ConfigureTelemetry {
         period_ticks: ms(&id, 20.0) as u32,
@@ -69,10 +66,7 @@ pub(super) fn estop_and_clear(p: &mut Probe) -> Result<Done, String> {
         is_shutdown(m, ShutdownReason::EmergencyStop)
     })?;
     let c = p.mcu_clock()?;
-    let s1 = p.send(HostMessage::ResetStepClock {
-        axis: Axis::Reel,
-        clock: c,
-    })?;
+    let s1 = p.send(reset_clock(Axis::Reel, c))?;
     let s2 = p.send(step(Axis::Reel, true, ms(&id, 10.0) as u32, 1, 0, false))?;
     let s3 = p.send(schedule(0, Action::EnableDrivers { on: true }))?;
     for (s, what) in [(s1, "ResetStepClock"), (s2, "QueueStep"), (s3, "drivers on")] {
@@ -114,10 +108,7 @@ pub(super) fn estop_and_clear(p: &mut Probe) -> Result<Done, String> {
         hw = "e-stop input shuts down, clear refused while pressed";
     }
     let c = p.mcu_clock()?;
-    p.send(HostMessage::ResetStepClock {
-        axis: Axis::Reel,
-        clock: c + ms(&id, 20.0),
-    })?;
+    p.send(reset_clock(Axis::Reel, c + ms(&id, 20.0)))?;
     p.send(schedule(0, Action::EnableDrivers { on: true }))?;
     p.send(step(Axis::Reel, true, ms(&id, 1.0) as u32, 10, 0, false))?;
     p.wait(0.1)?;
@@ -145,15 +136,9 @@ pub(super) fn refusals(p: &mut Probe) -> Result<Done, String> {
         })?;
     }
     let c = p.mcu_clock()?;
-    p.send(HostMessage::ResetStepClock {
-        axis: Axis::Reel,
-        clock: c + ms(&id, 20.0),
-    })?;
+    p.send(reset_clock(Axis::Reel, c + ms(&id, 20.0)))?;
     p.send(step(Axis::Reel, true, ms(&id, 1.0) as u32, 200, 0, false))?;
-    let seq = p.send(HostMessage::ResetStepClock {
-        axis: Axis::Reel,
-        clock: c,
-    })?;
+    let seq = p.send(reset_clock(Axis::Reel, c))?;
     p.expect(
         "Refused(AxisBusy)",
         1.0,
