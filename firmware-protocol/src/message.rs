@@ -109,12 +109,18 @@ pub enum HostMessage {
         /// Axis.
         axis: Axis,
     },
+    /// Drop every waiting timed action equal to `action` (none waiting: no effect).
+    /// A controlled stop before the release cancels the scheduled clamp release this way.
+    CancelAction {
+        /// The action to cancel.
+        action: Action,
+    },
 }
 
 impl HostMessage {
     /// The name of wire index `index` (for messages about a [`McuMessage::Refused`]).
     pub fn name_of(index: u8) -> &'static str {
-        const NAMES: [&str; 10] = [
+        const NAMES: [&str; 11] = [
             "Identify",
             "GetClock",
             "Heartbeat",
@@ -125,6 +131,7 @@ impl HostMessage {
             "ClearShutdown",
             "ConfigureTelemetry",
             "Halt",
+            "CancelAction",
         ];
         NAMES.get(usize::from(index)).copied().unwrap_or("an unparsed message")
     }
@@ -142,6 +149,7 @@ impl HostMessage {
             Self::ClearShutdown => 7,
             Self::ConfigureTelemetry { .. } => 8,
             Self::Halt { .. } => 9,
+            Self::CancelAction { .. } => 10,
         }
     }
 }

@@ -214,6 +214,9 @@ fn every_message_round_trips() {
             period_ticks: 1_000_000,
         },
         HostMessage::Halt { axis: Axis::Reel },
+        HostMessage::CancelAction {
+            action: Action::Clamp { hold: false },
+        },
     ];
     for m in host {
         let p = message::encode(&m).expect("fits");

@@ -427,3 +427,29 @@ async fn a_restarted_host_connects_to_the_running_mcu_and_runs_a_profile() {
     let rec = sim.stop();
     assert_eq!(rec.steps[0].last().map(|s| s.1), Some(0), "back at the start");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stop_during_the_spin_up_keeps_the_subsatellite_clamped() {
+    use tetherlab::link::session::StreamEnd;
+    let sim = Sim::start(config(20_000), Faults::default()).expect("pty");
+    let link = SerialLink::open(&sim.device).expect("open");
+    let mut rig = Rig::connect(link).await.expect("handshake");
+    let (stop_tx, stop) = tokio::sync::watch::channel(false);
+    let stopper = tokio::spawn(async move {
+        // The release, scheduled before anything moved, is due at
+        // lead 0.5 s + spin-up 1 s + settle 0.5 s - 0.05 s = 1.95 s.
+        tokio::time::sleep(std::time::Duration::from_millis(1_700)).await;
+        let _ = stop_tx.send(true);
+        stop_tx
+    });
+    let (_, end, stats) = rig
+        .stream_with(&profile(3.0), &stream_config(), stop, &mut |_| {})
+        .await
+        .expect("a controlled stop");
+    drop(stopper.await);
+    let rec = sim.stop();
+    assert_eq!(end, StreamEnd::Stopped);
+    assert_eq!(rec.released_at, None, "the scheduled release was cancelled");
+    assert_eq!(stats.release, None);
+    assert!(rec.shutdowns.is_empty(), "{:?}", rec.shutdowns);
+}

@@ -37,6 +37,11 @@ impl Actions {
         (!self.waiting.is_empty()).then(|| self.waiting.remove(0))
     }
 
+    /// Drops every waiting `action`.
+    pub fn cancel(&mut self, action: Action) {
+        self.waiting.retain(|w| w.action != action);
+    }
+
     pub fn clear(&mut self) {
         self.waiting.clear();
     }

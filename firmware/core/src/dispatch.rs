@@ -64,6 +64,7 @@ impl Firmware {
             // Allowed while shut down: a controlled-stop path must not meet errors, and there is nothing to stop.
             HostMessage::Halt { axis } => self.axes[axis as usize].stop(),
             HostMessage::Schedule { clock, action } => self.schedule(clock, action, now, board)?,
+            HostMessage::CancelAction { action } => self.actions.cancel(action),
             _ if shut => return Err(RefuseReason::ShutDown),
             HostMessage::ResetStepClock { axis, clock } => {
                 let a = &mut self.axes[axis as usize];

@@ -275,6 +275,28 @@ fn timed_actions_run_at_their_clock_and_report_when_the_output_changed() {
 }
 
 #[test]
+fn a_cancelled_action_does_not_run_and_the_others_do() {
+    let mut r = Rig::ready();
+    let release = Action::Clamp { hold: false };
+    r.send(HostMessage::Schedule {
+        clock: 80_000,
+        action: release,
+    });
+    r.send(HostMessage::Schedule {
+        clock: 90_000,
+        action: Action::Output { index: 0, high: true },
+    });
+    r.send(HostMessage::CancelAction { action: release });
+    r.beat_to(100_000);
+    assert!(r.fw.clamp_hold(), "the release was cancelled");
+    assert!(r.board.pins.contains(&("out", true, 90_000)));
+    assert!(!r
+        .inbox
+        .iter()
+        .any(|m| matches!(m, McuMessage::ActionRan { action, .. } if *action == release)));
+}
+
+#[test]
 fn a_step_with_the_drivers_off_shuts_down() {
     let mut r = Rig::new(config());
     r.send(HostMessage::ResetStepClock {

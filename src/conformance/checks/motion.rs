@@ -132,6 +132,13 @@ pub(super) fn timed_actions(p: &mut Probe) -> Result<Done, String> {
     for &(clock, action) in &plan {
         p.send(schedule(clock, action))?;
     }
+    // One more, cancelled before its clock: it must not run.
+    let cancelled = match id.outputs {
+        0 => Action::EnableDrivers { on: false },
+        _ => Action::Output { index: 0, high: false },
+    };
+    p.send(schedule(now + ms(&id, 170.0), cancelled))?;
+    p.send(HostMessage::CancelAction { action: cancelled })?;
     let tol = ms(&id, 1.0);
     let mut worst = 0i64;
     for &(at, action) in &plan {
@@ -148,8 +155,13 @@ pub(super) fn timed_actions(p: &mut Probe) -> Result<Done, String> {
             worst = worst.max(err.abs());
         }
     }
+    let ran = p.arrives(
+        0.1 + p.jitter_s(),
+        |m| matches!(m, McuMessage::ActionRan { action, .. } if *action == cancelled),
+    )?;
+    ensure(!ran, || format!("the cancelled {cancelled:?} ran"))?;
     pass(format!(
-        "{} actions, each within {worst} ticks of its clock",
+        "{} actions, each within {worst} ticks of its clock; a cancelled one did not run",
         plan.len()
     ))
 }

@@ -77,7 +77,6 @@ impl<L: MotionLink> Rig<L> {
                 })
                 .await?;
         }
-        let release_at = report.reel.start_clock as f64 - cfg.release_lead_s * hz;
         let reel_end = reel.end_clock() as f64;
         let observe_end = report.shaft.start_clock as f64 + report.motion.hold_until_s * hz;
         let mut phase = Phase::SpinUp;
@@ -90,48 +89,55 @@ impl<L: MotionLink> Rig<L> {
         let mut shaft_log: std::collections::VecDeque<(u64, i32)> = Default::default();
         let mut last_sync = Instant::now();
         let mut clock_request: Option<f64> = None;
-        let mut release: Option<Release> = None;
+        // The clamp release is a timed action on the MCU clock, scheduled before anything moves.
+        let release_at = (report.reel.start_clock as f64 - cfg.release_lead_s * hz) as u64;
+        self.link.send(schedule(release_at, RELEASE)).await?;
+        let mut release = Release {
+            scheduled: release_at,
+            clock: None,
+        };
+        let mut release_pending = true;
+        let mut steady = false;
         let mut tick = tokio::time::interval(Duration::from_millis(2));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
             let now = self.mcu_now();
-            // Host time the scheduled release needs to reach the MCU ahead of its clock, in ticks.
-            let release_margin = 0.02 * self.sync.fit().map_or(hz, |f| f.1);
+            // MCU ticks per host second (more than clock_hz on a fast simulated rig).
+            let rate = self.sync.fit().map_or(hz, |f| f.1);
             let next = match phase {
-                Phase::SpinUp if now >= release_at => Some(Phase::Release),
+                Phase::SpinUp if now >= release_at as f64 => Some(Phase::Release),
                 Phase::Release if now >= report.reel.start_clock as f64 => Some(Phase::Transit),
                 Phase::Transit if now >= reel_end => Some(Phase::Observe),
                 Phase::Observe if now >= observe_end => Some(Phase::Stop),
                 _ => None,
             };
-            // The release is a timed action on the MCU clock, scheduled once the table is steady.
-            if release.is_none() {
+            // The steady-rate check may confirm after the release (telemetry lags on a busy
+            // host); a rate found wrong cancels a release still waiting, or aborts after it.
+            if !steady && end_kind == StreamEnd::Completed {
                 match self.steady_rate(cfg, &report, &shaft_log, now) {
                     Ok(Some(measured_radps)) => {
                         on_event(StreamEvent::Steady { measured_radps });
-                        self.link
-                            .send(schedule(release_at as u64, Action::Clamp { hold: false }))
-                            .await?;
-                        release = Some(Release {
-                            scheduled: release_at as u64,
-                            clock: None,
-                        });
+                        steady = true;
                     }
-                    Ok(None) if now < release_at - release_margin => {}
+                    Ok(None) if now < report.reel.start_clock as f64 + 0.5 * rate => {}
                     Ok(None) => {
                         return Err(LinkError::Fault(
-                            "no telemetry of the main shaft at speed in time to schedule the clamp release".into(),
+                            "no telemetry of the main shaft at speed by the transit: its rate was never checked".into(),
                         ))
                     }
-                    Err(e) => return Err(e),
+                    Err(e) => {
+                        if release.clock.is_none() {
+                            self.link.send(HostMessage::CancelAction { action: RELEASE }).await?;
+                        }
+                        return Err(e);
+                    }
                 }
             }
-            if let Some(Release { scheduled, clock: None }) = release {
-                if now > scheduled as f64 + 4.0 * release_margin {
-                    return Err(LinkError::Fault(format!(
-                        "the MCU did not report the clamp release scheduled at MCU clock {scheduled}"
-                    )));
-                }
+            if release.clock.is_none() && release_pending && now > release.scheduled as f64 + 0.5 * rate {
+                return Err(LinkError::Fault(format!(
+                    "the MCU did not report the clamp release scheduled at MCU clock {}",
+                    release.scheduled
+                )));
             }
             if let Some(p) = next {
                 phase = p;
@@ -142,6 +148,11 @@ impl<L: MotionLink> Rig<L> {
             }
             if *stop.borrow_and_update() && end_kind == StreamEnd::Completed {
                 end_kind = StreamEnd::Stopped;
+                if release.clock.is_none() {
+                    // Not released yet: the subsatellite stays clamped through the stop.
+                    self.link.send(HostMessage::CancelAction { action: RELEASE }).await?;
+                    release_pending = false;
+                }
                 self.link.send(HostMessage::Halt { axis: Axis::Reel }).await?;
                 reel.cancel_pending();
                 if shaft.cancel_pending() {
@@ -158,7 +169,6 @@ impl<L: MotionLink> Rig<L> {
                 });
             }
             // The lookahead is host time: on a faster-than-real-time MCU clock it covers more ticks.
-            let rate = self.sync.fit().map_or(hz, |f| f.1);
             let (ahead, margin) = (cfg.lookahead_s * rate, 0.05 * rate);
             for a in [&mut shaft, &mut reel] {
                 for msg in a.due(now, ahead, margin) {
@@ -183,17 +193,11 @@ impl<L: MotionLink> Rig<L> {
                     (McuMessage::Refused { seq, command, reason }, _) => return Err(refused(seq, command, reason)),
                     (McuMessage::ActionRan { action, scheduled, clock }, _) => {
                         on_event(StreamEvent::ActionRan { action, scheduled, clock });
-                        if let (Action::Clamp { hold: false }, Some(r)) = (action, release.as_mut()) {
-                            r.clock = Some(clock);
-                            stats.release = Some(*r);
-                            let error_s = r.error_s(hz).unwrap_or(0.0);
-                            if error_s.abs() > cfg.release_tolerance_s {
-                                return Err(LinkError::Fault(format!(
-                                    "the clamp released {:.3} ms from its schedule (MCU clock {clock}, scheduled {scheduled}); limit {:.3} ms",
-                                    error_s * 1e3,
-                                    cfg.release_tolerance_s * 1e3
-                                )));
-                            }
+                        if action == RELEASE && scheduled > 0 {
+                            // Also a release that a late cancel did not catch: it happened.
+                            release.clock = Some(clock);
+                            stats.release = Some(release);
+                            check_release(&release, hz, cfg.release_tolerance_s)?;
                         }
                     }
                     (McuMessage::Clock { clock }, at) => {
@@ -262,6 +266,24 @@ impl<L: MotionLink> Rig<L> {
         }
     }
 }
+
+/// The daemon's rule: a release more than `tolerance_s` from its schedule aborts the run.
+fn check_release(r: &Release, hz: f64, tolerance_s: f64) -> Result<(), LinkError> {
+    let error_s = r.error_s(hz).unwrap_or(0.0);
+    if error_s.abs() <= tolerance_s {
+        return Ok(());
+    }
+    Err(LinkError::Fault(format!(
+        "the clamp released {:.3} ms from its schedule (MCU clock {}, scheduled {}); limit {:.3} ms",
+        error_s * 1e3,
+        r.clock.unwrap_or(0),
+        r.scheduled,
+        tolerance_s * 1e3
+    )))
+}
+
+/// The subsatellite's release.
+const RELEASE: Action = Action::Clamp { hold: false };
 
 fn schedule(clock: u64, action: Action) -> HostMessage {
     HostMessage::Schedule { clock, action }
