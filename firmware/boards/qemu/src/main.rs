@@ -1,0 +1,225 @@
+//! The firmware core on QEMU's `mps2-an386` (Cortex-M4F at 25 MHz). A thin
+//! board: the CMSDK registers it needs, nothing of the firmware's logic.
+//!
+//! | what | where | use |
+//! |---|---|---|
+//! | APB timer 0 | 0x4000_0000 | the MCU clock: counts down at 25 MHz, extended to 64 bits |
+//! | UART0 | 0x4000_4000 | the protocol (`-serial pty`, first) |
+//! | UART1 | 0x4000_5000 | executed step and pin events for the simulated rig's physics (second) |
+//! | FPGAIO LEDs | 0x4002_8000 | the two general outputs |
+//!
+//! Run: `qemu-system-arm -M mps2-an386 -nographic -monitor none -serial pty -serial pty -kernel firmware-qemu`.
+#![no_std]
+#![no_main]
+
+mod events;
+mod mmio;
+
+use core::cell::Cell;
+
+use cortex_m_rt::entry;
+use firmware_core::hal::{ClampServo, Indicator, Inputs, Monotonic, Outputs, Steppers, Transmit};
+use firmware_core::{Firmware, FirmwareConfig};
+use firmware_protocol::message::{Axis, ShutdownReason};
+use mmio::Reg;
+use panic_halt as _;
+
+/// The APB clock of mps2-an386 [Hz]: the MCU clock the firmware reports.
+const CLOCK_HZ: u32 = 25_000_000;
+const TIMER0: usize = 0x4000_0000;
+const UART0: usize = 0x4000_4000;
+const UART1: usize = 0x4000_5000;
+const FPGAIO_LED: Reg = Reg(0x4002_8000);
+
+/// A CMSDK APB UART, polled.
+struct Uart(usize);
+
+impl Uart {
+    fn init(&self) {
+        Reg(self.0 + 0x10).write(16); // BAUDDIV: the smallest QEMU accepts
+        Reg(self.0 + 0x08).write(0b11); // CTRL: TX and RX enabled
+    }
+
+    fn try_read(&self) -> Option<u8> {
+        (Reg(self.0 + 0x04).read() & 0b10 != 0).then(|| Reg(self.0).read() as u8)
+    }
+
+    fn tx_full(&self) -> bool {
+        Reg(self.0 + 0x04).read() & 0b01 != 0
+    }
+
+    fn write(&self, bytes: &[u8]) {
+        for &b in bytes {
+            while self.tx_full() {}
+            Reg(self.0).write(u32::from(b));
+        }
+    }
+}
+
+/// Step events waiting for UART1: the firmware never waits on its reader.
+/// When the reader falls 4 KiB behind, whole events are dropped and counted.
+struct EventQueue {
+    bytes: heapless::Deque<u8, 4096>,
+    dropped: u32,
+}
+
+impl EventQueue {
+    fn push(&mut self, e: &[u8]) {
+        if self.bytes.capacity() - self.bytes.len() < e.len() {
+            self.dropped = self.dropped.wrapping_add(1);
+            return;
+        }
+        for &b in e {
+            let _ = self.bytes.push_back(b);
+        }
+    }
+
+    fn drain(&mut self, uart: &Uart) {
+        while !uart.tx_full() {
+            let Some(b) = self.bytes.pop_front() else { break };
+            Reg(uart.0).write(u32::from(b));
+        }
+    }
+}
+
+/// Timer 0 free-running from 0xFFFF_FFFF down, extended to a 64-bit tick count.
+struct Clock {
+    last: Cell<u32>,
+    ticks: Cell<u64>,
+}
+
+impl Clock {
+    fn start() -> Self {
+        Reg(TIMER0 + 0x08).write(u32::MAX); // RELOAD
+        Reg(TIMER0 + 0x04).write(u32::MAX); // VALUE
+        Reg(TIMER0).write(1); // CTRL: enable
+        Self {
+            last: Cell::new(u32::MAX),
+            ticks: Cell::new(0),
+        }
+    }
+}
+
+impl Monotonic for Clock {
+    fn now(&self) -> u64 {
+        let v = Reg(TIMER0 + 0x04).read();
+        let t = self.ticks.get() + u64::from(self.last.get().wrapping_sub(v));
+        self.last.set(v);
+        self.ticks.set(t);
+        t
+    }
+}
+
+struct Board<'c> {
+    clock: &'c Clock,
+    host: Uart,
+    events: Uart,
+    queue: EventQueue,
+    leds: u32,
+}
+
+impl Board<'_> {
+    fn event(&mut self, e: events::Event) {
+        self.queue.push(&e.encode());
+    }
+}
+
+impl Steppers for Board<'_> {
+    fn step(&mut self, axis: Axis, forward: bool, due: u64) {
+        self.event(events::Event::Step { axis, forward, clock: due });
+    }
+
+    fn set_drivers(&mut self, on: bool, _due: u64) -> u64 {
+        let clock = self.clock.now();
+        self.event(events::Event::Drivers { on, clock });
+        clock
+    }
+}
+
+impl ClampServo for Board<'_> {
+    fn set_clamp(&mut self, hold: bool, _due: u64) -> u64 {
+        let clock = self.clock.now();
+        self.event(events::Event::Clamp { hold, clock });
+        clock
+    }
+}
+
+impl Outputs for Board<'_> {
+    fn output_count(&self) -> u8 {
+        2
+    }
+
+    fn set_output(&mut self, index: u8, high: bool, _due: u64) -> u64 {
+        let bit = 1 << index;
+        self.leds = if high { self.leds | bit } else { self.leds & !bit };
+        FPGAIO_LED.write(self.leds);
+        self.clock.now()
+    }
+}
+
+impl Inputs for Board<'_> {
+    fn estop_active(&mut self) -> bool {
+        false
+    }
+
+    fn limit_switches(&mut self) -> u8 {
+        0
+    }
+}
+
+impl Transmit for Board<'_> {
+    fn transmit(&mut self, bytes: &[u8]) {
+        self.host.write(bytes);
+    }
+}
+
+impl Indicator for Board<'_> {
+    fn shutdown(&mut self, reason: ShutdownReason, clock: u64) {
+        self.event(events::Event::Shutdown { reason, clock });
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let clock = Clock::start();
+    let (host, events) = (Uart(UART0), Uart(UART1));
+    host.init();
+    events.init();
+    let mut cfg = FirmwareConfig::paper_rig();
+    cfg.clock_hz = CLOCK_HZ;
+    let fw: &'static mut Firmware =
+        cortex_m::singleton!(: Firmware = Firmware::boot(cfg, 0)).expect("main runs once");
+    let mut board = Board {
+        clock: &clock,
+        host,
+        events,
+        queue: EventQueue {
+            bytes: heapless::Deque::new(),
+            dropped: 0,
+        },
+        leds: 0,
+    };
+    let mut rx = [0u8; 64];
+    let mut wake = None;
+    loop {
+        let mut n = 0;
+        while n < rx.len() {
+            match board.host.try_read() {
+                Some(b) => {
+                    rx[n] = b;
+                    n += 1;
+                }
+                None => break,
+            }
+        }
+        let now = clock.now();
+        if n > 0 {
+            fw.receive(&rx[..n], now, &mut board);
+        }
+        if n > 0 || wake.is_some_and(|w| now >= w) {
+            fw.advance(now, &mut board);
+            wake = fw.next_wake();
+        }
+        board.queue.drain(&board.events);
+    }
+}
