@@ -152,6 +152,12 @@ impl Firmware {
         self.flush(now, board);
     }
 
+    /// The clock of the next timed action, if one waits: a board whose
+    /// alarm wakes late can wake early for it and wait out the rest.
+    pub fn next_action(&self) -> Option<u64> {
+        self.actions.next_due()
+    }
+
     /// The next clock at which [`Firmware::advance`] has work (the alarm).
     pub fn next_wake(&self) -> Option<u64> {
         let mut t = self.next_event(u64::MAX);

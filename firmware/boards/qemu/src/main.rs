@@ -13,6 +13,7 @@
 #![no_main]
 
 mod events;
+mod irq;
 mod mmio;
 
 use core::cell::Cell;
@@ -26,6 +27,9 @@ use panic_halt as _;
 
 /// The APB clock of mps2-an386 [Hz]: the MCU clock the firmware reports.
 const CLOCK_HZ: u32 = 25_000_000;
+/// QEMU's timer interrupt can come up to about 0.5 ms late: the board wakes
+/// this early for a timed action and polls the rest [ticks] (1 ms).
+const ACTION_EARLY: u64 = CLOCK_HZ as u64 / 1000;
 const TIMER0: usize = 0x4000_0000;
 const UART0: usize = 0x4000_4000;
 const UART1: usize = 0x4000_5000;
@@ -37,7 +41,11 @@ struct Uart(usize);
 impl Uart {
     fn init(&self) {
         Reg(self.0 + 0x10).write(16); // BAUDDIV: the smallest QEMU accepts
-        Reg(self.0 + 0x08).write(0b11); // CTRL: TX and RX enabled
+        Reg(self.0 + 0x08).write(0b1011); // CTRL: TX and RX enabled, RX interrupt
+    }
+
+    fn rx_ready(&self) -> bool {
+        Reg(self.0 + 0x04).read() & 0b10 != 0
     }
 
     fn try_read(&self) -> Option<u8> {
@@ -126,7 +134,11 @@ impl Board<'_> {
 
 impl Steppers for Board<'_> {
     fn step(&mut self, axis: Axis, forward: bool, due: u64) {
-        self.event(events::Event::Step { axis, forward, clock: due });
+        self.event(events::Event::Step {
+            axis,
+            forward,
+            clock: due,
+        });
     }
 
     fn set_drivers(&mut self, on: bool, _due: u64) -> u64 {
@@ -187,8 +199,7 @@ fn main() -> ! {
     events.init();
     let mut cfg = FirmwareConfig::paper_rig();
     cfg.clock_hz = CLOCK_HZ;
-    let fw: &'static mut Firmware =
-        cortex_m::singleton!(: Firmware = Firmware::boot(cfg, 0)).expect("main runs once");
+    let fw: &'static mut Firmware = cortex_m::singleton!(: Firmware = Firmware::boot(cfg, 0)).expect("main runs once");
     let mut board = Board {
         clock: &clock,
         host,
@@ -199,6 +210,7 @@ fn main() -> ! {
         },
         leds: 0,
     };
+    irq::enable();
     let mut rx = [0u8; 64];
     let mut wake = None;
     loop {
@@ -221,5 +233,20 @@ fn main() -> ! {
             wake = fw.next_wake();
         }
         board.queue.drain(&board.events);
+        // Sleep until a byte or the next deadline; with interrupts masked, so
+        // one that comes between the checks and the WFI still wakes it.
+        cortex_m::interrupt::free(|_| {
+            let now = clock.now();
+            let due = wake.is_some_and(|w| now >= w);
+            let action_near = fw.next_action().is_some_and(|a| a <= now + ACTION_EARLY);
+            if !due && !action_near && board.queue.bytes.is_empty() && !board.host.rx_ready() {
+                let wake = match fw.next_action() {
+                    Some(a) => wake.map(|w| w.min(a - ACTION_EARLY)),
+                    None => wake,
+                };
+                irq::alarm_in(wake.map_or(0, |w| w.saturating_sub(now).max(1)));
+                cortex_m::asm::wfi();
+            }
+        });
     }
 }
