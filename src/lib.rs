@@ -20,6 +20,7 @@ pub mod ode;
 pub mod plan;
 pub mod plot;
 pub mod profile;
+pub mod qemu;
 pub mod reproduce;
 pub mod rig_config;
 pub mod simulate;

@@ -531,3 +531,68 @@ fn run_operates_a_rig_given_its_serial_port_and_camera() {
     );
     csvs_readable(&dir);
 }
+
+#[test]
+fn a_real_time_dry_run_on_the_firmware_in_qemu_meets_the_dry_run_acceptance() {
+    let _one = serial();
+    let status = Command::new(repo("scripts/build-qemu-firmware"))
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("scripts/build-qemu-firmware runs");
+    assert!(
+        status.success(),
+        "building the QEMU image failed: run scripts/setup first"
+    );
+    let image = repo(tetherlab::qemu::DEFAULT_IMAGE);
+    let tmp = tempfile::tempdir().expect("tmp");
+    let o = tetherlab_owned(&dry_run_args(
+        tmp.path(),
+        0.5,
+        &["--mcu", "qemu", "--qemu-firmware", image.to_str().expect("utf8")],
+    ));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dir = run_dir(&o);
+    let s = summary(&dir);
+    assert_eq!(s["status"], "completed", "{}", s["reason"]);
+    for j in 0..2 {
+        let (filtered, raw) = (f(&s["truth"]["rms_filtered_rad"][j]), f(&s["truth"]["rms_raw_rad"][j]));
+        assert!(
+            filtered <= 5e-3 && raw <= 5e-3,
+            "th{}: {filtered} / {raw} rad RMS",
+            j + 1
+        );
+    }
+    let reel = f(&s["reel"]["max_error_steps"]);
+    assert!(reel <= 1.0, "reel off the plan by {reel} steps");
+    let release_ms = f(&s["timing"]["release_error_ms"]);
+    assert!(
+        release_ms.abs() <= 1.0,
+        "clamp released {release_ms} ms from its schedule"
+    );
+    for file in [
+        "run.toml",
+        "commanded.csv",
+        "telemetry.csv",
+        "video.avi",
+        "frame_times.csv",
+        "tracking.csv",
+        "events.jsonl",
+        "truth.csv",
+        "angles.png",
+        "qemu.log",
+    ] {
+        assert!(dir.join(file).is_file(), "no {file}");
+    }
+    csvs_readable(&dir);
+    let run_toml = std::fs::read_to_string(dir.join("run.toml")).expect("run.toml");
+    assert!(
+        run_toml.contains("mcu_clock_hz = 25000000"),
+        "the MCU was QEMU's: {run_toml}"
+    );
+    eprintln!(
+        "QEMU dry-run: camera-truth {:.2}/{:.2} mrad, reel {reel:.2} steps, release {release_ms:+.3} ms, {:.2}x real time",
+        1e3 * f(&s["truth"]["rms_filtered_rad"][0]),
+        1e3 * f(&s["truth"]["rms_filtered_rad"][1]),
+        f(&s["timing"]["speedup"])
+    );
+}

@@ -5,10 +5,12 @@
 //! which give the true th1, th2 ([`physics`]); a synthetic camera that
 //! renders the markers through a calibration ([`camera`]); and that camera as
 //! a live device streaming JPEG frames on a Unix socket ([`stream`]).
-//! [`inprocess`] runs the core on a manual clock for the conformance suite.
+//! [`inprocess`] runs the core on a manual clock for the conformance suite;
+//! [`external`] feeds the physics from an external MCU's pin events (QEMU).
 
 pub mod board;
 pub mod camera;
+pub mod external;
 pub mod inprocess;
 pub mod physics;
 pub mod runtime;

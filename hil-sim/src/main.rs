@@ -8,8 +8,9 @@ use anyhow::Context;
 use clap::Parser;
 use firmware_core::FirmwareConfig;
 use hil_sim::camera::{Camera, CameraOptions};
+use hil_sim::external::External;
 use hil_sim::physics::Physics;
-use hil_sim::runtime::{Faults, Sim};
+use hil_sim::runtime::{Faults, Record, Sim, TruthSource};
 use hil_sim::stream::{serve, StreamOptions};
 use std::os::unix::net::UnixListener;
 use tetherlab::dynamics::{Model, ModelParams};
@@ -46,6 +47,13 @@ struct Args {
     /// Data frames the MCU buffers (its advertised receive window, 1 to 16).
     #[arg(long, default_value_t = 16)]
     receive_window: u8,
+    /// The MCU is external (the firmware in QEMU): read its pin events from
+    /// this serial device instead of running the core here; no pty of its own.
+    #[arg(long)]
+    mcu_events: Option<std::path::PathBuf>,
+    /// With --mcu-events: the external MCU's clock [Hz] (QEMU's mps2-an386 board: 25 MHz).
+    #[arg(long, default_value_t = 25_000_000)]
+    mcu_clock_hz: u32,
     /// Seed of the fault generator.
     #[arg(long, default_value_t = 1)]
     sim_seed: u64,
@@ -147,7 +155,24 @@ fn main() -> anyhow::Result<()> {
     let physics = a
         .l1_start_m
         .map(|l1| Physics::new(model.clone(), l1, f64::from(a.reel_steps_per_m)));
-    let sim = Sim::start_with_physics(cfg, faults, physics).context("cannot open a pseudo-terminal")?;
+    // The MCU: the core here behind a pty, or an external one whose pin events we read.
+    let rig = match &a.mcu_events {
+        Some(events) => {
+            anyhow::ensure!(
+                Faults {
+                    seed: Faults::default().seed,
+                    ..faults
+                } == Faults::default()
+                    && a.receive_window == 16,
+                "--mcu-events: the MCU is external; the --sim-* link faults and --receive-window apply only to the built-in one"
+            );
+            cfg.clock_hz = a.mcu_clock_hz;
+            let ext = External::start(events, a.mcu_clock_hz, physics)
+                .with_context(|| format!("cannot open the MCU's event stream {}", events.display()))?;
+            Rig::External(ext, events.clone())
+        }
+        None => Rig::Own(Sim::start_with_physics(cfg, faults, physics).context("cannot open a pseudo-terminal")?),
+    };
     if let Some(path) = &a.camera_socket {
         anyhow::ensure!(
             a.l1_start_m.is_some(),
@@ -168,20 +193,52 @@ fn main() -> anyhow::Result<()> {
             listener,
             Camera::new(&cal, CameraOptions::default()),
             model,
-            sim.truth(),
+            rig.truth(),
             opts,
         )?;
     }
-    println!("{}", sim.device.display());
+    println!("{}", rig.device().display());
     let start = std::time::Instant::now();
     let mut reported = 0;
     while a.seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
         std::thread::sleep(std::time::Duration::from_millis(50));
-        let rec = sim.record();
+        let rec = rig.record();
         for (reason, clock) in rec.shutdowns.iter().skip(reported) {
             eprintln!("tetherlab-sim: shutdown {reason:?} at MCU clock {clock}");
         }
         reported = rec.shutdowns.len();
     }
     Ok(())
+}
+
+/// Where the MCU of the simulated rig runs.
+enum Rig {
+    /// The firmware core in this process, behind a pty.
+    Own(Sim),
+    /// An external MCU (QEMU) and the path of its event stream.
+    External(External, std::path::PathBuf),
+}
+
+impl Rig {
+    /// The first stdout line: the pty of the built-in MCU, or the event stream read.
+    fn device(&self) -> &std::path::Path {
+        match self {
+            Rig::Own(s) => &s.device,
+            Rig::External(_, p) => p,
+        }
+    }
+
+    fn record(&self) -> Record {
+        match self {
+            Rig::Own(s) => s.record(),
+            Rig::External(e, _) => e.record(),
+        }
+    }
+
+    fn truth(&self) -> TruthSource {
+        match self {
+            Rig::Own(s) => s.truth(),
+            Rig::External(e, _) => e.truth(),
+        }
+    }
 }

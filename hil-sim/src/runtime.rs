@@ -147,6 +147,11 @@ impl Drop for Sim {
 pub struct TruthSource(Arc<Mutex<Record>>);
 
 impl TruthSource {
+    /// Truth read from `record` as a runtime fills it.
+    pub(crate) fn new(record: Arc<Mutex<Record>>) -> Self {
+        Self(record)
+    }
+
     /// The state at MCU time `t_s` [s], linear between the 10 ms samples;
     /// `None` until the physics has passed `t_s`.
     pub fn at(&self, t_s: f64) -> Option<Truth> {

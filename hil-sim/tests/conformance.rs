@@ -74,3 +74,35 @@ fn tetherlab_sim_over_its_pty_conforms() {
     let results = conformance::run(&mut t, &[]);
     assert_all_pass("tetherlab-sim", &results);
 }
+
+/// Builds the QEMU board image (`scripts/build-qemu-firmware`) and returns its path.
+fn qemu_image() -> std::path::PathBuf {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let status = Command::new(repo.join("scripts/build-qemu-firmware"))
+        .stdout(Stdio::null())
+        .status()
+        .expect("scripts/build-qemu-firmware runs");
+    assert!(
+        status.success(),
+        "building the QEMU image failed: run scripts/setup first"
+    );
+    repo.join(tetherlab::qemu::DEFAULT_IMAGE)
+}
+
+#[test]
+fn the_firmware_in_qemu_conforms_and_a_second_host_connects_without_a_reboot() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let qemu = tetherlab::qemu::QemuMcu::start(&qemu_image(), &tmp.path().join("qemu.log")).expect("QEMU boots");
+    {
+        let mut t = SerialTransport::open(&qemu.device, 250_000).expect("open UART0's pty");
+        let results = conformance::run(&mut t, &[]);
+        assert_all_pass("QEMU", &results);
+    }
+    // A new host process's transport on the same, still running, QEMU.
+    let mut t = SerialTransport::open(&qemu.device, 250_000).expect("reopen");
+    let again = conformance::run(&mut t, &["handshake", "stepping", "host-restart"]);
+    assert!(
+        again.iter().all(|r| matches!(r.outcome, Outcome::Pass(_))),
+        "{again:#?}"
+    );
+}

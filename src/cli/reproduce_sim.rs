@@ -5,7 +5,7 @@
 
 use std::fmt::Write as _;
 use std::io::BufWriter;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
@@ -15,7 +15,7 @@ use tetherlab::plot::{plot_panels, Series};
 use tetherlab::profile::{Direction, Profile, SampledProfile};
 use tetherlab::reproduce::{run_case, Metrics, PAPER_TF_ORBITS};
 
-use super::run::{dry_run_once, DryRunArgs, SimFaults};
+use super::run::{dry_run_once, DryRunArgs, Mcu, SimFaults};
 
 /// Runs the campaign into `out`; `fast`: on virtual time.
 pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
@@ -54,6 +54,8 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                     time_scale: 8.0,
                     name: name.clone(),
                     runs_dir: out.join("runs"),
+                    mcu: Mcu::Sim,
+                    qemu_firmware: PathBuf::new(),
                     faults: SimFaults::default(),
                 };
                 let o = dry_run_once(&args, false).with_context(|| format!("dry-run of {}", path.display()))?;

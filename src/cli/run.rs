@@ -12,6 +12,7 @@ use clap::Args;
 
 use tetherlab::daemon::{execute, CameraEndpoint, ResolvedRig, RunDir, RunOutcome, RunRequest};
 use tetherlab::profile::SampledProfile;
+use tetherlab::qemu::{self, QemuMcu};
 use tetherlab::rig_config::CameraDevice;
 
 #[derive(Debug, Args)]
@@ -56,8 +57,24 @@ pub struct DryRunArgs {
     /// Where run directories go.
     #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
+    /// The simulated rig's MCU: `sim`, the firmware core inside tetherlab-sim;
+    /// `qemu`, the firmware image booted in qemu-system-arm (real time only).
+    #[arg(long, value_enum, default_value_t = Mcu::Sim)]
+    pub mcu: Mcu,
+    /// With --mcu qemu: the firmware image.
+    #[arg(long, default_value = qemu::DEFAULT_IMAGE)]
+    pub qemu_firmware: PathBuf,
     #[command(flatten)]
     pub faults: SimFaults,
+}
+
+/// Where a dry-run's MCU runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mcu {
+    /// The firmware core in the simulator process.
+    Sim,
+    /// The firmware image in QEMU (mps2-an386).
+    Qemu,
 }
 
 /// Fault injection in the simulated rig (passed to `tetherlab-sim`).
@@ -147,6 +164,9 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
     if args.fast && !(args.time_scale > 1.0 && args.time_scale.is_finite()) {
         bail!("--time-scale {}: expected a number > 1", args.time_scale);
     }
+    if args.mcu == Mcu::Qemu && (args.fast || !args.faults.args().is_empty()) {
+        bail!("--mcu qemu runs in real time on the firmware image: --fast and the --sim-* faults need --mcu sim");
+    }
     let dir = RunDir::create(&args.runs_dir, &args.name)?;
     dir.write("calibration.toml", &rig.calibration_text)?;
     // Unix socket paths are short (108 bytes): a temporary name, not one inside the run directory.
@@ -177,9 +197,18 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         sim_args.push(["--sim-time-scale".into(), args.time_scale.to_string()]);
     }
     sim_args.extend(args.faults.args());
+    let qemu = match args.mcu {
+        Mcu::Sim => None,
+        Mcu::Qemu => {
+            let q = QemuMcu::start(&args.qemu_firmware, &dir.file("qemu.log"))?;
+            sim_args.push(["--mcu-events".into(), q.events.display().to_string()]);
+            Some(q)
+        }
+    };
     let sim = SimProcess::start(&sim_args, &dir.file("sim.log"))?;
+    let port = qemu.as_ref().map_or(sim.device.clone(), |q| q.device.clone());
     let req = RunRequest {
-        port: sim.device.clone(),
+        port,
         camera: CameraEndpoint::Socket(socket.clone()),
         rig,
         profile_path: args.profile.clone(),
@@ -196,6 +225,7 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         std::thread::sleep(Duration::from_millis(600));
     }
     drop(sim);
+    drop(qemu);
     let _ = std::fs::remove_file(&socket);
     outcome
 }

@@ -9,6 +9,7 @@
 //! | 2 | drivers | 1 on, 0 off |
 //! | 3 | clamp | 1 hold, 0 release |
 //! | 4 | shutdown | the `ShutdownReason` index |
+//! | 5 | clock | 0 (the MCU clock, every 10 ms, so the reader knows the time between steps) |
 
 use firmware_protocol::message::{Axis, ShutdownReason};
 
@@ -18,6 +19,7 @@ pub enum Event {
     Drivers { on: bool, clock: u64 },
     Clamp { hold: bool, clock: u64 },
     Shutdown { reason: ShutdownReason, clock: u64 },
+    Clock { clock: u64 },
 }
 
 impl Event {
@@ -28,6 +30,7 @@ impl Event {
             Event::Drivers { on, clock } => (2, u8::from(on), clock),
             Event::Clamp { hold, clock } => (3, u8::from(hold), clock),
             Event::Shutdown { reason, clock } => (4, reason as u8, clock),
+            Event::Clock { clock } => (5, 0, clock),
         };
         let mut raw = [0u8; 10];
         raw[0] = kind;

@@ -30,6 +30,8 @@ const CLOCK_HZ: u32 = 25_000_000;
 /// QEMU's timer interrupt can come up to about 0.5 ms late: the board wakes
 /// this early for a timed action and polls the rest [ticks] (1 ms).
 const ACTION_EARLY: u64 = CLOCK_HZ as u64 / 1000;
+/// A clock event on UART1 at least this often [ticks] (10 ms).
+const CLOCK_EVERY: u64 = CLOCK_HZ as u64 / 100;
 const TIMER0: usize = 0x4000_0000;
 const UART0: usize = 0x4000_4000;
 const UART1: usize = 0x4000_5000;
@@ -213,6 +215,7 @@ fn main() -> ! {
     irq::enable();
     let mut rx = [0u8; 64];
     let mut wake = None;
+    let mut next_tick = 0u64;
     loop {
         let mut n = 0;
         while n < rx.len() {
@@ -232,6 +235,10 @@ fn main() -> ! {
             fw.advance(now, &mut board);
             wake = fw.next_wake();
         }
+        if now >= next_tick {
+            board.event(events::Event::Clock { clock: now });
+            next_tick = now + CLOCK_EVERY;
+        }
         board.queue.drain(&board.events);
         // Sleep until a byte or the next deadline; with interrupts masked, so
         // one that comes between the checks and the WFI still wakes it.
@@ -244,6 +251,7 @@ fn main() -> ! {
                     Some(a) => wake.map(|w| w.min(a - ACTION_EARLY)),
                     None => wake,
                 };
+                let wake = Some(wake.map_or(next_tick, |w| w.min(next_tick)));
                 irq::alarm_in(wake.map_or(0, |w| w.saturating_sub(now).max(1)));
                 cortex_m::asm::wfi();
             }

@@ -1,0 +1,127 @@
+//! The firmware in QEMU as an MCU (`tetherlab dry-run --mcu qemu`, the
+//! conformance suite's implementation (c)):
+//! `qemu-system-arm -M mps2-an386` with the board image of
+//! `firmware/boards/qemu`, its UART0 (the protocol) and UART1 (pin events for
+//! the simulated rig's physics) on two ptys.
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::fs::OpenOptionsExt;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+
+/// Where `scripts/build-qemu-firmware` puts the image (from the repository root).
+pub const DEFAULT_IMAGE: &str = "target/qemu/thumbv7em-none-eabihf/release/firmware-qemu";
+
+/// `O_NOCTTY` on Linux: opening a pty must not make it our controlling terminal.
+const O_NOCTTY: i32 = 0o400;
+
+/// A running QEMU; killed when dropped.
+#[derive(Debug)]
+pub struct QemuMcu {
+    child: Child,
+    /// The protocol's pty (UART0).
+    pub device: PathBuf,
+    /// The pin events' pty (UART1).
+    pub events: PathBuf,
+    _held: Vec<std::fs::File>,
+}
+
+impl QemuMcu {
+    /// Boots `image`, logging QEMU's output to `log`.
+    pub fn start(image: &Path, log: &Path) -> anyhow::Result<Self> {
+        if !image.is_file() {
+            bail!(
+                "no QEMU firmware image at {}: build it with scripts/build-qemu-firmware (or give --qemu-firmware)",
+                image.display()
+            );
+        }
+        let mut child = Command::new("qemu-system-arm")
+            .process_group(0)
+            .args([
+                "-M",
+                "mps2-an386",
+                "-nographic",
+                "-monitor",
+                "none",
+                "-serial",
+                "pty",
+                "-serial",
+                "pty",
+            ])
+            .arg("-kernel")
+            .arg(image)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .context("cannot start qemu-system-arm (install it with scripts/setup)")?;
+        let (tx, rx) = std::sync::mpsc::channel();
+        let mut log_file = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
+        for pipe in [
+            child
+                .stdout
+                .take()
+                .map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+            child
+                .stderr
+                .take()
+                .map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            let (tx, mut log) = (tx.clone(), log_file.try_clone()?);
+            std::thread::spawn(move || {
+                for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                    let _ = writeln!(log, "{line}");
+                    let _ = tx.send(line);
+                }
+            });
+        }
+        let mut ptys = Vec::new();
+        while ptys.len() < 2 {
+            match rx.recv_timeout(Duration::from_secs(10)) {
+                Ok(line) => {
+                    if let Some(p) = line.split_whitespace().find(|w| w.starts_with("/dev/pts/")) {
+                        ptys.push(PathBuf::from(p));
+                    }
+                }
+                Err(_) => {
+                    let _ = child.kill();
+                    let _ = writeln!(log_file, "tetherlab: no two ptys from QEMU within 10 s");
+                    bail!("QEMU did not open its two serial ptys (see {})", log.display());
+                }
+            }
+        }
+        // QEMU notices an opened pty only when it polls (once a second) and
+        // drops what the firmware writes until then: open both, then wait.
+        let mut held = Vec::new();
+        for p in &ptys {
+            let f = std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .custom_flags(O_NOCTTY)
+                .open(p)
+                .with_context(|| format!("cannot open {}", p.display()))?;
+            held.push(f);
+        }
+        std::thread::sleep(Duration::from_millis(1_200));
+        Ok(Self {
+            child,
+            device: ptys[0].clone(),
+            events: ptys[1].clone(),
+            _held: held,
+        })
+    }
+}
+
+impl Drop for QemuMcu {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
