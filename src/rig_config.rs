@@ -42,6 +42,15 @@ pub struct RigConfig {
 pub struct Serial {
     /// Device path, e.g. `/dev/ttyACM0`.
     pub port: PathBuf,
+    /// UART baud rate of the board (8N1); a USB CDC-ACM or a pty ignores it.
+    #[serde(default = "default_baud")]
+    pub baud: u32,
+}
+
+/// The firmware boards' UART speed (`firmware/README.md`): 250000 baud,
+/// exact from the STM32F446's 45 MHz APB1 clock.
+fn default_baud() -> u32 {
+    250_000
 }
 
 /// `[reel]`.
@@ -276,6 +285,13 @@ impl RigConfig {
                 "steps_per_m > 0 and r_m > 0 when the slider is enabled",
             );
         }
+        if !(1_200..=4_000_000).contains(&cfg.serial.baud) {
+            return bad(
+                "serial.baud",
+                f64::from(cfg.serial.baud),
+                "a baud rate from 1200 to 4000000",
+            );
+        }
         if cfg.camera.width_px == 0 || cfg.camera.height_px == 0 {
             return bad("camera.width_px", f64::from(cfg.camera.width_px), "an image size > 0");
         }
@@ -325,6 +341,7 @@ mod tests {
             ("cutoff_hz = 5.0", "cutoff_hz = 40.0", "filter.cutoff_hz"),
             ("observe_orbits = 2.0", "observe_orbits = -1.0", "safety.observe_orbits"),
             ("fps = 60.0", "fps = 0.0", "camera.fps"),
+            ("baud = 250000", "baud = 12", "serial.baud"),
         ];
         for (from, to, field) in cases {
             let text = example();
@@ -336,9 +353,12 @@ mod tests {
                 "{msg}"
             );
         }
-        let err = RigConfig::from_toml_str(&example().replace("[serial]", "[serial]\nbaud = 9600"), "rig.toml")
-            .expect_err("unknown key");
-        assert!(err.to_string().contains("baud"), "{err}");
+        let err = RigConfig::from_toml_str(
+            &example().replace("[serial]", "[serial]\nparity = \"even\""),
+            "rig.toml",
+        )
+        .expect_err("unknown key");
+        assert!(err.to_string().contains("parity"), "{err}");
         let err =
             RigConfig::from_toml_str(&example().replace("port = ", "# port = "), "rig.toml").expect_err("missing key");
         assert!(err.to_string().contains("port"), "{err}");

@@ -2,6 +2,7 @@
 
 mod calibrate;
 mod conformance;
+mod doctor;
 mod plan;
 mod replay;
 mod reproduce;
@@ -42,6 +43,8 @@ enum Command {
     Run(run::RunArgs),
     /// The same experiment on the simulated rig (tetherlab-sim on a pty, synthetic camera).
     DryRun(run::DryRunArgs),
+    /// First contact with a motion controller: what it is, its clock, the config against it, clamp, inputs, jog.
+    Doctor(doctor::DoctorArgs),
     /// Check a motion controller against the wire protocol, one line per check.
     Conformance(conformance::ConformanceArgs),
     /// Print the table inclination that emulates the orbit (eq. 47).
@@ -65,6 +68,7 @@ impl Cli {
             Command::Run(args) => run::run(args),
             Command::DryRun(args) => run::dry_run(args),
             Command::Conformance(args) => conformance::run(args),
+            Command::Doctor(args) => doctor::run(args),
             Command::Inclination { params } => inclination(params.as_deref()),
         }
     }

@@ -202,7 +202,7 @@ async fn before_motion(
     camera_ready: oneshot::Receiver<anyhow::Result<()>>,
     stop: &watch::Receiver<bool>,
 ) -> anyhow::Result<(Rig<SerialLink>, StreamReport, f64, f64)> {
-    let link = SerialLink::open(&req.port)?;
+    let link = SerialLink::open_at(&req.port, req.rig.config.serial.baud)?;
     let rig = Rig::connect_at(link, epoch)
         .await
         .with_context(|| format!("no handshake with the motion controller on {}", req.port.display()))?;

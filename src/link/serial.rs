@@ -41,10 +41,15 @@ pub struct SerialLink {
 }
 
 impl SerialLink {
-    /// Opens `path` (exclusively) and starts the I/O thread.
+    /// Opens `path` (exclusively) at the default 250000 baud and starts the I/O thread.
     pub fn open(path: &Path) -> Result<Self, LinkError> {
+        Self::open_at(path, 250_000)
+    }
+
+    /// As [`SerialLink::open`] at `baud` (8N1).
+    pub fn open_at(path: &Path, baud: u32) -> Result<Self, LinkError> {
         let name = path.display().to_string();
-        let port = serialport::new(&name, 250_000)
+        let port = serialport::new(&name, baud)
             .timeout(Duration::from_millis(1))
             .open()
             .map_err(|e| LinkError::Open {

@@ -201,6 +201,16 @@ impl<L: MotionLink> Rig<L> {
         }
     }
 
+    /// The MCU clock's rate against the host's, from the clock fit [ticks per host second].
+    pub fn measured_clock_hz(&self) -> Option<f64> {
+        self.sync.fit().map(|f| f.1)
+    }
+
+    /// The link, for messages outside a stream (`tetherlab doctor`).
+    pub fn link_mut(&mut self) -> &mut L {
+        &mut self.link
+    }
+
     /// Estimated MCU clock now.
     pub fn mcu_now(&self) -> f64 {
         self.sync.mcu_at(self.epoch.elapsed().as_secs_f64()).unwrap_or(0.0)
