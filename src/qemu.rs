@@ -33,6 +33,11 @@ pub struct QemuMcu {
 impl QemuMcu {
     /// Boots `image`, logging QEMU's output to `log`.
     pub fn start(image: &Path, log: &Path) -> anyhow::Result<Self> {
+        Self::start_with(image, log, &[])
+    }
+
+    /// As [`QemuMcu::start`], with more QEMU arguments (`-icount shift=0` for a measurement).
+    pub fn start_with(image: &Path, log: &Path, extra: &[&str]) -> anyhow::Result<Self> {
         if !image.is_file() {
             bail!(
                 "no QEMU firmware image at {}: build it with scripts/build-qemu-firmware (or give --qemu-firmware)",
@@ -52,6 +57,7 @@ impl QemuMcu {
                 "-serial",
                 "pty",
             ])
+            .args(extra)
             .arg("-kernel")
             .arg(image)
             .stdin(Stdio::null())

@@ -41,6 +41,13 @@ pub enum PinEvent {
         /// MCU clock [ticks].
         clock: u64,
     },
+    /// A CPU-load report of the board (`what`: 0 busy ticks, 1 steps, 2 longest advance).
+    Load {
+        /// Which figure.
+        what: u8,
+        /// Its value.
+        value: u64,
+    },
     /// Anything else: only its clock matters here.
     Clock {
         /// MCU clock [ticks].
@@ -65,6 +72,10 @@ impl PinEvent {
                 clock,
             },
             2 | 5 => PinEvent::Clock { clock },
+            6 => PinEvent::Load {
+                what: *arg,
+                value: clock,
+            },
             _ => return None,
         })
     }
@@ -165,6 +176,7 @@ fn run(
                     clock
                 }
                 PinEvent::Clock { clock } => clock,
+                PinEvent::Load { .. } => continue,
             };
             now = Some(now.map_or(clock, |n: u64| n.max(clock)));
         }

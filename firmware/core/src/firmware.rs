@@ -52,6 +52,36 @@ pub struct Firmware {
     pub(crate) telemetry_period: u64,
     pub(crate) next_telemetry: u64,
     pub(crate) stats: Stats,
+    rate: Rate,
+}
+
+/// Ticks to and from microseconds of the link layer by multiply and shift:
+/// no 128-bit division on every wake-up (a library call on a Cortex-M).
+#[derive(Debug, Clone, Copy)]
+struct Rate {
+    /// 2^32 µs per tick.
+    us_q32: u64,
+    /// 2^32 ticks per µs.
+    ticks_q32: u64,
+}
+
+impl Rate {
+    fn new(clock_hz: u32) -> Self {
+        let hz = u64::from(clock_hz.max(1));
+        Self {
+            us_q32: (1_000_000u64 << 32) / hz,
+            ticks_q32: (hz << 32).div_ceil(1_000_000),
+        }
+    }
+
+    fn us(self, ticks: u64) -> u64 {
+        ((u128::from(ticks) * u128::from(self.us_q32)) >> 32) as u64
+    }
+
+    /// Rounded up: a deadline is never early.
+    fn ticks(self, us: u64) -> u64 {
+        (((u128::from(us) * u128::from(self.ticks_q32)) >> 32) as u64) + 1
+    }
 }
 
 impl Firmware {
@@ -78,6 +108,7 @@ impl Firmware {
             telemetry_period: 0,
             next_telemetry: 0,
             stats: Stats::default(),
+            rate: Rate::new(cfg.clock_hz),
         }
     }
 
@@ -169,11 +200,7 @@ impl Firmware {
         if self.shutdown.is_none() {
             at(Some(self.watchdog_deadline() + 1));
         }
-        let hz = u128::from(self.cfg.clock_hz);
-        at(self
-            .link
-            .next_timeout_us()
-            .map(|us| (u128::from(us) * hz).div_ceil(1_000_000) as u64));
+        at(self.link.next_timeout_us().map(|us| self.rate.ticks(us)));
         t
     }
 
@@ -200,6 +227,9 @@ impl Firmware {
     fn send_tx<B: Board>(&mut self, now: u64, board: &mut B) {
         if !self.in_session {
             self.tx.clear();
+            return;
+        }
+        if self.tx.is_empty() {
             return;
         }
         let now_us = self.us(now);
@@ -381,7 +411,7 @@ impl Firmware {
     }
 
     fn us(&self, ticks: u64) -> u64 {
-        (u128::from(ticks) * 1_000_000 / u128::from(self.cfg.clock_hz)) as u64
+        self.rate.us(ticks)
     }
 }
 

@@ -10,6 +10,7 @@
 //! | 3 | clamp | 1 hold, 0 release |
 //! | 4 | shutdown | the `ShutdownReason` index |
 //! | 5 | clock | 0 (the MCU clock, every 10 ms, so the reader knows the time between steps) |
+//! | 6 | load | 0: `clock` holds the timer ticks spent in `advance` over the last second; 1: the steps in it; 2: the longest `advance` [ticks] |
 
 use firmware_protocol::message::{Axis, ShutdownReason};
 
@@ -20,6 +21,7 @@ pub enum Event {
     Clamp { hold: bool, clock: u64 },
     Shutdown { reason: ShutdownReason, clock: u64 },
     Clock { clock: u64 },
+    Load { what: u8, value: u64 },
 }
 
 impl Event {
@@ -31,6 +33,7 @@ impl Event {
             Event::Clamp { hold, clock } => (3, u8::from(hold), clock),
             Event::Shutdown { reason, clock } => (4, reason as u8, clock),
             Event::Clock { clock } => (5, 0, clock),
+            Event::Load { what, value } => (6, what, value),
         };
         let mut raw = [0u8; 10];
         raw[0] = kind;

@@ -126,6 +126,8 @@ struct Board<'c> {
     events: Uart,
     queue: EventQueue,
     leds: u32,
+    /// Steps since the last load report.
+    steps: u64,
 }
 
 impl Board<'_> {
@@ -136,6 +138,7 @@ impl Board<'_> {
 
 impl Steppers for Board<'_> {
     fn step(&mut self, axis: Axis, forward: bool, due: u64) {
+        self.steps += 1;
         self.event(events::Event::Step {
             axis,
             forward,
@@ -211,7 +214,11 @@ fn main() -> ! {
             dropped: 0,
         },
         leds: 0,
+        steps: 0,
     };
+    // The CPU load of the core, reported once a second on UART1 (a QEMU run
+    // with -icount turns timer ticks into instruction counts).
+    let (mut busy, mut longest, mut next_load) = (0u64, 0u64, u64::from(CLOCK_HZ));
     irq::enable();
     let mut rx = [0u8; 64];
     let mut wake = None;
@@ -234,6 +241,16 @@ fn main() -> ! {
         if n > 0 || wake.is_some_and(|w| now >= w) {
             fw.advance(now, &mut board);
             wake = fw.next_wake();
+            let took = clock.now() - now;
+            busy += took;
+            longest = longest.max(took);
+        }
+        if now >= next_load {
+            for (what, value) in [(0, busy), (1, board.steps), (2, longest)] {
+                board.event(events::Event::Load { what, value });
+            }
+            (busy, longest, board.steps) = (0, 0, 0);
+            next_load = now + u64::from(CLOCK_HZ);
         }
         if now >= next_tick {
             board.event(events::Event::Clock { clock: now });
@@ -251,7 +268,7 @@ fn main() -> ! {
                     Some(a) => wake.map(|w| w.min(a - ACTION_EARLY)),
                     None => wake,
                 };
-                let wake = Some(wake.map_or(next_tick, |w| w.min(next_tick)));
+                let wake = Some(wake.map_or(next_tick, |w| w.min(next_tick)).min(next_load));
                 irq::alarm_in(wake.map_or(0, |w| w.saturating_sub(now).max(1)));
                 cortex_m::asm::wfi();
             }
