@@ -276,7 +276,14 @@ fn run(
         if !incoming.is_empty() {
             fw.receive(&incoming, now, &mut board);
         }
+        // As a board's alarm would: again while the core has work due now (buffered host frames).
         fw.advance(now, &mut board);
+        for _ in 0..64 {
+            if !fw.next_wake().is_some_and(|w| w <= now) {
+                break;
+            }
+            fw.advance(now, &mut board);
+        }
         let out = board.take_output();
         to_host.push(&out, now_us, &faults, &mut rng);
         let ready = to_host.due(now_us);

@@ -9,6 +9,14 @@ use firmware_core::FirmwareConfig;
 use hil_sim::inprocess::InProcess;
 use tetherlab::conformance::{self, pty::SerialTransport, Outcome};
 
+/// The targets behind a pty measure host-time intervals: one at a time, with
+/// no CPU-bound in-process run beside them.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn assert_all_pass(target: &str, results: &[conformance::CheckResult]) {
     let failed: Vec<String> = results
         .iter()
@@ -23,6 +31,7 @@ fn assert_all_pass(target: &str, results: &[conformance::CheckResult]) {
 
 #[test]
 fn the_core_in_process_conforms() {
+    let _one = serial();
     let mut t = InProcess::boot(FirmwareConfig::paper_rig());
     let results = conformance::run(&mut t, &[]);
     assert_all_pass("in-process", &results);
@@ -31,6 +40,7 @@ fn the_core_in_process_conforms() {
 
 #[test]
 fn the_core_advertising_a_window_of_2_conforms() {
+    let _one = serial();
     let mut cfg = FirmwareConfig::paper_rig();
     cfg.receive_window = 2;
     let mut t = InProcess::boot(cfg);
@@ -69,6 +79,7 @@ impl Drop for SimProcess {
 
 #[test]
 fn tetherlab_sim_over_its_pty_conforms() {
+    let _one = serial();
     let sim = SimProcess::start(&[]);
     let mut t = SerialTransport::open(std::path::Path::new(&sim.1), 250_000).expect("open the pty");
     let results = conformance::run(&mut t, &[]);
@@ -91,6 +102,7 @@ fn qemu_image() -> std::path::PathBuf {
 
 #[test]
 fn the_firmware_in_qemu_conforms_and_a_second_host_connects_without_a_reboot() {
+    let _one = serial();
     let tmp = tempfile::tempdir().expect("tmp");
     let qemu = tetherlab::qemu::QemuMcu::start(&qemu_image(), &tmp.path().join("qemu.log")).expect("QEMU boots");
     {

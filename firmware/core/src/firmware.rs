@@ -14,6 +14,9 @@ use crate::hal::Board;
 /// Messages waiting for room in the send window.
 const TX_QUEUE: usize = 32;
 
+/// Buffered host frames handled by one [`Firmware::advance`].
+const RX_PER_ADVANCE: usize = 2;
+
 /// Counters for diagnostics and tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Stats {
@@ -164,7 +167,8 @@ impl Firmware {
     /// step, timed action, telemetry sample and watchdog deadline due by
     /// `now`, each at its own clock and in time order; then sends what is due.
     pub fn advance<B: Board>(&mut self, now: u64, board: &mut B) {
-        self.process_rx(now, board);
+        // A few host frames per call: a burst of them must not hold up the steps due meanwhile.
+        self.process_rx(now, board, RX_PER_ADVANCE);
         self.estop = board.estop_active();
         self.limit_switches = board.limit_switches();
         if self.shutdown.is_none() {
@@ -191,6 +195,10 @@ impl Firmware {
 
     /// The next clock at which [`Firmware::advance`] has work (the alarm).
     pub fn next_wake(&self) -> Option<u64> {
+        if !self.rx.is_empty() {
+            // Host frames still buffered: at once.
+            return Some(0);
+        }
         let mut t = self.next_event(u64::MAX);
         let mut at = |c: Option<u64>| {
             if let Some(c) = c {
@@ -244,8 +252,9 @@ impl Firmware {
     }
 
     /// The buffered host data frames, in order.
-    fn process_rx<B: Board>(&mut self, now: u64, board: &mut B) {
-        while let Some(frame) = self.rx.pop_front() {
+    fn process_rx<B: Board>(&mut self, now: u64, board: &mut B, most: usize) {
+        for _ in 0..most {
+            let Some(frame) = self.rx.pop_front() else { break };
             if let Received::Data(payload) = self.link.receive(&frame, self.us(now)) {
                 let payload: heapless::Vec<u8, { firmware_protocol::MAX_PAYLOAD }> =
                     heapless::Vec::from_slice(payload).unwrap_or_default();
@@ -330,7 +339,7 @@ impl Firmware {
         let mut out = [0u8; MAX_FRAME];
         if frame.reset {
             // Everything before the reset in the byte stream is executed first.
-            self.process_rx(now, board);
+            self.process_rx(now, board, usize::MAX);
             if self.shutdown.is_none() && self.motion_pending() {
                 self.shut_down(ShutdownReason::SessionReset, now, board);
             }

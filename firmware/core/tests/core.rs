@@ -588,3 +588,25 @@ fn the_mcu_stops_motion_when_the_host_stops_acknowledging_but_keeps_acking_it() 
         "every heartbeat acknowledged, even after the link died"
     );
 }
+
+#[test]
+fn a_burst_of_host_frames_is_handled_a_few_per_advance_and_the_alarm_says_at_once() {
+    let mut r = Rig::ready();
+    let mut bytes = Vec::new();
+    let mut buf = [0u8; MAX_FRAME];
+    for _ in 0..10 {
+        let p = message::encode(&HostMessage::GetClock).expect("fits");
+        let n = r.link.send(&p, r.now, &mut buf).expect("window");
+        bytes.extend_from_slice(&buf[..n]);
+    }
+    r.inbox.clear();
+    r.fw.receive(&bytes, r.now, &mut r.board);
+    r.fw.advance(r.now, &mut r.board);
+    r.collect();
+    let clocks = |r: &Rig| r.inbox.iter().filter(|m| matches!(m, McuMessage::Clock { .. })).count();
+    assert_eq!(clocks(&r), 2, "two frames per advance");
+    assert_eq!(r.fw.next_wake(), Some(0), "the rest at once");
+    let now = r.now;
+    r.run_to(now);
+    assert_eq!(clocks(&r), 10, "all handled, in order, at the same clock");
+}

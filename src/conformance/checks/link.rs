@@ -100,8 +100,12 @@ pub(super) fn retransmission(p: &mut Probe) -> Result<Done, String> {
     ensure(gaps.iter().all(|&g| g >= 0.025 - j && g <= 0.2 + j), || {
         format!("retransmission intervals outside [25, 200] ms: {gaps:.3?}")
     })?;
-    ensure(gaps.windows(2).all(|w| w[1] >= w[0] - j), || {
-        format!("the backoff shrank: {gaps:.3?}")
+    // Doubling until the cap; at the cap a late arrival may make one gap long and the next short.
+    let cap = 0.2;
+    let doubling = gaps.windows(2).all(|w| w[0] >= cap - j || w[1] >= w[0] - j);
+    let capped = gaps.iter().rev().take(4).all(|&g| (g - cap).abs() <= 2.0 * j);
+    ensure(doubling && capped, || {
+        format!("the backoff does not double to the 200 ms cap: {gaps:.3?}")
     })?;
     let last_ack = frames.last().map(|f| f.1.ack);
     ensure(last_ack == Some(p.link.next_seq()), || {
