@@ -42,7 +42,7 @@ impl Transport for InProcess {
         self.fw.receive(bytes, self.now, &mut self.board);
         self.fw.advance(self.now, &mut self.board);
         for _ in 0..64 {
-            if !self.fw.next_wake().is_some_and(|w| w <= self.now) {
+            if self.fw.next_wake().is_none_or(|w| w > self.now) {
                 break;
             }
             self.fw.advance(self.now, &mut self.board);

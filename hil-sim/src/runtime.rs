@@ -279,7 +279,7 @@ fn run(
         // As a board's alarm would: again while the core has work due now (buffered host frames).
         fw.advance(now, &mut board);
         for _ in 0..64 {
-            if !fw.next_wake().is_some_and(|w| w <= now) {
+            if fw.next_wake().is_none_or(|w| w > now) {
                 break;
             }
             fw.advance(now, &mut board);
