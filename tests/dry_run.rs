@@ -49,6 +49,31 @@ fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).expect("valid JSON")
 }
 
+/// The dry-run acceptance on a run's summary: completed; camera against truth
+/// at most 5 mrad RMS, filtered and raw; the reel within one step of the plan;
+/// the clamp release, as the MCU reported it, within 1 ms of its schedule.
+/// Returns the reel error [steps] and the release error [ms].
+fn assert_dry_run_acceptance(name: &str, s: &serde_json::Value) -> (f64, f64) {
+    assert_eq!(s["status"], "completed", "{name}: {}", s["reason"]);
+    for j in 0..2 {
+        let filtered = f(&s["truth"]["rms_filtered_rad"][j]);
+        let raw = f(&s["truth"]["rms_raw_rad"][j]);
+        assert!(
+            filtered <= 5e-3 && raw <= 5e-3,
+            "{name}: th{} {filtered} / {raw} rad RMS",
+            j + 1
+        );
+    }
+    let reel = f(&s["reel"]["max_error_steps"]);
+    assert!(reel <= 1.0, "{name}: reel off the plan by {reel} steps");
+    let release_ms = f(&s["timing"]["release_error_ms"]);
+    assert!(
+        release_ms.abs() <= 1.0,
+        "{name}: clamp released {release_ms} ms from its schedule"
+    );
+    (reel, release_ms)
+}
+
 fn f(v: &serde_json::Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
 }
@@ -204,25 +229,8 @@ fn every_paper_profile_completes_a_dry_run_and_its_recording_replays_exactly() {
     for (k, dir) in runs.iter().enumerate() {
         let s = summary(dir);
         let name = dir.display();
-        assert_eq!(s["status"], "completed", "{name}: {}", s["reason"]);
-        for j in 0..2 {
-            let filtered = f(&s["truth"]["rms_filtered_rad"][j]);
-            let raw = f(&s["truth"]["rms_raw_rad"][j]);
-            assert!(
-                filtered <= 5e-3 && raw <= 5e-3,
-                "{name}: th{} {filtered} / {raw} rad RMS",
-                j + 1
-            );
-        }
-        let reel = f(&s["reel"]["max_error_steps"]);
-        assert!(reel <= 1.0, "{name}: reel off the plan by {reel} steps");
+        let (reel, release_ms) = assert_dry_run_acceptance(&name.to_string(), &s);
         assert!(f(&s["reel"]["samples"]) > 500.0, "{name}: telemetry all along");
-        // The MCU's report of the timed clamp release against its schedule.
-        let release_ms = f(&s["timing"]["release_error_ms"]);
-        assert!(
-            release_ms.abs() <= 1.0,
-            "{name}: clamp released {release_ms} ms from its schedule"
-        );
         for file in [
             "run.toml",
             "calibration.toml",
@@ -553,22 +561,7 @@ fn a_real_time_dry_run_on_the_firmware_in_qemu_meets_the_dry_run_acceptance() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let dir = run_dir(&o);
     let s = summary(&dir);
-    assert_eq!(s["status"], "completed", "{}", s["reason"]);
-    for j in 0..2 {
-        let (filtered, raw) = (f(&s["truth"]["rms_filtered_rad"][j]), f(&s["truth"]["rms_raw_rad"][j]));
-        assert!(
-            filtered <= 5e-3 && raw <= 5e-3,
-            "th{}: {filtered} / {raw} rad RMS",
-            j + 1
-        );
-    }
-    let reel = f(&s["reel"]["max_error_steps"]);
-    assert!(reel <= 1.0, "reel off the plan by {reel} steps");
-    let release_ms = f(&s["timing"]["release_error_ms"]);
-    assert!(
-        release_ms.abs() <= 1.0,
-        "clamp released {release_ms} ms from its schedule"
-    );
+    let (reel, release_ms) = assert_dry_run_acceptance("QEMU dry-run", &s);
     for file in [
         "run.toml",
         "commanded.csv",

@@ -10,7 +10,7 @@ use std::io::Read;
 use std::time::Duration;
 
 use firmware_protocol::message::{Action, Axis, Direction, HostMessage};
-use hil_sim::external::PinEvent;
+use hil_sim::external::{EventStream, PinEvent};
 use tetherlab::conformance::pty::SerialTransport;
 use tetherlab::conformance::Probe;
 
@@ -28,20 +28,13 @@ fn main() {
         .open()
         .expect("events pty");
     let reader = std::thread::spawn(move || {
-        let (mut buf, mut frame, mut loads) = ([0u8; 4096], Vec::new(), Vec::new());
+        let (mut buf, mut stream, mut loads) = ([0u8; 4096], EventStream::default(), Vec::new());
         let start = std::time::Instant::now();
         while start.elapsed() < Duration::from_secs(8) {
             let n = events.read(&mut buf).unwrap_or(0);
-            for &b in &buf[..n] {
-                if b != 0 {
-                    frame.push(b);
-                    continue;
-                }
-                let mut raw = std::mem::take(&mut frame);
-                if let Ok(len) = cobs::decode_in_place(&mut raw) {
-                    if let Some(PinEvent::Load { what, value }) = PinEvent::parse(&raw[..len]) {
-                        loads.push((what, value));
-                    }
+            for e in stream.push(&buf[..n]) {
+                if let PinEvent::Load { what, value } = e {
+                    loads.push((what, value));
                 }
             }
         }

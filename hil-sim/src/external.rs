@@ -81,6 +81,30 @@ impl PinEvent {
     }
 }
 
+/// Reassembles pin events from the byte stream; resynchronises at each `0x00`.
+#[derive(Debug, Default)]
+pub struct EventStream {
+    frame: Vec<u8>,
+}
+
+impl EventStream {
+    /// The events completed by `bytes`.
+    pub fn push(&mut self, bytes: &[u8]) -> Vec<PinEvent> {
+        let mut events = Vec::new();
+        for &b in bytes {
+            if b != 0 {
+                self.frame.push(b);
+                continue;
+            }
+            let mut raw = std::mem::take(&mut self.frame);
+            if let Ok(len) = cobs::decode_in_place(&mut raw) {
+                events.extend(PinEvent::parse(&raw[..len]));
+            }
+        }
+        events
+    }
+}
+
 /// The physics and record fed by an external MCU's events.
 #[derive(Debug)]
 pub struct External {
@@ -137,7 +161,7 @@ fn run(
     stop: &AtomicBool,
 ) {
     let mut buf = [0u8; 4096];
-    let mut frame = Vec::new();
+    let mut stream = EventStream::default();
     let mut position = [0i32; 3];
     while !stop.load(Ordering::SeqCst) {
         let n = match port.read(&mut buf) {
@@ -145,17 +169,7 @@ fn run(
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
             Err(_) => break,
         };
-        let mut events = Vec::new();
-        for &b in &buf[..n] {
-            if b != 0 {
-                frame.push(b);
-                continue;
-            }
-            let mut raw = std::mem::take(&mut frame);
-            if let Ok(len) = cobs::decode_in_place(&mut raw) {
-                events.extend(PinEvent::parse(&raw[..len]));
-            }
-        }
+        let events = stream.push(&buf[..n]);
         let mut steps: [Vec<(u64, i32)>; 3] = Default::default();
         let (mut now, mut release, mut shutdowns) = (None, None, Vec::new());
         for e in events {
@@ -181,15 +195,10 @@ fn run(
             now = Some(now.map_or(clock, |n: u64| n.max(clock)));
         }
         let Some(now) = now else { continue };
-        let mut new_truth = Vec::new();
-        if let Some(ph) = physics.as_mut() {
-            ph.add_steps(steps[0].iter().map(|&(t, p)| (t as f64 / hz, p)));
-            if let Some(at) = release {
-                ph.release(at as f64 / hz);
-            }
-            ph.advance(now as f64 / hz);
-            new_truth = std::mem::take(&mut ph.truth);
-        }
+        let new_truth = physics
+            .as_mut()
+            .map(|ph| ph.feed(&steps[0], release, now, hz))
+            .unwrap_or_default();
         if let Ok(mut r) = record.lock() {
             r.truth.extend(new_truth);
             r.now = r.now.max(now);

@@ -69,6 +69,18 @@ impl Physics {
         self.steps.extend(steps);
     }
 
+    /// Takes what the MCU did up to `now` [ticks at `hz`]: the reel's steps
+    /// `(clock, position)`, the clamp's release clock if it came; runs the
+    /// physics to it and returns the new truth samples.
+    pub fn feed(&mut self, reel_steps: &[(u64, i32)], release: Option<u64>, now: u64, hz: f64) -> Vec<Truth> {
+        self.add_steps(reel_steps.iter().map(|&(t, p)| (t as f64 / hz, p)));
+        if let Some(at) = release {
+            self.release(at as f64 / hz);
+        }
+        self.advance(now as f64 / hz);
+        std::mem::take(&mut self.truth)
+    }
+
     /// The clamp released at `t_s`: the angles start at rest there.
     pub fn release(&mut self, t_s: f64) {
         if self.started_s.is_none() {

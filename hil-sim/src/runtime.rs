@@ -298,15 +298,10 @@ fn run(
             .drain(..)
             .find(|&(pin, hold, _)| pin == Pin::Clamp && !hold)
             .map(|p| p.2);
-        let mut new_truth = Vec::new();
-        if let Some(ph) = physics.as_mut() {
-            ph.add_steps(steps[0].iter().map(|&(t, p)| (t as f64 / hz, p)));
-            if let Some(at) = release {
-                ph.release(at as f64 / hz);
-            }
-            ph.advance(now as f64 / hz);
-            new_truth = std::mem::take(&mut ph.truth);
-        }
+        let new_truth = physics
+            .as_mut()
+            .map(|ph| ph.feed(&steps[0], release, now, hz))
+            .unwrap_or_default();
         if let Ok(mut r) = record.lock() {
             r.truth.extend(new_truth);
             r.now = now;
