@@ -49,6 +49,21 @@ fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).expect("valid JSON")
 }
 
+/// Every file a completed dry-run leaves in its run directory.
+const DRY_RUN_FILES: [&str; 11] = [
+    "run.toml",
+    "calibration.toml",
+    "profile.csv",
+    "commanded.csv",
+    "telemetry.csv",
+    "video.avi",
+    "frame_times.csv",
+    "tracking.csv",
+    "events.jsonl",
+    "truth.csv",
+    "angles.png",
+];
+
 /// The dry-run acceptance on a run's summary: completed; camera against truth
 /// at most 5 mrad RMS, filtered and raw; the reel within one step of the plan;
 /// the clamp release, as the MCU reported it, within 1 ms of its schedule.
@@ -231,19 +246,7 @@ fn every_paper_profile_completes_a_dry_run_and_its_recording_replays_exactly() {
         let name = dir.display();
         let (reel, release_ms) = assert_dry_run_acceptance(&name.to_string(), &s);
         assert!(f(&s["reel"]["samples"]) > 500.0, "{name}: telemetry all along");
-        for file in [
-            "run.toml",
-            "calibration.toml",
-            "profile.csv",
-            "commanded.csv",
-            "telemetry.csv",
-            "video.avi",
-            "frame_times.csv",
-            "tracking.csv",
-            "events.jsonl",
-            "truth.csv",
-            "angles.png",
-        ] {
+        for file in DRY_RUN_FILES {
             assert!(dir.join(file).is_file(), "{name}: no {file}");
         }
         csvs_readable(dir);
@@ -562,18 +565,7 @@ fn a_real_time_dry_run_on_the_firmware_in_qemu_meets_the_dry_run_acceptance() {
     let dir = run_dir(&o);
     let s = summary(&dir);
     let (reel, release_ms) = assert_dry_run_acceptance("QEMU dry-run", &s);
-    for file in [
-        "run.toml",
-        "commanded.csv",
-        "telemetry.csv",
-        "video.avi",
-        "frame_times.csv",
-        "tracking.csv",
-        "events.jsonl",
-        "truth.csv",
-        "angles.png",
-        "qemu.log",
-    ] {
+    for file in DRY_RUN_FILES.iter().chain(&["qemu.log"]) {
         assert!(dir.join(file).is_file(), "no {file}");
     }
     csvs_readable(&dir);

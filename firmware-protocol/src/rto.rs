@@ -6,6 +6,7 @@ pub struct RtoEstimator {
     srtt_us: Option<u32>,
     rttvar_us: u32,
     rto_us: u32,
+    initial_us: u32,
     min_us: u32,
     max_us: u32,
 }
@@ -25,6 +26,7 @@ impl RtoEstimator {
             srtt_us: None,
             rttvar_us: 0,
             rto_us: initial_us,
+            initial_us,
             min_us,
             max_us,
         }
@@ -32,7 +34,7 @@ impl RtoEstimator {
 
     /// The same bounds, with no samples and the initial timeout.
     pub const fn fresh(&self) -> Self {
-        Self::new(100_000, self.min_us, self.max_us)
+        Self::new(self.initial_us, self.min_us, self.max_us)
     }
 
     /// Takes one RTT measurement (never from a retransmitted frame: Karn's rule).

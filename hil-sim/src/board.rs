@@ -6,6 +6,7 @@
 //! every output changes exactly at the clock it is due.
 
 use firmware_core::hal::{ClampServo, Indicator, Inputs, Outputs, Steppers, Transmit};
+use firmware_core::Firmware;
 use firmware_protocol::message::{Axis, ShutdownReason, AXES};
 
 /// The fault generator of the simulator: xorshift64, uniform in [0, 1).
@@ -19,6 +20,19 @@ impl Rng {
         self.0 ^= self.0 >> 7;
         self.0 ^= self.0 << 17;
         (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Advances the core to `now`, and again while it has work due at `now`
+/// (buffered host frames, which it takes a few at a time), as a board's
+/// alarm would wake it at once; bounded, in case a deadline never moves.
+pub fn advance_due(fw: &mut Firmware, now: u64, board: &mut SimBoard) {
+    fw.advance(now, board);
+    for _ in 0..64 {
+        if fw.next_wake().is_none_or(|w| w > now) {
+            break;
+        }
+        fw.advance(now, board);
     }
 }
 

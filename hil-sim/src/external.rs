@@ -200,15 +200,9 @@ fn run(
             .map(|ph| ph.feed(&steps[0], release, now, hz))
             .unwrap_or_default();
         if let Ok(mut r) = record.lock() {
-            r.truth.extend(new_truth);
+            r.add(new_truth, &steps, release);
             r.now = r.now.max(now);
             r.shutdowns.extend(shutdowns);
-            if r.released_at.is_none() {
-                r.released_at = release;
-            }
-            for (log, new) in r.steps.iter_mut().zip(&steps) {
-                log.extend_from_slice(new);
-            }
         }
     }
 }

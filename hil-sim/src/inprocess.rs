@@ -40,13 +40,7 @@ impl InProcess {
 impl Transport for InProcess {
     fn write(&mut self, bytes: &[u8]) -> std::io::Result<()> {
         self.fw.receive(bytes, self.now, &mut self.board);
-        self.fw.advance(self.now, &mut self.board);
-        for _ in 0..64 {
-            if self.fw.next_wake().is_none_or(|w| w > self.now) {
-                break;
-            }
-            self.fw.advance(self.now, &mut self.board);
-        }
+        crate::board::advance_due(&mut self.fw, self.now, &mut self.board);
         Ok(())
     }
 

@@ -71,6 +71,20 @@ pub struct Record {
     pub stats: Stats,
 }
 
+impl Record {
+    /// Appends what the MCU's pins did since the last call: new truth, the
+    /// executed steps per axis, the first clamp release.
+    pub(crate) fn add(&mut self, truth: Vec<Truth>, steps: &[Vec<(u64, i32)>; 3], release: Option<u64>) {
+        self.truth.extend(truth);
+        if self.released_at.is_none() {
+            self.released_at = release;
+        }
+        for (log, new) in self.steps.iter_mut().zip(steps) {
+            log.extend_from_slice(new);
+        }
+    }
+}
+
 /// A running simulated rig.
 #[derive(Debug)]
 pub struct Sim {
@@ -276,14 +290,7 @@ fn run(
         if !incoming.is_empty() {
             fw.receive(&incoming, now, &mut board);
         }
-        // As a board's alarm would: again while the core has work due now (buffered host frames).
-        fw.advance(now, &mut board);
-        for _ in 0..64 {
-            if fw.next_wake().is_none_or(|w| w > now) {
-                break;
-            }
-            fw.advance(now, &mut board);
-        }
+        crate::board::advance_due(&mut fw, now, &mut board);
         let out = board.take_output();
         to_host.push(&out, now_us, &faults, &mut rng);
         let ready = to_host.due(now_us);
@@ -303,17 +310,11 @@ fn run(
             .map(|ph| ph.feed(&steps[0], release, now, hz))
             .unwrap_or_default();
         if let Ok(mut r) = record.lock() {
-            r.truth.extend(new_truth);
+            r.add(new_truth, &steps, release);
             r.now = now;
             r.last_host_frame = fw.last_host_frame();
             r.shutdowns.clone_from(&board.shutdowns);
             r.stats = fw.stats();
-            if r.released_at.is_none() {
-                r.released_at = release;
-            }
-            for (log, new) in r.steps.iter_mut().zip(&steps) {
-                log.extend_from_slice(new);
-            }
         }
         std::thread::sleep(Duration::from_micros(100));
     }

@@ -11,6 +11,7 @@ use anyhow::{bail, Context};
 use clap::Args;
 use firmware_protocol::message::{Action, Axis, Direction, FaultFlags, HostMessage, McuMessage};
 
+use tetherlab::daemon::experiment::steps_per_unit;
 use tetherlab::daemon::ResolvedRig;
 use tetherlab::link::serial::SerialLink;
 use tetherlab::link::session::Rig;
@@ -120,19 +121,9 @@ async fn identify(mcu: &mut Link, port: &std::path::Path) -> anyhow::Result<()> 
 fn check_config(mcu: &Link, rig: &ResolvedRig, failed: &mut Vec<String>) {
     let cfg = &rig.config;
     let axes = mcu.info.axes;
-    for (field, configured, got) in [
-        (
-            "reel.steps_per_m",
-            cfg.reel.steps_per_m,
-            f64::from(axes[0].steps_per_unit),
-        ),
-        (
-            "main_shaft.steps_per_rev",
-            cfg.main_shaft.steps_per_rev,
-            f64::from(axes[1].steps_per_unit),
-        ),
-    ] {
-        if (configured / got - 1.0).abs() > 1e-6 {
+    for m in steps_per_unit(rig, &mcu.info) {
+        let (field, configured, got) = (m.field, m.configured, m.mcu);
+        if m.disagrees() {
             println!(
                 "config: FAIL `{field}` = {configured}, the controller has {got} ({})",
                 rig.origin

@@ -35,20 +35,48 @@ pub fn verify(rig: &ResolvedRig, info: &McuInfo, profile_path: &Path, profile: &
         }
         bail!(msg);
     }
-    let cfg = &rig.config;
-    for (field, configured, axis) in [
-        ("reel.steps_per_m", cfg.reel.steps_per_m, 0usize),
-        ("main_shaft.steps_per_rev", cfg.main_shaft.steps_per_rev, 1),
-    ] {
-        let mcu = f64::from(info.axes[axis].steps_per_unit);
-        if (configured / mcu - 1.0).abs() > 1e-6 {
-            bail!(
-                "{}: `{field}` = {configured}: expected the motion controller's {mcu} (its Identify reply)",
-                rig.origin
-            );
-        }
+    if let Some(m) = steps_per_unit(rig, info).into_iter().find(StepsPerUnit::disagrees) {
+        bail!(
+            "{}: `{}` = {}: expected the motion controller's {} (its Identify reply)",
+            rig.origin,
+            m.field,
+            m.configured,
+            m.mcu
+        );
     }
     Ok(())
+}
+
+/// One axis's steps per unit in the rig config against the motion controller's `Identify`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepsPerUnit {
+    /// The config field.
+    pub field: &'static str,
+    /// Its value.
+    pub configured: f64,
+    /// The controller's.
+    pub mcu: f64,
+}
+
+impl StepsPerUnit {
+    /// More than a part in a million apart.
+    pub fn disagrees(&self) -> bool {
+        (self.configured / self.mcu - 1.0).abs() > 1e-6
+    }
+}
+
+/// The reel's and the main shaft's steps per unit, config against controller.
+pub fn steps_per_unit(rig: &ResolvedRig, info: &McuInfo) -> [StepsPerUnit; 2] {
+    let cfg = &rig.config;
+    [
+        ("reel.steps_per_m", cfg.reel.steps_per_m, 0usize),
+        ("main_shaft.steps_per_rev", cfg.main_shaft.steps_per_rev, 1),
+    ]
+    .map(|(field, configured, axis)| StepsPerUnit {
+        field,
+        configured,
+        mcu: f64::from(info.axes[axis].steps_per_unit),
+    })
 }
 
 /// `commanded.csv`: the planned motion on the run's time axis (seconds from
