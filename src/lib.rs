@@ -21,6 +21,7 @@ pub mod plan;
 pub mod plot;
 pub mod profile;
 pub mod qemu;
+pub mod realtime;
 pub mod reproduce;
 pub mod rig_config;
 pub mod simulate;

@@ -138,6 +138,15 @@ impl External {
         self.record.lock().map(|r| r.clone()).unwrap_or_default()
     }
 
+    /// What the event stream showed of the link (its shutdowns), without copying the steps and truth.
+    pub fn link_report(&self, clock_hz: f64) -> crate::runtime::LinkReport {
+        let light = self.record.lock().map(|r| Record {
+            shutdowns: r.shutdowns.clone(),
+            ..Record::default()
+        });
+        light.map(|r| r.link_report(clock_hz)).unwrap_or_default()
+    }
+
     /// The physics' truth for the camera.
     pub fn truth(&self) -> TruthSource {
         TruthSource::new(self.record.clone())

@@ -10,7 +10,7 @@ use firmware_core::FirmwareConfig;
 use hil_sim::camera::{Camera, CameraOptions};
 use hil_sim::external::External;
 use hil_sim::physics::Physics;
-use hil_sim::runtime::{Faults, Record, Sim, TruthSource};
+use hil_sim::runtime::{Faults, LinkReport, Sim, TruthSource};
 use hil_sim::stream::{serve, StreamOptions};
 use std::os::unix::net::UnixListener;
 use tetherlab::dynamics::{Model, ModelParams};
@@ -90,6 +90,9 @@ struct Args {
     /// Probability that a camera frame is dropped.
     #[arg(long, default_value_t = 0.0)]
     sim_drop_frame_rate: f64,
+    /// Keep the MCU's view of the link (host silences, shutdowns) in this JSON file, rewritten every 0.2 s.
+    #[arg(long)]
+    report: Option<std::path::PathBuf>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -200,15 +203,30 @@ fn main() -> anyhow::Result<()> {
     println!("{}", rig.device().display());
     let start = std::time::Instant::now();
     let mut reported = 0;
+    let mut written = start;
+    let hz = f64::from(cfg.clock_hz);
     while a.seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
         std::thread::sleep(std::time::Duration::from_millis(50));
-        let rec = rig.record();
-        for (reason, clock) in rec.shutdowns.iter().skip(reported) {
-            eprintln!("tetherlab-sim: shutdown {reason:?} at MCU clock {clock}");
+        let rep = rig.link_report(hz);
+        for (reason, clock) in rep.shutdowns.iter().skip(reported) {
+            eprintln!("tetherlab-sim: shutdown {reason} at MCU clock {clock}");
         }
-        reported = rec.shutdowns.len();
+        reported = rep.shutdowns.len();
+        if let Some(path) = &a.report {
+            if written.elapsed().as_secs_f64() >= 0.2 {
+                written = std::time::Instant::now();
+                write_report(path, &rep)?;
+            }
+        }
     }
     Ok(())
+}
+
+/// Replaces `path` by the report at once (a reader never sees half a file).
+fn write_report(path: &std::path::Path, rep: &LinkReport) -> anyhow::Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_vec_pretty(rep)?).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot replace {}", path.display()))
 }
 
 /// Where the MCU of the simulated rig runs.
@@ -228,10 +246,10 @@ impl Rig {
         }
     }
 
-    fn record(&self) -> Record {
+    fn link_report(&self, clock_hz: f64) -> LinkReport {
         match self {
-            Rig::Own(s) => s.record(),
-            Rig::External(e, _) => e.record(),
+            Rig::Own(s) => s.link_report(clock_hz),
+            Rig::External(e, _) => e.link_report(clock_hz),
         }
     }
 

@@ -69,6 +69,12 @@ pub struct Record {
     pub released_at: Option<u64>,
     /// The core's counters (receive overruns among them).
     pub stats: Stats,
+    /// Every silence between intact host frames in the session, as this MCU
+    /// saw it [ticks] (at the simulator loop's resolution).
+    pub host_gaps: Vec<u64>,
+    /// The simulator loop's longest gap between two passes [µs] (wall time):
+    /// how late this thread itself ran.
+    pub longest_loop_gap_us: u64,
 }
 
 impl Record {
@@ -83,7 +89,36 @@ impl Record {
             log.extend_from_slice(new);
         }
     }
+
+    /// Moves what `pending` gathered (truth, steps, release, host gaps, loop
+    /// gap) into this record and empties it.
+    pub(crate) fn merge(&mut self, pending: &mut Record) {
+        let steps = std::mem::take(&mut pending.steps);
+        self.add(std::mem::take(&mut pending.truth), &steps, pending.released_at.take());
+        self.host_gaps.append(&mut pending.host_gaps);
+        self.longest_loop_gap_us = self
+            .longest_loop_gap_us
+            .max(std::mem::take(&mut pending.longest_loop_gap_us));
+    }
+
+    /// The MCU's view of the link so far: host silences and its own lateness.
+    pub fn link_report(&self, clock_hz: f64) -> LinkReport {
+        let mut g: Vec<f64> = self.host_gaps.iter().map(|&t| t as f64 / clock_hz * 1e3).collect();
+        g.sort_by(f64::total_cmp);
+        let at = |q: f64| g.get(((g.len() as f64 - 1.0) * q).round() as usize).copied();
+        LinkReport {
+            host_gap_ms: [at(0.5), at(0.99), at(1.0)],
+            host_gaps: g.len(),
+            longest_host_silence_ms: self.stats.longest_host_silence_ticks as f64 / clock_hz * 1e3,
+            longest_loop_gap_ms: self.longest_loop_gap_us as f64 * 1e-3,
+            shutdowns: self.shutdowns.iter().map(|(r, c)| (format!("{r:?}"), *c)).collect(),
+            rx_overruns: self.stats.rx_overruns,
+            bad_frames: self.stats.bad_frames,
+        }
+    }
 }
+
+pub use tetherlab::daemon::summary::McuLink as LinkReport;
 
 /// A running simulated rig.
 #[derive(Debug)]
@@ -130,6 +165,18 @@ impl Sim {
     /// A copy of what has been recorded so far.
     pub fn record(&self) -> Record {
         self.record.lock().map(|r| r.clone()).unwrap_or_default()
+    }
+
+    /// The link as the MCU saw it so far, without copying the steps and truth.
+    pub fn link_report(&self, clock_hz: f64) -> LinkReport {
+        let light = self.record.lock().map(|r| Record {
+            host_gaps: r.host_gaps.clone(),
+            longest_loop_gap_us: r.longest_loop_gap_us,
+            shutdowns: r.shutdowns.clone(),
+            stats: r.stats,
+            ..Record::default()
+        });
+        light.map(|r| r.link_report(clock_hz)).unwrap_or_default()
     }
 
     /// A handle on the physics' truth for other threads (the camera).
@@ -255,10 +302,25 @@ fn run(
     let (mut to_fw, mut to_host) = (Wire::new(), Wire::new());
     let mut buf = [0u8; 4096];
     let mut reset_done = false;
+    let (mut prev_us, mut prev_frame) = (0u64, None::<u64>);
+    let mut pending = Record::default();
+    let mut unsent: Vec<u8> = Vec::new();
+    if let tetherlab::realtime::Priority::Normal(why) = tetherlab::realtime::raise_current_thread() {
+        eprintln!("tetherlab-sim: the MCU thread runs at normal priority (SCHED_FIFO not allowed: {why}); a busy PC delays it as it would not a real MCU");
+    }
     while !stop.load(Ordering::SeqCst) {
         let elapsed = start.elapsed();
         let now = ticks(elapsed);
         let now_us = elapsed.as_micros() as u64;
+        let loop_gap_us = now_us - prev_us;
+        prev_us = now_us;
+        if loop_gap_us > 50_000 {
+            eprintln!(
+                "tetherlab-sim: the simulator loop ran {:.1} ms late at MCU time {:.3} s",
+                loop_gap_us as f64 * 1e-3,
+                now as f64 / hz
+            );
+        }
         let t_s = now as f64 / hz;
         if faults.disconnect_at_s.is_some_and(|d| t_s >= d) && master.is_some() {
             master = None;
@@ -293,10 +355,13 @@ fn run(
         crate::board::advance_due(&mut fw, now, &mut board);
         let out = board.take_output();
         to_host.push(&out, now_us, &faults, &mut rng);
-        let ready = to_host.due(now_us);
+        unsent.extend(to_host.due(now_us));
         if let Some(m) = master.as_mut() {
-            if !ready.is_empty() {
-                let _ = m.write_all(&ready);
+            // Non-blocking: what the pty cannot take now waits here, never dropped.
+            match m.write(&unsent) {
+                Ok(n) => drop(unsent.drain(..n)),
+                Err(e) if e.kind() == ErrorKind::WouldBlock || e.kind() == ErrorKind::Interrupted => {}
+                Err(_) => unsent.clear(),
             }
         }
         let steps = std::mem::take(&mut board.steps);
@@ -309,8 +374,19 @@ fn run(
             .as_mut()
             .map(|ph| ph.feed(&steps[0], release, now, hz))
             .unwrap_or_default();
-        if let Ok(mut r) = record.lock() {
-            r.add(new_truth, &steps, release);
+        let frame_at = fw.last_host_frame();
+        if let Some(p) = prev_frame.filter(|&p| p != frame_at) {
+            pending.host_gaps.push(frame_at - p);
+        }
+        if prev_frame.is_none_or(|p| p != frame_at) {
+            prev_frame = fw.in_session().then_some(frame_at);
+        }
+        pending.longest_loop_gap_us = pending.longest_loop_gap_us.max(loop_gap_us);
+        pending.add(new_truth, &steps, release);
+        // The MCU never waits for a reader of the record (the camera, the
+        // status loop): what the lock cannot take now goes in on a later pass.
+        if let Ok(mut r) = record.try_lock() {
+            r.merge(&mut pending);
             r.now = now;
             r.last_host_frame = fw.last_host_frame();
             r.shutdowns.clone_from(&board.shutdowns);

@@ -10,6 +10,7 @@ use std::time::Duration;
 use anyhow::{bail, Context};
 use clap::Args;
 
+use tetherlab::daemon::summary::McuLink;
 use tetherlab::daemon::{execute, CameraEndpoint, ResolvedRig, RunDir, RunOutcome, RunRequest};
 use tetherlab::profile::SampledProfile;
 use tetherlab::qemu::{self, QemuMcu};
@@ -197,6 +198,10 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         sim_args.push(["--sim-time-scale".into(), args.time_scale.to_string()]);
     }
     sim_args.extend(args.faults.args());
+    let mcu_link = dir.file("mcu_link.json");
+    if args.mcu == Mcu::Sim {
+        sim_args.push(["--report".into(), mcu_link.display().to_string()]);
+    }
     let qemu = match args.mcu {
         Mcu::Sim => None,
         Mcu::Qemu => {
@@ -218,16 +223,32 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         simulator: sim_args,
         progress,
     };
-    let outcome = execute(&req, &dir).with_context(|| format!("run directory: {}", dir.path.display()));
+    let mut outcome = execute(&req, &dir).with_context(|| format!("run directory: {}", dir.path.display()));
     if !outcome.as_ref().is_ok_and(RunOutcome::completed) {
         // As a real controller would, the simulated one keeps running after an
         // abort: give its watchdog (250 ms) time to act and be logged.
         std::thread::sleep(Duration::from_millis(600));
+    } else if args.mcu == Mcu::Sim {
+        // Its report is rewritten every 0.2 s.
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    if let (Ok(o), Mcu::Sim) = (&mut outcome, args.mcu) {
+        attach_mcu_link(o, &mcu_link, &dir)?;
     }
     drop(sim);
     drop(qemu);
     let _ = std::fs::remove_file(&socket);
     outcome
+}
+
+/// The simulated MCU's view of the link into the summary (`mcu_link`).
+fn attach_mcu_link(o: &mut RunOutcome, path: &Path, dir: &RunDir) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("the simulated MCU wrote no {}", path.display()))?;
+    let link: McuLink =
+        serde_json::from_str(&text).with_context(|| format!("{}: not an MCU link report", path.display()))?;
+    o.summary.mcu_link = Some(link);
+    dir.replace("summary.json", &serde_json::to_string_pretty(&o.summary)?)
 }
 
 fn profile_start(p: &SampledProfile) -> f64 {
@@ -286,6 +307,16 @@ fn report(o: RunOutcome) -> anyhow::Result<()> {
         t.camera_to_estimate_ms
             .map_or("--".into(), |l| format!("p50 {:.1} / p99 {:.1} / max {:.1} ms", l[0], l[1], l[2]))
     );
+    if let Some(m) = &s.mcu_link {
+        let ms = |v: Option<f64>| v.map_or("--".into(), |v| format!("{v:.1}"));
+        println!(
+            "link, on the MCU's clock: host silences p50 {} / p99 {} / max {} ms; simulator loop at most {:.1} ms late",
+            ms(m.host_gap_ms[0]),
+            ms(m.host_gap_ms[1]),
+            ms(Some(m.longest_host_silence_ms)),
+            m.longest_loop_gap_ms
+        );
+    }
     if !s.camera.gaps.is_empty() {
         println!(
             "camera: {} frames missing in {} gaps",

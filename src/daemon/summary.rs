@@ -42,6 +42,29 @@ pub struct Summary {
     pub camera: CameraStats,
     /// Timing.
     pub timing: Timing,
+    /// The link as the simulated MCU saw it (dry-run on the built-in MCU).
+    pub mcu_link: Option<McuLink>,
+}
+
+/// The link as the simulated MCU saw it, (`mcu_link` in `summary.json` of a
+/// dry-run; `tetherlab-sim --report`). Measured on the MCU's clock, where the
+/// watchdog counts.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, serde::Deserialize)]
+pub struct McuLink {
+    /// Silences between intact host frames [ms]: p50, p99, p100.
+    pub host_gap_ms: [Option<f64>; 3],
+    /// How many silences were measured.
+    pub host_gaps: usize,
+    /// The firmware core's own longest silence [ms] (every frame, not sampled).
+    pub longest_host_silence_ms: f64,
+    /// The simulator loop's longest pass [ms] (wall time).
+    pub longest_loop_gap_ms: f64,
+    /// Shutdowns `(reason, MCU clock)`.
+    pub shutdowns: Vec<(String, u64)>,
+    /// Host frames beyond the receive window.
+    pub rx_overruns: u32,
+    /// Corrupt byte runs.
+    pub bad_frames: u32,
 }
 
 /// Model against measurement.

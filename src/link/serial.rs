@@ -36,7 +36,7 @@ enum Event {
 #[derive(Debug)]
 pub struct SerialLink {
     tx: mpsc::Sender<HostMessage>,
-    rx: mpsc::Receiver<Event>,
+    rx: mpsc::UnboundedReceiver<Event>,
     closed: Option<LinkError>,
 }
 
@@ -57,10 +57,14 @@ impl SerialLink {
                 reason: e.to_string(),
             })?;
         let (tx, out_rx) = mpsc::channel(64);
-        let (in_tx, rx) = mpsc::channel(1024);
+        // Unbounded toward the async side: the I/O thread never waits for it.
+        let (in_tx, rx) = mpsc::unbounded_channel();
         std::thread::Builder::new()
             .name(format!("serial {name}"))
-            .spawn(move || io_thread(port, out_rx, in_tx))
+            .spawn(move || {
+                crate::realtime::raise_current_thread_logged("serial link");
+                io_thread(port, out_rx, in_tx)
+            })
             .map_err(|e| LinkError::Open {
                 device: name,
                 reason: e.to_string(),
@@ -74,6 +78,8 @@ impl MotionLink for SerialLink {
         if let Some(e) = &self.closed {
             return Err(e.clone());
         }
+        // Refused here, to the caller, rather than skipped on the I/O thread.
+        message::encode(&msg).map_err(|e| LinkError::Protocol(format!("cannot encode {msg:?}: {e:?}")))?;
         self.tx
             .send(msg)
             .await
@@ -148,7 +154,7 @@ fn is_quiet(e: &std::io::Error) -> bool {
 fn io_thread(
     mut port: Box<dyn serialport::SerialPort>,
     mut out: mpsc::Receiver<HostMessage>,
-    events: mpsc::Sender<Event>,
+    events: mpsc::UnboundedSender<Event>,
 ) {
     let start = Instant::now();
     let now_us = || start.elapsed().as_micros() as u64;
@@ -163,13 +169,19 @@ fn io_thread(
     // What went out under which seq, to name the message of a `Refused`.
     let mut sent_log: VecDeque<(u8, HostMessage)> = VecDeque::new();
     let close = |e: LinkError| {
-        let _ = events.blocking_send(Event::Closed(e));
+        let _ = events.send(Event::Closed(e));
     };
     // Flush a receiver that may have started mid-frame, then start a session.
     if let Err(e) = send(&mut port, &[0]).and_then(|()| reset_link(&mut port, &mut decoder)) {
         return close(e);
     }
+    let mut pass = Instant::now();
     loop {
+        let late = pass.elapsed();
+        pass = Instant::now();
+        if late > Duration::from_millis(40) {
+            tracing::warn!(late_ms = late.as_secs_f64() * 1e3, "the serial thread ran late");
+        }
         loop {
             match out.try_recv() {
                 Ok(m) => backlog.push_back(m),
@@ -191,7 +203,11 @@ fn io_thread(
         }
         while link.can_send() {
             let Some(m) = backlog.pop_front() else { break };
-            let Ok(payload) = message::encode(&m) else { continue };
+            let payload = match message::encode(&m) {
+                Ok(p) => p,
+                // `send` checked it: unreachable, but never skipped silently.
+                Err(e) => return close(LinkError::Protocol(format!("cannot encode {m:?}: {e:?}"))),
+            };
             let seq = link.next_seq();
             match link.send(&payload, now_us(), &mut frame) {
                 Ok(n) => {
@@ -244,7 +260,7 @@ fn io_thread(
                         }
                         _ => {}
                     }
-                    if events.blocking_send(Event::Message(msg, at)).is_err() {
+                    if events.send(Event::Message(msg, at)).is_err() {
                         return;
                     }
                 }

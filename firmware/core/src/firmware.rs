@@ -31,6 +31,9 @@ pub struct Stats {
     pub link_resets: u32,
     /// Messages dropped because the send queue was full.
     pub tx_dropped: u32,
+    /// The longest time between two intact host frames in a session [ticks]:
+    /// how close the host came to the watchdog, measured where it counts.
+    pub longest_host_silence_ticks: u64,
 }
 
 /// The firmware. See the crate docs for how a board drives it.
@@ -138,6 +141,11 @@ impl Firmware {
     /// MCU clock of the last intact host frame.
     pub fn last_host_frame(&self) -> u64 {
         self.last_host_frame
+    }
+
+    /// A host has reset the link since boot (spec section 3.1).
+    pub fn in_session(&self) -> bool {
+        self.in_session
     }
 
     /// Counters.
@@ -335,6 +343,10 @@ impl Firmware {
 
     /// One intact frame from the host (section 3.1 of the spec for resets).
     fn frame<B: Board>(&mut self, frame: Frame, now: u64, board: &mut B) {
+        if self.in_session {
+            let silence = now.saturating_sub(self.last_host_frame);
+            self.stats.longest_host_silence_ticks = self.stats.longest_host_silence_ticks.max(silence);
+        }
         self.last_host_frame = now;
         let mut out = [0u8; MAX_FRAME];
         if frame.reset {
