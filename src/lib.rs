@@ -11,11 +11,13 @@
 //! - [`plot`]: PNG plots in the paper's layout.
 
 pub mod check;
+pub mod clock;
 pub mod conformance;
 pub mod daemon;
 pub mod dynamics;
 pub mod filter;
 pub mod link;
+pub mod lockstep;
 pub mod ode;
 pub mod plan;
 pub mod plot;

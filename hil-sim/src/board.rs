@@ -98,6 +98,11 @@ impl Default for SimBoard {
 }
 
 impl SimBoard {
+    /// Stalls drawn from `seed` (the simulator's fault seed), so one seed gives one set of faults.
+    pub fn seed_stalls(&mut self, seed: u64) {
+        self.rng = Rng(seed.max(1) ^ 0x9E37_79B9_7F4A_7C15);
+    }
+
     /// Takes the bytes for the host.
     pub fn take_output(&mut self) -> Vec<u8> {
         std::mem::take(&mut self.out)

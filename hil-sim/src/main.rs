@@ -90,6 +90,10 @@ struct Args {
     /// Probability that a camera frame is dropped.
     #[arg(long, default_value_t = 0.0)]
     sim_drop_frame_rate: f64,
+    /// Lockstep with the host on this socket path (`tetherlab::lockstep`): the
+    /// MCU clock runs at --sim-time-scale but never past the horizon the host grants.
+    #[arg(long, requires = "sim_time_scale")]
+    lockstep: Option<std::path::PathBuf>,
     /// Keep the MCU's view of the link (host silences, shutdowns) in this JSON file, rewritten every 0.2 s.
     #[arg(long)]
     report: Option<std::path::PathBuf>,
@@ -174,7 +178,10 @@ fn main() -> anyhow::Result<()> {
                 .with_context(|| format!("cannot open the MCU's event stream {}", events.display()))?;
             Rig::External(ext, events.clone())
         }
-        None => Rig::Own(Sim::start_with_physics(cfg, faults, physics).context("cannot open a pseudo-terminal")?),
+        None => Rig::Own(
+            Sim::start_lockstep(cfg, faults, physics, a.lockstep.as_deref())
+                .context("cannot open a pseudo-terminal or the lockstep socket")?,
+        ),
     };
     if let Some(path) = &a.camera_socket {
         anyhow::ensure!(
@@ -191,6 +198,7 @@ fn main() -> anyhow::Result<()> {
             jpeg_quality: a.jpeg_quality,
             seed: a.sim_seed,
             clock_hz: f64::from(cfg.clock_hz),
+            from_zero: a.lockstep.is_some(),
         };
         serve(
             listener,
@@ -204,7 +212,8 @@ fn main() -> anyhow::Result<()> {
     let start = std::time::Instant::now();
     let mut reported = 0;
     let mut written = start;
-    let hz = f64::from(cfg.clock_hz);
+    // In fast mode the watchdog counts wall time (MCU ticks over the time scale): so do the silences.
+    let hz = f64::from(cfg.clock_hz) * a.sim_time_scale.unwrap_or(1.0);
     while a.seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
         std::thread::sleep(std::time::Duration::from_millis(50));
         let rep = rig.link_report(hz);

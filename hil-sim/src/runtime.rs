@@ -21,6 +21,7 @@ use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
 use crate::board::{Pin, Rng, SimBoard};
 use crate::physics::{Physics, Truth};
+use tetherlab::lockstep::SimEnd;
 
 /// Faults to inject, all off by default.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -139,6 +140,18 @@ impl Sim {
 
     /// As [`Sim::start`], with the rig physics coupled to the executed reel steps.
     pub fn start_with_physics(cfg: FirmwareConfig, faults: Faults, physics: Option<Physics>) -> std::io::Result<Self> {
+        Self::start_lockstep(cfg, faults, physics, None)
+    }
+
+    /// As [`Sim::start_with_physics`]; with `lockstep`, the MCU clock never
+    /// passes the horizon the host grants on that socket ([`tetherlab::lockstep`]).
+    pub fn start_lockstep(
+        cfg: FirmwareConfig,
+        faults: Faults,
+        physics: Option<Physics>,
+        lockstep: Option<&std::path::Path>,
+    ) -> std::io::Result<Self> {
+        let lockstep = lockstep.map(SimEnd::bind).transpose()?;
         let pty = nix::pty::openpty(None, None).map_err(std::io::Error::from)?;
         let mut t = tcgetattr(&pty.slave).map_err(std::io::Error::from)?;
         cfmakeraw(&mut t);
@@ -151,7 +164,7 @@ impl Sim {
         let (r, s) = (record.clone(), stop.clone());
         let thread = std::thread::Builder::new()
             .name("hil-sim".into())
-            .spawn(move || run(master, cfg, faults, physics, &r, &s))?;
+            .spawn(move || run(master, cfg, faults, physics, lockstep, &r, &s))?;
         // The slave stays open here so the master never sees EIO while the host reconnects.
         Ok(Self {
             device,
@@ -285,6 +298,7 @@ fn run(
     mut cfg: FirmwareConfig,
     faults: Faults,
     mut physics: Option<Physics>,
+    mut lockstep: Option<SimEnd>,
     record: &Mutex<Record>,
     stop: &AtomicBool,
 ) {
@@ -298,6 +312,7 @@ fn run(
     let mut fw = Firmware::boot(cfg, 0);
     let mut board = SimBoard::default();
     board.stall_rate = faults.stall_rate;
+    board.seed_stalls(faults.seed);
     let mut rng = Rng(faults.seed.max(1));
     let (mut to_fw, mut to_host) = (Wire::new(), Wire::new());
     let mut buf = [0u8; 4096];
@@ -308,9 +323,21 @@ fn run(
     if let tetherlab::realtime::Priority::Normal(why) = tetherlab::realtime::raise_current_thread() {
         eprintln!("tetherlab-sim: the MCU thread runs at normal priority (SCHED_FIFO not allowed: {why}); a busy PC delays it as it would not a real MCU");
     }
+    // With a lockstep, the MCU clock advances at the time scale but never past the horizon.
+    let (mut virtual_now, mut prev_free) = (0u64, 0u64);
+    let report_ticks = (100e-6 * hz) as u64;
     while !stop.load(Ordering::SeqCst) {
         let elapsed = start.elapsed();
-        let now = ticks(elapsed);
+        let free = ticks(elapsed);
+        let now = match lockstep.as_mut() {
+            Some(l) => {
+                virtual_now = (virtual_now + (free - prev_free)).min(l.horizon()).max(virtual_now);
+                l.report(virtual_now, report_ticks);
+                virtual_now
+            }
+            None => free,
+        };
+        prev_free = free;
         let now_us = elapsed.as_micros() as u64;
         let loop_gap_us = now_us - prev_us;
         prev_us = now_us;

@@ -32,6 +32,9 @@ pub struct StreamOptions {
     pub seed: u64,
     /// MCU clock rate [Hz].
     pub clock_hz: f64,
+    /// Frames from MCU time 0 whenever a client connects (a lockstep run:
+    /// the same frames in every run), instead of from the clock now.
+    pub from_zero: bool,
 }
 
 /// Serves one client at a time on `listener` until the process ends.
@@ -47,7 +50,14 @@ pub fn serve(
         for conn in listener.incoming() {
             let Ok(mut conn) = conn else { continue };
             let now_s = truth.mcu_now() as f64 / opts.clock_hz;
-            let mut k = (now_s * opts.fps).ceil() as u64;
+            let mut k = if opts.from_zero {
+                0
+            } else {
+                (now_s * opts.fps).ceil() as u64
+            };
+            if opts.from_zero {
+                rng = Rng(opts.seed.max(1) ^ 0x9e37_79b9);
+            }
             loop {
                 let t_s = k as f64 / opts.fps;
                 let state = loop {

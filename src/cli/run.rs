@@ -10,8 +10,10 @@ use std::time::Duration;
 use anyhow::{bail, Context};
 use clap::Args;
 
+use tetherlab::clock::WallClock;
 use tetherlab::daemon::summary::McuLink;
 use tetherlab::daemon::{execute, CameraEndpoint, ResolvedRig, RunDir, RunOutcome, RunRequest};
+use tetherlab::lockstep::Lockstep;
 use tetherlab::profile::SampledProfile;
 use tetherlab::qemu::{self, QemuMcu};
 use tetherlab::rig_config::CameraDevice;
@@ -148,6 +150,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         dry_run: false,
         simulator: Vec::new(),
         progress: true,
+        clock: WallClock::shared(),
+        pace: None,
     };
     let dir = RunDir::create(&args.runs_dir, &args.name)?;
     report(execute(&req, &dir).with_context(|| format!("run directory: {}", dir.path.display()))?)
@@ -210,8 +214,22 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
             Some(q)
         }
     };
+    // Fast: the simulated MCU's virtual time in lockstep with this host.
+    let lock_path = socket.with_extension("lockstep");
+    let pace = if args.fast {
+        let l = Lockstep::bind(&lock_path, SIM_CLOCK_HZ)
+            .with_context(|| format!("cannot bind the lockstep socket {}", lock_path.display()))?;
+        sim_args.push(["--lockstep".into(), lock_path.display().to_string()]);
+        Some(l)
+    } else {
+        None
+    };
     let sim = SimProcess::start(&sim_args, &dir.file("sim.log"))?;
     let port = qemu.as_ref().map_or(sim.device.clone(), |q| q.device.clone());
+    let clock: tetherlab::clock::Clock = match &pace {
+        Some(l) => l.clone(),
+        None => WallClock::shared(),
+    };
     let req = RunRequest {
         port,
         camera: CameraEndpoint::Socket(socket.clone()),
@@ -222,6 +240,8 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         dry_run: true,
         simulator: sim_args,
         progress,
+        clock,
+        pace,
     };
     let mut outcome = execute(&req, &dir).with_context(|| format!("run directory: {}", dir.path.display()));
     if !outcome.as_ref().is_ok_and(RunOutcome::completed) {
@@ -238,8 +258,13 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
     drop(sim);
     drop(qemu);
     let _ = std::fs::remove_file(&socket);
+    let _ = std::fs::remove_file(&lock_path);
+    let _ = std::fs::remove_file(tetherlab::lockstep::sim_path(&lock_path));
     outcome
 }
+
+/// The clock of `tetherlab-sim`'s built-in MCU (`FirmwareConfig::paper_rig`) [Hz].
+const SIM_CLOCK_HZ: f64 = 1e6;
 
 /// The simulated MCU's view of the link into the summary (`mcu_link`).
 fn attach_mcu_link(o: &mut RunOutcome, path: &Path, dir: &RunDir) -> anyhow::Result<()> {

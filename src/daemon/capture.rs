@@ -21,34 +21,13 @@ use crate::vision::source::{Frame, FrameClock, FrameSource};
 use crate::vision::track::{FrameTrack, Tracker};
 use crate::vision::Calibration;
 
-/// How camera times map onto the run's axis (seconds from the transit start).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Timebase {
-    /// MCU clock of the transit start [ticks].
-    pub transit_start_clock: f64,
-    /// MCU clock rate [Hz].
-    pub clock_hz: f64,
-    /// `(a, b)` of `mcu = a + b host_s`.
-    pub fit: (f64, f64),
-}
-
-impl Timebase {
-    /// Run time of MCU clock `mcu` [s].
-    pub fn run_s_of_mcu(&self, mcu: f64) -> f64 {
-        (mcu - self.transit_start_clock) / self.clock_hz
-    }
-
-    /// Host time of MCU clock `mcu` [s].
-    pub fn host_s_of_mcu(&self, mcu: f64) -> f64 {
-        (mcu - self.fit.0) / self.fit.1
-    }
-}
+pub use crate::clock::RunClock;
 
 /// State shared between the capture thread and the supervisor.
 #[derive(Debug, Default)]
 pub struct Shared {
     /// Known once the motion is planned.
-    pub timebase: Mutex<Option<Timebase>>,
+    pub run_clock: Mutex<Option<RunClock>>,
     /// Record frames from this run time [s] (the spin-up start; `f64` bits).
     from_bits: AtomicU64,
     /// Stop after this run time [s] (`f64` bits; infinity until known).
@@ -210,7 +189,7 @@ fn capture(
         if shared.stop.load(Ordering::SeqCst) {
             break;
         }
-        let Some(tb) = shared.timebase.lock().ok().and_then(|g| *g) else {
+        let Some(tb) = shared.run_clock.lock().ok().and_then(|g| *g) else {
             report.before_run += 1;
             continue;
         };
@@ -219,7 +198,7 @@ fn capture(
                 let mcu = frame.t_s * tb.clock_hz;
                 (tb.run_s_of_mcu(mcu), tb.host_s_of_mcu(mcu))
             }
-            FrameClock::Host | FrameClock::Recording => (tb.run_s_of_mcu(tb.fit.0 + tb.fit.1 * frame.t_s), frame.t_s),
+            FrameClock::Host | FrameClock::Recording => (tb.run_s_of_host(frame.t_s), frame.t_s),
         };
         if t_run < shared.from_s() {
             report.before_run += 1;

@@ -23,6 +23,10 @@ mod supervisor;
 mod tasks;
 
 use std::path::PathBuf;
+use std::sync::Arc;
+
+use crate::clock::Clock;
+use crate::lockstep::Lockstep;
 
 pub use rig::ResolvedRig;
 pub use rundir::RunDir;
@@ -72,6 +76,10 @@ pub struct RunRequest {
     pub simulator: Vec<[String; 2]>,
     /// Show the live view on stderr.
     pub progress: bool,
+    /// The host clock every time in the run is read from.
+    pub clock: Clock,
+    /// A lockstepped simulated MCU (`dry-run --fast`), whose virtual time `clock` is.
+    pub pace: Option<Arc<Lockstep>>,
 }
 
 /// How a run ended.

@@ -51,7 +51,8 @@ pub struct Summary {
 /// watchdog counts.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, serde::Deserialize)]
 pub struct McuLink {
-    /// Silences between intact host frames [ms]: p50, p99, p100.
+    /// Silences between intact host frames [ms of the watchdog's time: wall
+    /// time, also in a fast dry-run]: p50, p99, p100.
     pub host_gap_ms: [Option<f64>; 3],
     /// How many silences were measured.
     pub host_gaps: usize,

@@ -6,6 +6,8 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crate::clock::Clock;
+
 use anyhow::Context;
 use tokio::sync::{mpsc, oneshot, watch};
 use tracing::{error, info, warn};
@@ -42,7 +44,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     dir.write("calibration.toml", &req.rig.calibration_text)?;
     info!(dir = %dir.path.display(), rig = %req.rig.origin, profile = %req.profile_path.display(), "run starts");
 
-    let epoch = Instant::now();
+    let clock = req.clock.clone();
     let shared = Arc::new(Shared::new());
     let (stop_tx, stop_rx) = watch::channel(false);
     spawn_signal_handler(stop_tx, shared.clone());
@@ -55,7 +57,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     phase(&status_tx, Phase::Connect, None);
     let cal = req.rig.calibration.clone();
     let capture = capture::spawn(
-        opener(&req.camera, &req.rig, epoch),
+        opener(&req.camera, &req.rig, clock.clone()),
         cal.clone(),
         req.rig.l_m(),
         req.rig.config.camera.fps,
@@ -69,7 +71,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     let dry = req.dry_run;
     let logger = tokio::task::spawn_blocking(move || logger(&log_dir, log_rx, dry));
 
-    let started = before_motion(req, dir, epoch, ready_rx, &stop_rx).await;
+    let started = before_motion(req, dir, ready_rx, &stop_rx).await;
     let (mut rig, plan, l0, spm) = match started {
         Ok(v) => v,
         Err(e) => {
@@ -87,13 +89,21 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     };
 
     // 4..8: spin-up, release, transit, observe, stop, in the streamer task.
-    let estimator = tokio::spawn(estimate(live_rx, status_tx.clone(), rig.epoch()));
+    let estimator = tokio::spawn(estimate(live_rx, status_tx.clone(), rig.clock()));
     let cfg = req.rig.stream_config();
     // The experiment on the rig's clock, spin-up to rest (even if it ends early).
     let rig_s = plan.motion.duration_s();
     let (estop_tx, estop_rx) = oneshot::channel::<String>();
     let spr = f64::from(rig.info.axes[1].steps_per_unit);
-    let mut on_event = event_handler(shared.clone(), log_tx.clone(), status_tx.clone(), l0, spm, spr, epoch);
+    let mut on_event = event_handler(
+        shared.clone(),
+        log_tx.clone(),
+        status_tx.clone(),
+        l0,
+        spm,
+        spr,
+        clock.clone(),
+    );
     drop(log_tx);
     let wall_start = Instant::now();
     let streamer = tokio::spawn(async move {
@@ -138,7 +148,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     );
     if status == "aborted" {
         // Record up to now only.
-        let tb = shared.timebase.lock().ok().and_then(|g| *g);
+        let tb = shared.run_clock.lock().ok().and_then(|g| *g);
         if let Some(tb) = tb {
             shared.set_until(tb.run_s_of_mcu(mcu_end));
         } else {
@@ -198,12 +208,11 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
 async fn before_motion(
     req: &RunRequest,
     dir: &RunDir,
-    epoch: Instant,
     camera_ready: oneshot::Receiver<anyhow::Result<()>>,
     stop: &watch::Receiver<bool>,
 ) -> anyhow::Result<(Rig<SerialLink>, StreamReport, f64, f64)> {
-    let link = SerialLink::open_at(&req.port, req.rig.config.serial.baud)?;
-    let rig = Rig::connect_at(link, epoch)
+    let link = SerialLink::open_with(&req.port, req.rig.config.serial.baud, req.clock.clone())?;
+    let rig = Rig::connect_with(link, req.clock.clone(), req.pace.clone())
         .await
         .with_context(|| format!("no handshake with the motion controller on {}", req.port.display()))?;
     info!(
@@ -324,7 +333,7 @@ fn camera_name(c: &CameraEndpoint) -> String {
     }
 }
 
-fn opener(c: &CameraEndpoint, rig: &super::ResolvedRig, epoch: Instant) -> Opener {
+fn opener(c: &CameraEndpoint, rig: &super::ResolvedRig, clock: Clock) -> Opener {
     let cam = rig.config.camera.clone();
     match c.clone() {
         CameraEndpoint::Socket(p) => {
@@ -335,7 +344,7 @@ fn opener(c: &CameraEndpoint, rig: &super::ResolvedRig, epoch: Instant) -> Opene
                 CameraDevice::Index(i) => Ok(*i),
                 CameraDevice::Path(p) => Err(p.as_str()),
             };
-            Ok(Box::new(LiveCamera::open(dev, cam.width_px, cam.height_px, cam.fps, epoch)?) as _)
+            Ok(Box::new(LiveCamera::open(dev, cam.width_px, cam.height_px, cam.fps, clock)?) as _)
         }),
     }
 }

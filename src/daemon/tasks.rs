@@ -2,16 +2,16 @@
 //! view, the capture timebase), the live estimator, and the timing summary.
 
 use std::sync::Arc;
-use std::time::Instant;
 
 use tokio::sync::{mpsc, watch};
 use tracing::info;
 
-use super::capture::{CaptureRow, Shared, Timebase};
+use super::capture::{CaptureRow, RunClock, Shared};
 use super::display::Status;
 use super::rundir::LogMsg;
 use super::summary::Timing;
 use super::supervisor::phase;
+use crate::clock::Clock;
 use crate::filter::LiveEstimator;
 use crate::link::session::{StreamEvent, StreamReport, StreamStats};
 
@@ -23,7 +23,7 @@ pub(super) fn event_handler(
     l0: f64,
     spm: f64,
     spr: f64,
-    epoch: Instant,
+    clock: Clock,
 ) -> impl FnMut(StreamEvent) + Send {
     let mut report: Option<StreamReport> = None;
     move |e| match e {
@@ -41,8 +41,8 @@ pub(super) fn event_handler(
             report = Some(r);
         }
         StreamEvent::ClockFit(fit) => {
-            if let (Some(r), Ok(mut g)) = (&report, shared.timebase.lock()) {
-                *g = Some(Timebase {
+            if let (Some(r), Ok(mut g)) = (&report, shared.run_clock.lock()) {
+                *g = Some(RunClock {
                     transit_start_clock: r.reel.start_clock as f64,
                     clock_hz: f64::from(r.clock_hz),
                     fit,
@@ -70,7 +70,7 @@ pub(super) fn event_handler(
             if let Err(mpsc::error::TrySendError::Full(_)) = log.try_send(LogMsg::Telemetry(t, t_run, l1, shaft)) {
                 shared.raise("the logger cannot keep up with telemetry: stopping rather than losing data".into());
             }
-            let age = epoch.elapsed().as_secs_f64() - t.host_s;
+            let age = clock.now_s() - t.host_s;
             status.send_modify(|s| {
                 s.t_s = t_run;
                 s.l1_m = l1;
@@ -89,7 +89,7 @@ fn report_hz(r: &Option<StreamReport>) -> f64 {
 pub(super) async fn estimate(
     mut rx: mpsc::Receiver<CaptureRow>,
     status: watch::Sender<Status>,
-    epoch: Instant,
+    clock: Clock,
 ) -> Vec<f64> {
     let (mut e1, mut e2) = (LiveEstimator::new(0.5, 1e-6), LiveEstimator::new(0.5, 1e-6));
     let mut latency = Vec::new();
@@ -97,7 +97,7 @@ pub(super) async fn estimate(
         let t = r.track.t_s;
         let a = e1.update(t, r.raw.map(|a| a.0));
         let b = e2.update(t, r.raw.map(|a| a.1));
-        latency.push(epoch.elapsed().as_secs_f64() - r.exposure_host_s);
+        latency.push(clock.now_s() - r.exposure_host_s);
         status.send_modify(|s| {
             s.theta_rad = a.zip(b);
             s.frames += 1;

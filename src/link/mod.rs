@@ -13,8 +13,6 @@ pub mod serial;
 pub mod session;
 pub mod steps;
 
-use std::time::Instant;
-
 use firmware_protocol::message::{HostMessage, McuMessage, RefuseReason, ShutdownReason};
 
 /// Why the link or a run over it stopped.
@@ -67,11 +65,12 @@ pub enum LinkError {
 }
 
 /// A link to the motion firmware: send host messages, receive MCU messages
-/// with their arrival time. Implemented by the serial device and test doubles.
+/// with their arrival time on the session's [`crate::clock::HostClock`].
+/// Implemented by the serial device and test doubles.
 #[allow(async_fn_in_trait)]
 pub trait MotionLink {
     /// Queues one message for reliable, ordered delivery.
     async fn send(&mut self, msg: HostMessage) -> Result<(), LinkError>;
-    /// The next message from the MCU and when it arrived.
-    async fn recv(&mut self) -> Result<(McuMessage, Instant), LinkError>;
+    /// The next message from the MCU and when it arrived [host s].
+    async fn recv(&mut self) -> Result<(McuMessage, f64), LinkError>;
 }

@@ -18,6 +18,7 @@ use firmware_protocol::MAX_FRAME;
 use tokio::sync::mpsc;
 
 use super::{LinkError, MotionLink};
+use crate::clock::{Clock, WallClock};
 
 /// Host silence after which the I/O thread sends a `Heartbeat`.
 const HEARTBEAT_EVERY: Duration = Duration::from_millis(50);
@@ -28,7 +29,7 @@ const MAX_HOST_WINDOW: usize = 64;
 /// What the I/O thread reports.
 #[derive(Debug)]
 enum Event {
-    Message(McuMessage, Instant),
+    Message(McuMessage, f64),
     Closed(LinkError),
 }
 
@@ -46,8 +47,15 @@ impl SerialLink {
         Self::open_at(path, 250_000)
     }
 
-    /// As [`SerialLink::open`] at `baud` (8N1).
+    /// As [`SerialLink::open`] at `baud` (8N1), arrivals on a wall clock from now.
     pub fn open_at(path: &Path, baud: u32) -> Result<Self, LinkError> {
+        Self::open_with(path, baud, WallClock::shared())
+    }
+
+    /// As [`SerialLink::open_at`], arrivals stamped on `clock` (the session's).
+    /// The link's own timing (heartbeats, retransmissions) stays on the wall
+    /// clock: that is the wire's time, and the MCU's watchdog counts it.
+    pub fn open_with(path: &Path, baud: u32, clock: Clock) -> Result<Self, LinkError> {
         let name = path.display().to_string();
         let port = serialport::new(&name, baud)
             .timeout(Duration::from_millis(1))
@@ -63,7 +71,7 @@ impl SerialLink {
             .name(format!("serial {name}"))
             .spawn(move || {
                 crate::realtime::raise_current_thread_logged("serial link");
-                io_thread(port, out_rx, in_tx)
+                io_thread(port, out_rx, in_tx, clock)
             })
             .map_err(|e| LinkError::Open {
                 device: name,
@@ -86,7 +94,7 @@ impl MotionLink for SerialLink {
             .map_err(|_| LinkError::Disconnected("the serial thread has stopped".into()))
     }
 
-    async fn recv(&mut self) -> Result<(McuMessage, Instant), LinkError> {
+    async fn recv(&mut self) -> Result<(McuMessage, f64), LinkError> {
         if let Some(e) = &self.closed {
             return Err(e.clone());
         }
@@ -155,6 +163,7 @@ fn io_thread(
     mut port: Box<dyn serialport::SerialPort>,
     mut out: mpsc::Receiver<HostMessage>,
     events: mpsc::UnboundedSender<Event>,
+    clock: Clock,
 ) {
     let start = Instant::now();
     let now_us = || start.elapsed().as_micros() as u64;
@@ -239,7 +248,7 @@ fn io_thread(
         match port.read(&mut read_buf) {
             Ok(0) => return close(LinkError::Disconnected("the device closed (read returned 0)".into())),
             Ok(n) => {
-                let at = Instant::now();
+                let at = clock.now_s();
                 for &b in &read_buf[..n] {
                     let Some(Ok(f)) = decoder.push(b) else { continue };
                     let payload: &[u8] = match link.receive(&f, now_us()) {

@@ -2,7 +2,8 @@
 //! sync, and streaming a transit (main shaft spin-up, then the reel profile)
 //! ahead of time without overflowing the MCU's queues.
 
-use std::time::{Duration, Instant};
+use std::sync::Arc;
+use std::time::Duration;
 
 use firmware_protocol::message::{AxisCaps, HostMessage, McuMessage, RefuseReason, ShutdownReason, AXES};
 use firmware_protocol::PROTOCOL_VERSION;
@@ -12,6 +13,8 @@ use super::clock::ClockSync;
 pub use super::events::{Phase, Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
+use crate::clock::{Clock, WallClock};
+use crate::lockstep::Lockstep;
 use crate::profile::Profile;
 
 mod stream;
@@ -112,18 +115,22 @@ pub struct Rig<L> {
     /// The MCU's handshake.
     pub info: McuInfo,
     sync: ClockSync,
-    epoch: Instant,
+    clock: Clock,
+    /// In a lockstep dry-run: the simulated MCU's virtual clock and horizon.
+    pace: Option<Arc<Lockstep>>,
 }
 
 impl<L: MotionLink> Rig<L> {
     /// Handshake and initial clock sync.
     pub async fn connect(link: L) -> Result<Self, LinkError> {
-        Self::connect_at(link, Instant::now()).await
+        Self::connect_with(link, WallClock::shared(), None).await
     }
 
-    /// As [`Rig::connect`], with host times counted from `epoch` (shared
-    /// with a camera that stamps frames in host time).
-    pub async fn connect_at(mut link: L, epoch: Instant) -> Result<Self, LinkError> {
+    /// As [`Rig::connect`], on the session's `clock` (the link's arrival
+    /// stamps and a host-stamped camera use the same one). With `pace`, the
+    /// MCU is a simulated one in lockstep ([`Lockstep`]): its clock is known
+    /// exactly, and the stream acts only at the horizons it grants.
+    pub async fn connect_with(mut link: L, clock: Clock, pace: Option<Arc<Lockstep>>) -> Result<Self, LinkError> {
         link.send(HostMessage::Identify {
             protocol_version: PROTOCOL_VERSION,
         })
@@ -162,6 +169,15 @@ impl<L: MotionLink> Rig<L> {
                 _ => continue,
             }
         };
+        if let Some(p) = &pace {
+            if (p.clock_hz() - f64::from(info.clock_hz)).abs() > 0.5 {
+                return Err(LinkError::Protocol(format!(
+                    "the lockstep assumes a {} Hz MCU clock but the MCU runs at {} Hz",
+                    p.clock_hz(),
+                    info.clock_hz
+                )));
+            }
+        }
         if let Some(reason) = info.shutdown_at_connect {
             tracing::info!(?reason, "the MCU was shut down at connect: clearing it");
             link.send(HostMessage::ClearShutdown).await?;
@@ -170,7 +186,8 @@ impl<L: MotionLink> Rig<L> {
             link,
             info,
             sync: ClockSync::new(f64::from(info.clock_hz), 32),
-            epoch,
+            clock,
+            pace,
         };
         // Spread the first samples over 0.2 s: a slope fitted over a few
         // milliseconds would put the MCU clock estimate off by many ms a second later.
@@ -185,13 +202,13 @@ impl<L: MotionLink> Rig<L> {
 
     /// One GetClock round trip into the regression.
     pub async fn sync_clock(&mut self) -> Result<(), LinkError> {
-        let sent = self.epoch.elapsed().as_secs_f64();
+        let sent = self.clock.now_s();
         self.link.send(HostMessage::GetClock).await?;
         loop {
             let (msg, at) = recv_timeout(&mut self.link, Duration::from_secs(3), "a clock reply").await?;
             match msg {
                 McuMessage::Clock { clock } => {
-                    self.sync.add(sent, (at - self.epoch).as_secs_f64(), clock);
+                    self.sync.add(sent, at, clock);
                     return Ok(());
                 }
                 McuMessage::Shutdown { reason, clock } => return Err(shutdown(reason, clock)),
@@ -203,7 +220,15 @@ impl<L: MotionLink> Rig<L> {
 
     /// The MCU clock's rate against the host's, from the clock fit [ticks per host second].
     pub fn measured_clock_hz(&self) -> Option<f64> {
-        self.sync.fit().map(|f| f.1)
+        self.fit().map(|f| f.1)
+    }
+
+    /// `(a, b)` of `mcu = a + b host_s`: fitted, or exact in a lockstep.
+    pub fn fit(&self) -> Option<(f64, f64)> {
+        match &self.pace {
+            Some(_) => Some((0.0, f64::from(self.info.clock_hz))),
+            None => self.sync.fit(),
+        }
     }
 
     /// The link, for messages outside a stream (`tetherlab doctor`).
@@ -211,14 +236,17 @@ impl<L: MotionLink> Rig<L> {
         &mut self.link
     }
 
-    /// Estimated MCU clock now.
+    /// Estimated MCU clock now (exact in a lockstep).
     pub fn mcu_now(&self) -> f64 {
-        self.sync.mcu_at(self.epoch.elapsed().as_secs_f64()).unwrap_or(0.0)
+        match &self.pace {
+            Some(p) => p.mcu_now() as f64,
+            None => self.sync.mcu_at(self.clock.now_s()).unwrap_or(0.0),
+        }
     }
 
-    /// The host clock's origin.
-    pub fn epoch(&self) -> Instant {
-        self.epoch
+    /// The session's host clock.
+    pub fn clock(&self) -> Clock {
+        self.clock.clone()
     }
 
     /// Converts both motions to step plans and checks them against the MCU's
@@ -281,7 +309,7 @@ async fn recv_timeout<L: MotionLink>(
     link: &mut L,
     wait: Duration,
     what: &'static str,
-) -> Result<(McuMessage, Instant), LinkError> {
+) -> Result<(McuMessage, f64), LinkError> {
     tokio::time::timeout(wait, link.recv())
         .await
         .map_err(|_| LinkError::Timeout(what))?

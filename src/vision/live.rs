@@ -2,7 +2,7 @@
 //! or a path / URL OpenCV opens (a network MJPEG stream). Frames are stamped
 //! with host time when the read returns, as the driver gives no exposure time.
 
-use std::time::Instant;
+use crate::clock::Clock;
 
 use opencv::core::Mat;
 use opencv::prelude::*;
@@ -15,19 +15,19 @@ use super::source::{Frame, FrameClock, FrameSource, SourceError};
 pub struct LiveCamera {
     name: String,
     cap: VideoCapture,
-    epoch: Instant,
+    clock: Clock,
     read: u64,
 }
 
 impl LiveCamera {
     /// Opens device `index` or `path` at the requested size and rate;
-    /// frame times are host seconds since `epoch`.
+    /// frame times are host seconds on `clock` (the run's).
     pub fn open(
         device: Result<u32, &str>,
         width_px: u32,
         height_px: u32,
         fps: f64,
-        epoch: Instant,
+        clock: Clock,
     ) -> Result<Self, SourceError> {
         let (name, cap) = match device {
             Ok(i) => (format!("index {i}"), VideoCapture::new(i as i32, videoio::CAP_ANY)),
@@ -51,7 +51,7 @@ impl LiveCamera {
         Ok(Self {
             name,
             cap,
-            epoch,
+            clock,
             read: 0,
         })
     }
@@ -67,7 +67,7 @@ impl FrameSource for LiveCamera {
         if !ok || image.empty() {
             return Ok(None);
         }
-        let t_s = self.epoch.elapsed().as_secs_f64();
+        let t_s = self.clock.now_s();
         self.read += 1;
         Ok(Some(Frame {
             image,

@@ -1,7 +1,7 @@
 //! Streaming a transit: the phases from spin-up to rest, telemetry and clock
 //! sync while the segments go out ahead of the MCU clock, and the controlled stop.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use firmware_protocol::message::{Action, Axis, HostMessage, McuMessage};
 
@@ -50,11 +50,19 @@ impl<L: MotionLink> Rig<L> {
         on_event: &mut (dyn FnMut(StreamEvent) + Send),
     ) -> Result<(StreamReport, StreamEnd, StreamStats), LinkError> {
         let hz = f64::from(self.info.clock_hz);
+        // In a lockstep, whatever ends the stream lets the simulated MCU run on.
+        let _free_run = FreeRunOnDrop(self.pace.clone());
+        if let Some(p) = &self.pace {
+            // Everything up to the first step is sent while the MCU waits at the hold.
+            if !p.wait_paused(Duration::from_secs(30)).await {
+                return Err(LinkError::Timeout("the simulated MCU to reach the lockstep horizon"));
+            }
+        }
         // Planning takes a while for a long run, so the start is set only now.
         let start_clock = (self.mcu_now() + cfg.lead_s * hz) as u64;
         report.shift(start_clock);
         on_event(StreamEvent::Planned(report.clone()));
-        if let Some(fit) = self.sync.fit() {
+        if let Some(fit) = self.fit() {
             on_event(StreamEvent::ClockFit(fit));
         }
         self.link.send(schedule(0, Action::Clamp { hold: true })).await?;
@@ -87,8 +95,11 @@ impl<L: MotionLink> Rig<L> {
         let mut end_kind = StreamEnd::Completed;
         let mut stats = StreamStats::default();
         let mut shaft_log: std::collections::VecDeque<(u64, i32)> = Default::default();
-        let mut last_sync = Instant::now();
+        let mut last_sync_s = self.clock.now_s();
         let mut clock_request: Option<f64> = None;
+        // Lockstep: a GetClock is out that grants the next horizon when it returns
+        // (every host message before it was then handled at the current one).
+        let (mut step_pending, mut finishing) = (false, false);
         // The clamp release is a timed action on the MCU clock, scheduled before anything moves.
         let release_at = (report.reel.start_clock as f64 - cfg.release_lead_s * hz) as u64;
         self.link.send(schedule(release_at, RELEASE)).await?;
@@ -98,93 +109,106 @@ impl<L: MotionLink> Rig<L> {
         };
         let mut release_pending = true;
         let mut steady = false;
-        let mut tick = tokio::time::interval(Duration::from_millis(2));
+        let mut tick = tokio::time::interval(Duration::from_millis(if self.pace.is_some() { 1 } else { 2 }));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
-            let now = self.mcu_now();
-            // MCU ticks per host second (more than clock_hz on a fast simulated rig).
-            let rate = self.sync.fit().map_or(hz, |f| f.1);
-            let next = match phase {
-                Phase::SpinUp if now >= release_at as f64 => Some(Phase::Release),
-                Phase::Release if now >= report.reel.start_clock as f64 => Some(Phase::Transit),
-                Phase::Transit if now >= reel_end => Some(Phase::Observe),
-                Phase::Observe if now >= observe_end => Some(Phase::Stop),
-                _ => None,
-            };
-            // The steady-rate check may confirm after the release (telemetry lags on a busy
-            // host); a rate found wrong cancels a release still waiting, or aborts after it.
-            if !steady && end_kind == StreamEnd::Completed {
-                match self.steady_rate(cfg, &report, &shaft_log, now) {
-                    Ok(Some(measured_radps)) => {
-                        on_event(StreamEvent::Steady { measured_radps });
-                        steady = true;
-                    }
-                    Ok(None) if now < report.reel.start_clock as f64 + 0.5 * rate => {}
-                    Ok(None) => {
-                        return Err(LinkError::Fault(
-                            "no telemetry of the main shaft at speed by the transit: its rate was never checked".into(),
-                        ))
-                    }
-                    Err(e) => {
-                        if release.clock.is_none() {
-                            self.link.send(HostMessage::CancelAction { action: RELEASE }).await?;
+            // Lockstep: act only where the MCU waits for the host, once per horizon.
+            let act = self.pace.as_ref().is_none_or(|p| !step_pending && p.paused());
+            if act {
+                let now = self.mcu_now();
+                // MCU ticks per host second (more than clock_hz on a fast simulated rig).
+                let rate = self.fit().map_or(hz, |f| f.1);
+                let next = match phase {
+                    Phase::SpinUp if now >= release_at as f64 => Some(Phase::Release),
+                    Phase::Release if now >= report.reel.start_clock as f64 => Some(Phase::Transit),
+                    Phase::Transit if now >= reel_end => Some(Phase::Observe),
+                    Phase::Observe if now >= observe_end => Some(Phase::Stop),
+                    _ => None,
+                };
+                // The steady-rate check may confirm after the release (telemetry lags on a busy
+                // host); a rate found wrong cancels a release still waiting, or aborts after it.
+                if !steady && end_kind == StreamEnd::Completed {
+                    match self.steady_rate(cfg, &report, &shaft_log, now) {
+                        Ok(Some(measured_radps)) => {
+                            on_event(StreamEvent::Steady { measured_radps });
+                            steady = true;
                         }
-                        return Err(e);
+                        Ok(None) if now < report.reel.start_clock as f64 + 0.5 * rate => {}
+                        Ok(None) => {
+                            return Err(LinkError::Fault(
+                                "no telemetry of the main shaft at speed by the transit: its rate was never checked"
+                                    .into(),
+                            ))
+                        }
+                        Err(e) => {
+                            if release.clock.is_none() {
+                                self.link.send(HostMessage::CancelAction { action: RELEASE }).await?;
+                            }
+                            return Err(e);
+                        }
                     }
                 }
-            }
-            if release.clock.is_none() && release_pending && now > release.scheduled as f64 + 0.5 * rate {
-                return Err(LinkError::Fault(format!(
-                    "the MCU did not report the clamp release scheduled at MCU clock {}",
-                    release.scheduled
-                )));
-            }
-            if let Some(p) = next {
-                phase = p;
-                on_event(StreamEvent::Phase {
-                    phase,
-                    clock: now as u64,
-                });
-            }
-            if *stop.borrow_and_update() && end_kind == StreamEnd::Completed {
-                end_kind = StreamEnd::Stopped;
-                if release.clock.is_none() {
-                    // Not released yet: the subsatellite stays clamped through the stop.
-                    self.link.send(HostMessage::CancelAction { action: RELEASE }).await?;
-                    release_pending = false;
+                if release.clock.is_none() && release_pending && now > release.scheduled as f64 + 0.5 * rate {
+                    return Err(LinkError::Fault(format!(
+                        "the MCU did not report the clamp release scheduled at MCU clock {}",
+                        release.scheduled
+                    )));
                 }
-                self.link.send(HostMessage::Halt { axis: Axis::Reel }).await?;
-                reel.cancel_pending();
-                if shaft.cancel_pending() {
-                    let t = (shaft.last_sent_end as f64 - report.shaft.start_clock as f64) / hz;
-                    let rate = report.motion.rate_radps(t);
-                    let decel = cfg.omega_radps / report.motion.ramp_s;
-                    let spr = f64::from(self.info.axes[1].steps_per_unit);
-                    shaft.append(&spin_down_plan(rate, decel, spr, shaft.last_sent_end, hz));
+                if let Some(p) = next {
+                    phase = p;
+                    on_event(StreamEvent::Phase {
+                        phase,
+                        clock: now as u64,
+                    });
                 }
-                phase = Phase::Stop;
-                on_event(StreamEvent::Phase {
-                    phase,
-                    clock: now as u64,
-                });
-            }
-            // The lookahead is host time: on a faster-than-real-time MCU clock it covers more ticks.
-            let (ahead, margin) = (cfg.lookahead_s * rate, 0.05 * rate);
-            for a in [&mut shaft, &mut reel] {
-                for msg in a.due(now, ahead, margin) {
-                    self.link.send(msg).await?;
-                    stats.segments_sent += 1;
+                if *stop.borrow_and_update() && end_kind == StreamEnd::Completed {
+                    end_kind = StreamEnd::Stopped;
+                    if release.clock.is_none() {
+                        // Not released yet: the subsatellite stays clamped through the stop.
+                        self.link.send(HostMessage::CancelAction { action: RELEASE }).await?;
+                        release_pending = false;
+                    }
+                    self.link.send(HostMessage::Halt { axis: Axis::Reel }).await?;
+                    reel.cancel_pending();
+                    if shaft.cancel_pending() {
+                        let t = (shaft.last_sent_end as f64 - report.shaft.start_clock as f64) / hz;
+                        let rate = report.motion.rate_radps(t);
+                        let decel = cfg.omega_radps / report.motion.ramp_s;
+                        let spr = f64::from(self.info.axes[1].steps_per_unit);
+                        shaft.append(&spin_down_plan(rate, decel, spr, shaft.last_sent_end, hz));
+                    }
+                    phase = Phase::Stop;
+                    on_event(StreamEvent::Phase {
+                        phase,
+                        clock: now as u64,
+                    });
                 }
-            }
-            let end = shaft.end_clock().max(reel.end_clock());
-            if shaft.done() && reel.done() && now > end as f64 + 0.05 * hz {
-                break;
-            }
-            // Clock sync without blocking the stream: the reply is handled when it comes.
-            if clock_request.is_none() && last_sync.elapsed() > Duration::from_millis(250) {
-                clock_request = Some(self.epoch.elapsed().as_secs_f64());
-                self.link.send(HostMessage::GetClock).await?;
-                last_sync = Instant::now();
+                // The lookahead is host time: on a faster-than-real-time MCU clock it covers more ticks.
+                let (ahead, margin) = (cfg.lookahead_s * rate, 0.05 * rate);
+                for a in [&mut shaft, &mut reel] {
+                    for msg in a.due(now, ahead, margin) {
+                        self.link.send(msg).await?;
+                        stats.segments_sent += 1;
+                    }
+                }
+                let end = shaft.end_clock().max(reel.end_clock());
+                if shaft.done() && reel.done() && now > end as f64 + 0.05 * hz {
+                    if self.pace.is_none() {
+                        break;
+                    }
+                    // Lockstep: the end is sent at this horizon too, then confirmed.
+                    self.finish().await?;
+                    finishing = true;
+                }
+                if self.pace.is_some() {
+                    self.link.send(HostMessage::GetClock).await?;
+                    step_pending = true;
+                } else if clock_request.is_none() && self.clock.now_s() - last_sync_s > 0.25 {
+                    // Clock sync without blocking the stream: the reply is handled when it comes.
+                    clock_request = Some(self.clock.now_s());
+                    self.link.send(HostMessage::GetClock).await?;
+                    last_sync_s = self.clock.now_s();
+                }
             }
             tokio::select! {
                 at = tick.tick() => stats.lateness_s.push(at.elapsed().as_secs_f64()),
@@ -201,8 +225,16 @@ impl<L: MotionLink> Rig<L> {
                         }
                     }
                     (McuMessage::Clock { clock }, at) => {
-                        if let Some(sent) = clock_request.take() {
-                            self.sync.add(sent, (at - self.epoch).as_secs_f64(), clock);
+                        if step_pending {
+                            step_pending = false;
+                            if finishing {
+                                break;
+                            }
+                            if let Some(p) = &self.pace {
+                                p.step();
+                            }
+                        } else if let Some(sent) = clock_request.take() {
+                            self.sync.add(sent, at, clock);
                             if let Some(fit) = self.sync.fit() {
                                 on_event(StreamEvent::ClockFit(fit));
                             }
@@ -214,7 +246,7 @@ impl<L: MotionLink> Rig<L> {
                             shaft_log.pop_front();
                         }
                         on_event(StreamEvent::Telemetry(Telemetry {
-                            host_s: (at - self.epoch).as_secs_f64(),
+                            host_s: at,
                             clock,
                             position,
                             queue_depth,
@@ -227,12 +259,30 @@ impl<L: MotionLink> Rig<L> {
                 _ = stop.changed() => {}
             }
         }
+        if !finishing {
+            self.finish().await?;
+        }
+        stats.min_lead_s = shaft.min_lead_ticks.min(reel.min_lead_ticks) / hz;
+        Ok((report, end_kind, stats))
+    }
+
+    /// The end of a stream: telemetry off, drivers off.
+    async fn finish(&mut self) -> Result<(), LinkError> {
         self.link
             .send(HostMessage::ConfigureTelemetry { period_ticks: 0 })
             .await?;
-        self.link.send(schedule(0, Action::EnableDrivers { on: false })).await?;
-        stats.min_lead_s = shaft.min_lead_ticks.min(reel.min_lead_ticks) / hz;
-        Ok((report, end_kind, stats))
+        self.link.send(schedule(0, Action::EnableDrivers { on: false })).await
+    }
+}
+
+/// Lets a lockstepped MCU run freely once the stream is over, however it ended.
+struct FreeRunOnDrop(Option<std::sync::Arc<crate::lockstep::Lockstep>>);
+
+impl Drop for FreeRunOnDrop {
+    fn drop(&mut self) {
+        if let Some(p) = &self.0 {
+            p.free_run();
+        }
     }
 }
 

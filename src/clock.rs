@@ -1,0 +1,147 @@
+//! The host's one clock. Every time the daemon reads (when a message
+//! arrived, when a request went out, a frame's exposure on a host-stamped
+//! camera, telemetry age, latency) comes from a [`HostClock`], in seconds
+//! from the clock's epoch. Three implementations, as embassy's time driver
+//! and copper-rs's `RobotClock::mock()` do it:
+//! - [`WallClock`]: `std::time::Instant` from its creation (real runs, real-time dry-runs);
+//! - [`ManualClock`]: set by a test, so daemon tests need no wall-clock sleeps;
+//! - [`crate::lockstep::Lockstep`]: the simulated MCU's virtual time, in `--fast` dry-runs.
+//!
+//! [`RunClock`] is the one place the run's time axes meet: host seconds,
+//! MCU ticks (through the clock fit) and run time (seconds from the transit start).
+
+use std::fmt::Debug;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// A monotonic host clock [s from its epoch].
+pub trait HostClock: Send + Sync + Debug {
+    /// Now [s].
+    fn now_s(&self) -> f64;
+}
+
+/// A shared clock handle.
+pub type Clock = Arc<dyn HostClock>;
+
+/// Wall time from the clock's creation.
+#[derive(Debug, Clone, Copy)]
+pub struct WallClock {
+    epoch: Instant,
+}
+
+impl WallClock {
+    /// A wall clock starting now.
+    pub fn new() -> Self {
+        Self { epoch: Instant::now() }
+    }
+
+    /// As a shared handle.
+    pub fn shared() -> Clock {
+        Arc::new(Self::new())
+    }
+}
+
+impl Default for WallClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl HostClock for WallClock {
+    fn now_s(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
+    }
+}
+
+/// A clock that moves only when told to [ns].
+#[derive(Debug, Default)]
+pub struct ManualClock {
+    ns: AtomicU64,
+}
+
+impl ManualClock {
+    /// At 0 s.
+    pub fn new() -> Arc<Self> {
+        Arc::new(Self::default())
+    }
+
+    /// Moves the clock `dt_s` forward.
+    pub fn advance_s(&self, dt_s: f64) {
+        self.ns.fetch_add((dt_s * 1e9).round() as u64, Ordering::SeqCst);
+    }
+
+    /// Sets the clock (never backwards).
+    pub fn set_s(&self, t_s: f64) {
+        self.ns.fetch_max((t_s * 1e9).round() as u64, Ordering::SeqCst);
+    }
+}
+
+impl HostClock for ManualClock {
+    fn now_s(&self) -> f64 {
+        self.ns.load(Ordering::SeqCst) as f64 * 1e-9
+    }
+}
+
+/// The run's time axes, known once the motion is planned.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunClock {
+    /// MCU clock of the transit start (profile t = 0) [ticks].
+    pub transit_start_clock: f64,
+    /// MCU clock rate [Hz].
+    pub clock_hz: f64,
+    /// `(a, b)` of `mcu = a + b host_s` (the clock fit).
+    pub fit: (f64, f64),
+}
+
+impl RunClock {
+    /// Run time of MCU clock `mcu` [s].
+    pub fn run_s_of_mcu(&self, mcu: f64) -> f64 {
+        (mcu - self.transit_start_clock) / self.clock_hz
+    }
+
+    /// Host time of MCU clock `mcu` [s].
+    pub fn host_s_of_mcu(&self, mcu: f64) -> f64 {
+        (mcu - self.fit.0) / self.fit.1
+    }
+
+    /// MCU clock at host time `host_s` [ticks].
+    pub fn mcu_of_host_s(&self, host_s: f64) -> f64 {
+        self.fit.0 + self.fit.1 * host_s
+    }
+
+    /// Run time of host time `host_s` [s].
+    pub fn run_s_of_host(&self, host_s: f64) -> f64 {
+        self.run_s_of_mcu(self.mcu_of_host_s(host_s))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_manual_clock_moves_only_forward_and_only_when_told() {
+        let c = ManualClock::new();
+        assert_eq!(c.now_s(), 0.0);
+        c.advance_s(0.25);
+        c.set_s(0.1);
+        assert!((c.now_s() - 0.25).abs() < 1e-12);
+        c.set_s(2.0);
+        assert!((c.now_s() - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_run_clock_converts_both_ways() {
+        // MCU 1 MHz, 20 ppm fast, 3 s ahead of the host; transit at MCU 5 s.
+        let rc = RunClock {
+            transit_start_clock: 5e6,
+            clock_hz: 1e6,
+            fit: (3e6, 1e6 * (1.0 + 20e-6)),
+        };
+        let host = rc.host_s_of_mcu(5e6);
+        assert!((rc.mcu_of_host_s(host) - 5e6).abs() < 1e-6);
+        assert!(rc.run_s_of_host(host).abs() < 1e-9);
+        assert!((rc.run_s_of_mcu(6e6) - 1.0).abs() < 1e-12);
+    }
+}
