@@ -4,6 +4,8 @@
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use tetherlab::clock::{Clock, WallClock};
+
 use firmware_protocol::message::{Action, AxisCaps, HostMessage, McuMessage, RefuseReason, ShutdownReason};
 use tetherlab::link::session::{Rig, StreamConfig};
 use tetherlab::link::{LinkError, MotionLink};
@@ -14,6 +16,7 @@ use tetherlab::profile::ConstantSpeed;
 /// everything the host sends.
 struct FakeMcu {
     start: Instant,
+    host: Clock,
     sent: Arc<Mutex<Vec<(u64, HostMessage)>>>,
     replies: std::collections::VecDeque<McuMessage>,
     caps: [AxisCaps; 3],
@@ -28,6 +31,7 @@ impl FakeMcu {
     fn new(sent: Arc<Mutex<Vec<(u64, HostMessage)>>>, caps: [AxisCaps; 3]) -> Self {
         Self {
             start: Instant::now(),
+            host: WallClock::shared(),
             sent,
             replies: Default::default(),
             caps,
@@ -86,10 +90,14 @@ impl MotionLink for FakeMcu {
         Ok(())
     }
 
-    async fn recv(&mut self) -> Result<(McuMessage, Instant), LinkError> {
+    fn clock(&self) -> Clock {
+        self.host.clone()
+    }
+
+    async fn recv(&mut self) -> Result<(McuMessage, f64), LinkError> {
         loop {
             if let Some(m) = self.replies.pop_front() {
-                return Ok((m, Instant::now()));
+                return Ok((m, self.host.now_s()));
             }
             tokio::time::sleep(std::time::Duration::from_millis(1)).await;
         }

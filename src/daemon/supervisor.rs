@@ -212,7 +212,7 @@ async fn before_motion(
     stop: &watch::Receiver<bool>,
 ) -> anyhow::Result<(Rig<SerialLink>, StreamReport, f64, f64)> {
     let link = SerialLink::open_with(&req.port, req.rig.config.serial.baud, req.clock.clone())?;
-    let rig = Rig::connect_with(link, req.clock.clone(), req.pace.clone())
+    let rig = Rig::connect_with(link, req.pace.clone())
         .await
         .with_context(|| format!("no handshake with the motion controller on {}", req.port.display()))?;
     info!(

@@ -73,4 +73,6 @@ pub trait MotionLink {
     async fn send(&mut self, msg: HostMessage) -> Result<(), LinkError>;
     /// The next message from the MCU and when it arrived [host s].
     async fn recv(&mut self) -> Result<(McuMessage, f64), LinkError>;
+    /// The clock arrivals are stamped on: the session's one clock.
+    fn clock(&self) -> crate::clock::Clock;
 }

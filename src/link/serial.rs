@@ -39,6 +39,7 @@ pub struct SerialLink {
     tx: mpsc::Sender<HostMessage>,
     rx: mpsc::UnboundedReceiver<Event>,
     closed: Option<LinkError>,
+    clock: Clock,
 }
 
 impl SerialLink {
@@ -65,19 +66,25 @@ impl SerialLink {
                 reason: e.to_string(),
             })?;
         let (tx, out_rx) = mpsc::channel(64);
+        let thread_clock = clock.clone();
         // Unbounded toward the async side: the I/O thread never waits for it.
         let (in_tx, rx) = mpsc::unbounded_channel();
         std::thread::Builder::new()
             .name(format!("serial {name}"))
             .spawn(move || {
                 crate::realtime::raise_current_thread_logged("serial link");
-                io_thread(port, out_rx, in_tx, clock)
+                io_thread(port, out_rx, in_tx, thread_clock)
             })
             .map_err(|e| LinkError::Open {
                 device: name,
                 reason: e.to_string(),
             })?;
-        Ok(Self { tx, rx, closed: None })
+        Ok(Self {
+            tx,
+            rx,
+            closed: None,
+            clock,
+        })
     }
 }
 
@@ -92,6 +99,10 @@ impl MotionLink for SerialLink {
             .send(msg)
             .await
             .map_err(|_| LinkError::Disconnected("the serial thread has stopped".into()))
+    }
+
+    fn clock(&self) -> Clock {
+        self.clock.clone()
     }
 
     async fn recv(&mut self) -> Result<(McuMessage, f64), LinkError> {

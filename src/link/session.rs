@@ -13,7 +13,7 @@ use super::clock::ClockSync;
 pub use super::events::{Phase, Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
-use crate::clock::{Clock, WallClock};
+use crate::clock::Clock;
 use crate::lockstep::Lockstep;
 use crate::profile::Profile;
 
@@ -123,14 +123,15 @@ pub struct Rig<L> {
 impl<L: MotionLink> Rig<L> {
     /// Handshake and initial clock sync.
     pub async fn connect(link: L) -> Result<Self, LinkError> {
-        Self::connect_with(link, WallClock::shared(), None).await
+        Self::connect_with(link, None).await
     }
 
-    /// As [`Rig::connect`], on the session's `clock` (the link's arrival
-    /// stamps and a host-stamped camera use the same one). With `pace`, the
-    /// MCU is a simulated one in lockstep ([`Lockstep`]): its clock is known
-    /// exactly, and the stream acts only at the horizons it grants.
-    pub async fn connect_with(mut link: L, clock: Clock, pace: Option<Arc<Lockstep>>) -> Result<Self, LinkError> {
+    /// As [`Rig::connect`]. The session's clock is the link's (a host-stamped
+    /// camera uses the same one). With `pace`, the MCU is a simulated one in
+    /// lockstep ([`Lockstep`]): its clock is known exactly, and the stream
+    /// acts only at the horizons it grants.
+    pub async fn connect_with(mut link: L, pace: Option<Arc<Lockstep>>) -> Result<Self, LinkError> {
+        let clock = link.clock();
         link.send(HostMessage::Identify {
             protocol_version: PROTOCOL_VERSION,
         })

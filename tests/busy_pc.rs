@@ -1,0 +1,194 @@
+//! Issue 12's acceptance on the simulated rig: a busy PC slows the daemon
+//! but never starves its link, and fast dry-runs are deterministic.
+//! - real-time dry-runs beside two CPU-bound loops (one per core) complete,
+//!   and the MCU saw no host silence of 100 ms or more;
+//! - three fast dry-runs side by side complete, and two of the same inputs
+//!   (profile, fault seed) record byte for byte the same rig: the MCU
+//!   columns of `telemetry.csv`, `truth.csv`, `tracking.csv`, `frame_times.csv`.
+//!
+//! `scripts/busy-pc` runs the longer version (10 real-time runs in a row).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+/// The paper rig observed for half an orbit, and a 3.6 s constant-speed descent.
+fn inputs(dir: &Path) -> (PathBuf, PathBuf) {
+    let text = std::fs::read_to_string(repo("calibration/paper-rig.toml")).expect("paper rig");
+    let cal = repo("calibration/paper-camera.toml");
+    let text = text.replace("observe_orbits = 2.0", "observe_orbits = 0.5").replace(
+        "calibration = \"paper-camera.toml\"",
+        &format!("calibration = {:?}", cal.display().to_string()),
+    );
+    let cfg = dir.join("rig.toml");
+    std::fs::write(&cfg, text).expect("write");
+    let (tf, v) = (3.6, 0.32 / 3.6);
+    let mut s = String::from("t_s,L1_m,L1dot_mps\n");
+    for k in 0..=100 {
+        let t = tf * f64::from(k) / 100.0;
+        s.push_str(&format!("{t},{},{v}\n", 0.04 + v * t));
+    }
+    let profile = dir.join("descent.csv");
+    std::fs::write(&profile, s).expect("write");
+    (cfg, profile)
+}
+
+fn dry_run(dir: &Path, name: &str, extra: &[&str]) -> Command {
+    let (cfg, profile) = inputs(dir);
+    let mut c = Command::new(env!("CARGO_BIN_EXE_tetherlab"));
+    c.arg("dry-run")
+        .arg("--config")
+        .arg(cfg)
+        .arg("--profile")
+        .arg(profile)
+        .arg("--runs-dir")
+        .arg(dir.join("runs"))
+        .arg("--name")
+        .arg(name)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    c
+}
+
+fn run_dir(out: &Output) -> PathBuf {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout.lines().find_map(|l| l.strip_prefix("run directory: "));
+    PathBuf::from(line.unwrap_or_else(|| {
+        panic!(
+            "no run directory in\n{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    }))
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary")).expect("JSON")
+}
+
+/// Two CPU-bound threads at normal priority (one per core) until dropped.
+struct BusyLoops(Arc<AtomicBool>, Vec<std::thread::JoinHandle<u64>>);
+
+impl BusyLoops {
+    fn start(n: usize) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let threads = (0..n)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    }
+                    x
+                })
+            })
+            .collect();
+        Self(stop, threads)
+    }
+}
+
+impl Drop for BusyLoops {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+        for t in self.1.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+#[test]
+fn real_time_dry_runs_beside_two_busy_loops_complete_and_the_mcu_never_misses_the_host() {
+    let _one = one_at_a_time();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let _busy = BusyLoops::start(2);
+    for k in 0..2 {
+        let o = dry_run(tmp.path(), &format!("busy{k}"), &[]).output().expect("run");
+        let dir = run_dir(&o);
+        let s = summary(&dir);
+        assert_eq!(s["status"], "completed", "{}: {}", dir.display(), s["reason"]);
+        let link = &s["mcu_link"];
+        let worst = link["longest_host_silence_ms"].as_f64().expect("silence");
+        let p100 = link["host_gap_ms"][2].as_f64().expect("gaps");
+        assert!(
+            worst < 100.0 && p100 < 100.0,
+            "{}: the MCU saw the host silent {worst} ms",
+            dir.display()
+        );
+        assert!(link["host_gaps"].as_u64().expect("count") > 100, "{link}");
+        eprintln!(
+            "busy PC, real time: host silences on the MCU p50 {} / p99 {} / max {worst:.1} ms",
+            link["host_gap_ms"][0], link["host_gap_ms"][1]
+        );
+    }
+}
+
+#[test]
+fn three_fast_dry_runs_side_by_side_complete_and_the_same_inputs_record_the_same_rig() {
+    let _one = one_at_a_time();
+    let tmp = tempfile::tempdir().expect("tmp");
+    // Stalled reel steps and dropped camera frames, from one seed: the same in both runs.
+    let faults = [
+        "--fast",
+        "--sim-stall-rate",
+        "0.0005",
+        "--sim-drop-frame-rate",
+        "0.05",
+        "--sim-seed",
+        "7",
+    ];
+    let children: Vec<_> = ["a", "b", "c"]
+        .iter()
+        .map(|n| {
+            let extra: Vec<&str> = if *n == "c" { vec!["--fast"] } else { faults.to_vec() };
+            dry_run(tmp.path(), n, &extra).spawn().expect("spawn")
+        })
+        .collect();
+    let dirs: Vec<PathBuf> = children
+        .into_iter()
+        .map(|c| {
+            let o = c.wait_with_output().expect("wait");
+            let dir = run_dir(&o);
+            let s = summary(&dir);
+            assert_eq!(s["status"], "completed", "{}: {}", dir.display(), s["reason"]);
+            dir
+        })
+        .collect();
+    let read = |d: &Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+    for file in ["truth.csv", "tracking.csv", "frame_times.csv"] {
+        assert!(
+            read(&dirs[0], file) == read(&dirs[1], file),
+            "{file} differs between two runs of the same inputs"
+        );
+    }
+    // telemetry.csv: every column but the first (host arrival time) is the MCU's.
+    let mcu_columns = |d: &Path| -> Vec<String> {
+        read(d, "telemetry.csv")
+            .lines()
+            .map(|l| l.split_once(',').map_or(String::new(), |(_, rest)| rest.to_string()))
+            .collect()
+    };
+    let (a, b) = (mcu_columns(&dirs[0]), mcu_columns(&dirs[1]));
+    assert!(a.len() > 400, "{} telemetry rows", a.len());
+    assert!(
+        a == b,
+        "telemetry's MCU columns differ between two runs of the same inputs"
+    );
+    // The faults did happen, and the third run (no faults) differs: the comparison can fail.
+    assert!(read(&dirs[0], "tracking.csv") != read(&dirs[2], "tracking.csv"));
+    let gaps = summary(&dirs[0])["camera"]["gaps"].as_array().map_or(0, Vec::len);
+    assert!(gaps > 0, "no dropped frame recorded");
+}
