@@ -183,10 +183,10 @@ impl SimEnd {
 
     /// Reports the clock `now` [ticks] when it moved by `min_ticks` or reached the horizon.
     pub fn report(&mut self, now: u64, min_ticks: u64) {
-        if now >= self.reported + min_ticks || (now >= self.horizon && now != self.reported) || self.reported == 0 {
-            if self.sock.send_to(&now.to_le_bytes(), &self.host).is_ok() {
-                self.reported = now;
-            }
+        let due =
+            now >= self.reported + min_ticks || (now >= self.horizon && now != self.reported) || self.reported == 0;
+        if due && self.sock.send_to(&now.to_le_bytes(), &self.host).is_ok() {
+            self.reported = now;
         }
     }
 }

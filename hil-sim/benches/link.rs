@@ -12,11 +12,11 @@ use tetherlab::link::serial::SerialLink;
 use tetherlab::link::MotionLink;
 
 async fn round_trip(link: &mut SerialLink) -> Duration {
-    let t = Instant::now();
+    let t = link.clock().now_s();
     link.send(HostMessage::GetClock).await.expect("send");
     loop {
         if let (McuMessage::Clock { .. }, at) = link.recv().await.expect("recv") {
-            return at - t;
+            return Duration::from_secs_f64(at - t);
         }
     }
 }

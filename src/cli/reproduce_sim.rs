@@ -27,14 +27,15 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
     let mut csv = String::from(
         "direction,tf_orbits,profile,sim_theta1_tf_rad,sim_theta2_tf_rad,sim_residual_theta1_rad,sim_residual_theta2_rad,\
          exp_theta1_tf_rad,exp_theta2_tf_rad,exp_residual_theta1_rad,exp_residual_theta2_rad,\
-         camera_vs_truth_rms_theta1_rad,camera_vs_truth_rms_theta2_rad,reel_max_error_steps,speedup,release_error_ms,run_dir\n",
+         camera_vs_truth_rms_theta1_rad,camera_vs_truth_rms_theta2_rad,reel_max_error_steps,speedup,release_error_ms,status,run_dir\n",
     );
     let mut md = String::from(
         "# Table 1 (rig): simulation and experiment on the simulated rig\n\n\
          θ at arrival and the largest |θ| over the 2 orbits after it, in degrees; \"exp\" is the camera \
          measurement after zero-phase filtering.\n\n\
-         | direction | tf [orbits] | profile | θ1(tf) sim | θ1(tf) exp | θ2(tf) sim | θ2(tf) exp | max\\|θ1\\| sim | max\\|θ1\\| exp | max\\|θ2\\| sim | max\\|θ2\\| exp | camera−truth RMS [mrad] |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|\n",
+         A run that did not complete says so in the last column, and its \"exp\" cells are left empty.\n\n\
+         | direction | tf [orbits] | profile | θ1(tf) sim | θ1(tf) exp | θ2(tf) sim | θ2(tf) exp | max\\|θ1\\| sim | max\\|θ1\\| exp | max\\|θ2\\| sim | max\\|θ2\\| exp | camera−truth RMS [mrad] | run |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut failed = Vec::new();
     for direction in [Direction::Descent, Direction::Ascent] {
@@ -64,12 +65,21 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                     failed.push(format!("{name}: {}", s.reason.as_deref().unwrap_or("aborted")));
                 }
                 let m = Metrics::of(traj);
-                let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
-                let deg = |v: Option<f64>| v.map_or("--".into(), |v| format!("{:.3}", v.to_degrees()));
-                let truth = s.truth.as_ref().map(|t| t.rms_filtered_rad);
+                // An aborted run's figures are partial: none enter the table.
+                let done = o.completed();
+                let opt = |v: Option<f64>| v.filter(|_| done).map_or(String::new(), |v| v.to_string());
+                let deg = |v: Option<f64>| {
+                    v.filter(|_| done)
+                        .map_or("--".into(), |v| format!("{:.3}", v.to_degrees()))
+                };
+                let truth = s.truth.as_ref().map(|t| t.rms_filtered_rad).filter(|_| done);
+                let status = match &s.abort {
+                    None => s.status.to_string(),
+                    Some(why) => format!("aborted: {why}"),
+                };
                 writeln!(
                     csv,
-                    "{dir},{tf},{label},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    "{dir},{tf},{label},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\",{}",
                     m.theta1_tf_rad,
                     m.theta2_tf_rad,
                     m.residual_theta1_rad,
@@ -81,13 +91,14 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                     opt(truth.map(|t| t[0])),
                     opt(truth.map(|t| t[1])),
                     opt(s.reel.max_error_steps),
-                    s.timing.speedup,
+                    opt(s.timing.speedup),
                     opt(s.timing.release_error_ms),
+                    status.replace('"', "\"\""),
                     o.dir.display()
                 )?;
                 writeln!(
                     md,
-                    "| {dir} | {tf} | {label} | {:.3} | {} | {:.3} | {} | {:.3} | {} | {:.3} | {} | {} |",
+                    "| {dir} | {tf} | {label} | {:.3} | {} | {:.3} | {} | {:.3} | {} | {:.3} | {} | {} | {status} |",
                     m.theta1_tf_rad.to_degrees(),
                     deg(s.theta_tf_rad[0]),
                     m.theta2_tf_rad.to_degrees(),
@@ -106,10 +117,9 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                 ));
                 series.push(measured(&o.dir, &format!("{label}: experiment"), &path, &model)?);
                 eprintln!(
-                    "{name}: {} in {:.1} s ({:.1}x real time), clamp release {} ms from its schedule, {}",
-                    s.status,
+                    "{name}: {status} in {:.1} s ({}x real time), clamp release {} ms from its schedule, {}",
                     s.timing.wall_time_s,
-                    s.timing.speedup,
+                    s.timing.speedup.map_or("--".into(), |x| format!("{x:.1}")),
                     s.timing.release_error_ms.map_or("--".into(), |e| format!("{e:+.3}")),
                     o.dir.display()
                 );

@@ -12,7 +12,8 @@ use clap::Args;
 
 use tetherlab::clock::WallClock;
 use tetherlab::daemon::summary::McuLink;
-use tetherlab::daemon::{execute, CameraEndpoint, ResolvedRig, RunDir, RunOutcome, RunRequest};
+use tetherlab::daemon::{execute, CameraEndpoint, Endpoints, ResolvedRig, RunDir, RunOutcome, RunRequest};
+use tetherlab::link::serial::SerialLink;
 use tetherlab::lockstep::Lockstep;
 use tetherlab::profile::SampledProfile;
 use tetherlab::qemu::{self, QemuMcu};
@@ -140,9 +141,18 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         Some(c) => CameraDevice::parse(c),
         None => rig.config.camera.device.clone(),
     };
+    let port = args.port.clone().unwrap_or_else(|| rig.port());
+    let camera = CameraEndpoint::from_device(camera);
+    // The rig's endpoints: its serial device and camera, on one wall clock.
+    let clock = WallClock::shared();
+    let link = SerialLink::open_with(&port, rig.config.serial.baud, clock.clone())?;
+    let endpoints = Endpoints {
+        link,
+        link_name: port.display().to_string(),
+        camera: camera.opener(&rig, clock),
+        camera_name: camera.name(),
+    };
     let req = RunRequest {
-        port: args.port.clone().unwrap_or_else(|| rig.port()),
-        camera: CameraEndpoint::from_device(camera),
         rig,
         profile_path: args.profile.clone(),
         profile,
@@ -150,11 +160,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         dry_run: false,
         simulator: Vec::new(),
         progress: true,
-        clock: WallClock::shared(),
         pace: None,
     };
     let dir = RunDir::create(&args.runs_dir, &args.name)?;
-    report(execute(&req, &dir).with_context(|| format!("run directory: {}", dir.path.display()))?)
+    report(execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()))?)
 }
 
 pub fn dry_run(args: DryRunArgs) -> anyhow::Result<()> {
@@ -230,9 +239,15 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         Some(l) => l.clone(),
         None => WallClock::shared(),
     };
+    // The simulated rig's endpoints: its pty and its camera socket.
+    let camera = CameraEndpoint::Socket(socket.clone());
+    let endpoints = Endpoints {
+        link: SerialLink::open_with(&port, rig.config.serial.baud, clock.clone())?,
+        link_name: port.display().to_string(),
+        camera: camera.opener(&rig, clock),
+        camera_name: camera.name(),
+    };
     let req = RunRequest {
-        port,
-        camera: CameraEndpoint::Socket(socket.clone()),
         rig,
         profile_path: args.profile.clone(),
         profile,
@@ -240,10 +255,9 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         dry_run: true,
         simulator: sim_args,
         progress,
-        clock,
         pace,
     };
-    let mut outcome = execute(&req, &dir).with_context(|| format!("run directory: {}", dir.path.display()));
+    let mut outcome = execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()));
     if !outcome.as_ref().is_ok_and(RunOutcome::completed) {
         // As a real controller would, the simulated one keeps running after an
         // abort: give its watchdog (250 ms) time to act and be logged.
@@ -290,6 +304,28 @@ fn report(o: RunOutcome) -> anyhow::Result<()> {
         s.status,
         s.reason.as_ref().map_or(String::new(), |r| format!(" ({r})"))
     );
+    if let Some(m) = &s.mcu_link {
+        let ms = |v: Option<f64>| v.map_or("--".into(), |v| format!("{v:.1}"));
+        println!(
+            "link, on the MCU's clock: host silences p50 {} / p99 {} / max {} ms; simulator loop at most {:.1} ms late",
+            ms(m.host_gap_ms[0]),
+            ms(m.host_gap_ms[1]),
+            ms(Some(m.longest_host_silence_ms)),
+            m.longest_loop_gap_ms
+        );
+    }
+    if !o.completed() {
+        // No figures of merit for a run that did not finish: only what it recorded.
+        println!(
+            "aborted: {} camera frames and {} telemetry samples recorded up to the abort",
+            s.camera.frames, s.reel.samples
+        );
+        bail!(
+            "run aborted: {}; everything recorded is in {}",
+            s.reason.as_deref().unwrap_or("unknown"),
+            o.dir.display()
+        );
+    }
     println!(
         "theta(tf): th1 {} th2 {}   residual amplitude: th1 {} th2 {}",
         deg(s.theta_tf_rad[0]),
@@ -321,39 +357,24 @@ fn report(o: RunOutcome) -> anyhow::Result<()> {
         );
     }
     let t = &s.timing;
+    let pct = |v: Option<[f64; 3]>| {
+        v.map_or("--".into(), |l| {
+            format!("p50 {:.2} / p99 {:.2} / max {:.2} ms", l[0], l[1], l[2])
+        })
+    };
     println!(
-        "timing: rig {:.1} s, wall {:.1} s ({:.2}x real time); streaming jitter p50 {:.2} / p99 {:.2} / max {:.2} ms; camera-to-estimate {}",
+        "timing: rig {:.1} s, wall {:.1} s ({}x real time); streaming jitter {}; camera-to-estimate {}",
         t.rig_time_s,
         t.wall_time_s,
-        t.speedup,
-        t.streaming_jitter_ms[0],
-        t.streaming_jitter_ms[1],
-        t.streaming_jitter_ms[2],
-        t.camera_to_estimate_ms
-            .map_or("--".into(), |l| format!("p50 {:.1} / p99 {:.1} / max {:.1} ms", l[0], l[1], l[2]))
+        t.speedup.map_or("--".into(), |x| format!("{x:.2}")),
+        pct(t.streaming_jitter_ms),
+        pct(t.camera_to_estimate_ms)
     );
-    if let Some(m) = &s.mcu_link {
-        let ms = |v: Option<f64>| v.map_or("--".into(), |v| format!("{v:.1}"));
-        println!(
-            "link, on the MCU's clock: host silences p50 {} / p99 {} / max {} ms; simulator loop at most {:.1} ms late",
-            ms(m.host_gap_ms[0]),
-            ms(m.host_gap_ms[1]),
-            ms(Some(m.longest_host_silence_ms)),
-            m.longest_loop_gap_ms
-        );
-    }
     if !s.camera.gaps.is_empty() {
         println!(
             "camera: {} frames missing in {} gaps",
             s.camera.frames_missing,
             s.camera.gaps.len()
-        );
-    }
-    if !o.completed() {
-        bail!(
-            "run aborted: {}; everything recorded is in {}",
-            s.reason.as_deref().unwrap_or("unknown"),
-            o.dir.display()
         );
     }
     Ok(())

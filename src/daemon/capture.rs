@@ -21,6 +21,7 @@ use crate::vision::source::{Frame, FrameClock, FrameSource};
 use crate::vision::track::{FrameTrack, Tracker};
 use crate::vision::Calibration;
 
+use super::outcome::AbortReason;
 pub use crate::clock::RunClock;
 
 /// State shared between the capture thread and the supervisor.
@@ -35,7 +36,7 @@ pub struct Shared {
     /// Stop now.
     pub stop: AtomicBool,
     /// A fault the supervisor must act on.
-    pub fault: Mutex<Option<String>>,
+    pub fault: Mutex<Option<AbortReason>>,
 }
 
 impl Shared {
@@ -67,7 +68,7 @@ impl Shared {
     }
 
     /// Records a fault (the first one wins).
-    pub fn raise(&self, reason: String) {
+    pub fn raise(&self, reason: AbortReason) {
         if let Ok(mut f) = self.fault.lock() {
             f.get_or_insert(reason);
         }
@@ -140,7 +141,9 @@ pub fn spawn(
                 let _ = r.send(Err(e));
             } else {
                 tracing::error!(error = %msg, "camera capture failed");
-                shared.raise(format!("camera capture failed: {msg}"));
+                shared.raise(AbortReason::Camera {
+                    detail: format!("capture failed: {msg}"),
+                });
             }
             report.error = Some(msg);
         }
@@ -228,9 +231,9 @@ fn capture(
         report.frames += 1;
         match log.try_send(LogMsg::Frame(row)) {
             Ok(()) => {}
-            Err(TrySendError::Full(_)) => {
-                shared.raise("the logger cannot keep up with the camera: stopping rather than losing data".into())
-            }
+            Err(TrySendError::Full(_)) => shared.raise(AbortReason::Logger {
+                detail: "it cannot keep up with the camera: stopping rather than losing data".into(),
+            }),
             Err(TrySendError::Closed(_)) => break,
         }
         if live.try_send(row).is_err() {

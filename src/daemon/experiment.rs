@@ -162,8 +162,8 @@ pub struct RunMeta<'a> {
     pub name: &'a str,
     /// `run` or `dry-run`.
     pub kind: &'a str,
-    /// Serial device used.
-    pub port: &'a Path,
+    /// The motion controller used (its serial device).
+    pub port: &'a str,
     /// Camera used.
     pub camera: &'a str,
     /// Simulator settings `(key, value)` of a dry-run.
@@ -191,7 +191,7 @@ pub fn write_run_toml(
             protocol_version: firmware_protocol::PROTOCOL_VERSION,
             firmware_version: info.firmware_version,
             mcu_clock_hz: info.clock_hz,
-            serial_port: meta.port.display().to_string(),
+            serial_port: meta.port.to_string(),
             camera: meta.camera,
         },
         profile: ProfileSection {

@@ -16,6 +16,7 @@ pub mod capture;
 pub mod display;
 pub mod events;
 pub mod experiment;
+pub mod outcome;
 pub mod rig;
 pub mod rundir;
 pub mod summary;
@@ -24,10 +25,17 @@ mod tasks;
 
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::time::Duration;
+
+pub use capture::Opener;
 
 use crate::clock::Clock;
+use crate::link::MotionLink;
 use crate::lockstep::Lockstep;
+use crate::vision::live::LiveCamera;
+use crate::vision::socket::SocketCamera;
 
+pub use outcome::{AbortReason, RunStatus};
 pub use rig::ResolvedRig;
 pub use rundir::RunDir;
 pub use summary::Summary;
@@ -66,20 +74,64 @@ pub struct RunRequest {
     pub profile: SampledProfile,
     /// Run name.
     pub name: String,
-    /// The motion controller's serial device.
-    pub port: PathBuf,
-    /// The camera.
-    pub camera: CameraEndpoint,
     /// A dry-run on the simulated rig (writes `truth.csv`).
     pub dry_run: bool,
     /// Simulator settings to record in `run.toml`.
     pub simulator: Vec<[String; 2]>,
     /// Show the live view on stderr.
     pub progress: bool,
-    /// The host clock every time in the run is read from.
-    pub clock: Clock,
-    /// A lockstepped simulated MCU (`dry-run --fast`), whose virtual time `clock` is.
+    /// A lockstepped simulated MCU (`dry-run --fast`); the link's clock is its virtual time.
     pub pace: Option<Arc<Lockstep>>,
+}
+
+/// What a run talks to, chosen by its caller: `run` passes the rig's serial
+/// device and camera, `dry-run` the simulated rig's, a test its doubles.
+/// The run's clock is the link's ([`MotionLink::clock`]); a camera that
+/// stamps frames in host time must use the same one.
+pub struct Endpoints<L> {
+    /// The motion controller, open.
+    pub link: L,
+    /// What it is, for `run.toml` and messages (its device path).
+    pub link_name: String,
+    /// Opens the camera on the capture thread.
+    pub camera: Opener,
+    /// What it is, for `run.toml` and the log.
+    pub camera_name: String,
+}
+
+impl<L> std::fmt::Debug for Endpoints<L> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Endpoints")
+            .field("link", &self.link_name)
+            .field("camera", &self.camera_name)
+            .finish()
+    }
+}
+
+impl CameraEndpoint {
+    /// How `run.toml` and the log name it.
+    pub fn name(&self) -> String {
+        match self {
+            Self::Device(CameraDevice::Index(i)) => format!("index {i}"),
+            Self::Device(CameraDevice::Path(p)) => p.clone(),
+            Self::Socket(p) => format!("unix:{}", p.display()),
+        }
+    }
+
+    /// Opens it on the capture thread; a live camera stamps its frames on `clock` (the run's).
+    pub fn opener(&self, rig: &ResolvedRig, clock: Clock) -> Opener {
+        let cam = rig.config.camera.clone();
+        match self.clone() {
+            Self::Socket(p) => Box::new(move || Ok(Box::new(SocketCamera::connect(&p, Duration::from_secs(10))?) as _)),
+            Self::Device(d) => Box::new(move || {
+                let dev = match &d {
+                    CameraDevice::Index(i) => Ok(*i),
+                    CameraDevice::Path(p) => Err(p.as_str()),
+                };
+                Ok(Box::new(LiveCamera::open(dev, cam.width_px, cam.height_px, cam.fps, clock)?) as _)
+            }),
+        }
+    }
 }
 
 /// How a run ended.
@@ -94,19 +146,24 @@ pub struct RunOutcome {
 impl RunOutcome {
     /// The run completed.
     pub fn completed(&self) -> bool {
-        self.summary.status == "completed"
+        self.summary.status == RunStatus::Completed
     }
 }
 
-/// Runs the experiment in `dir` on a tokio runtime of its own. Errors
-/// before any motion (connection, checks) are returned; a run that started
-/// always returns its outcome, aborted or not, with every file closed.
-pub fn execute(req: &RunRequest, dir: &RunDir) -> anyhow::Result<RunOutcome> {
+/// Runs the experiment in `dir` on a tokio runtime of its own, over
+/// `endpoints`. Errors before any motion (connection, checks) are returned;
+/// a run that started always returns its outcome, aborted or not, with
+/// every file closed.
+pub fn execute<L: MotionLink + Send + 'static>(
+    req: &RunRequest,
+    dir: &RunDir,
+    endpoints: Endpoints<L>,
+) -> anyhow::Result<RunOutcome> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let summary = rt.block_on(supervisor::run(req, dir))?;
+    let summary = rt.block_on(supervisor::run(req, dir, endpoints))?;
     Ok(RunOutcome {
         dir: dir.path.clone(),
         summary,

@@ -6,6 +6,7 @@
 use serde::Serialize;
 
 use super::capture::{CaptureReport, CaptureRow};
+use super::outcome::{AbortReason, RunStatus};
 use super::rundir::{Logged, RunDir};
 use crate::dynamics::Model;
 use crate::plot::{plot_panels, Series};
@@ -18,9 +19,11 @@ use crate::vision::Calibration;
 /// `summary.json`.
 #[derive(Debug, Clone, Serialize, Default)]
 pub struct Summary {
-    /// `running`, `completed` or `aborted`.
-    pub status: String,
-    /// Why it aborted.
+    /// Running, completed or aborted.
+    pub status: RunStatus,
+    /// Why it aborted, typed.
+    pub abort: Option<AbortReason>,
+    /// Why it aborted, in words (and any note on an incomplete summary).
     pub reason: Option<String>,
     /// `run` (hardware) or `dry-run` (simulated rig).
     pub kind: String,
@@ -127,14 +130,15 @@ pub struct Timing {
     pub rig_time_s: f64,
     /// The same on the wall clock [s].
     pub wall_time_s: f64,
-    /// rig / wall (> 1: faster than real time).
-    pub speedup: f64,
-    /// Streamer wake-up lateness p50, p99, max [ms].
-    pub streaming_jitter_ms: [f64; 3],
+    /// rig / wall (> 1: faster than real time); none for an aborted run.
+    pub speedup: Option<f64>,
+    /// Streamer wake-up lateness p50, p99, max [ms]; none without samples.
+    pub streaming_jitter_ms: Option<[f64; 3]>,
     /// Executed minus scheduled MCU clock of the clamp release, as the MCU reported it [ms].
     pub release_error_ms: Option<f64>,
-    /// Smallest lead of a segment over its first step [ms].
-    pub min_segment_lead_ms: f64,
+    /// Smallest lead of a segment over its first step [ms]: how long a
+    /// stalled host could have gone on; none if no segment went out.
+    pub min_segment_lead_ms: Option<f64>,
     /// Camera exposure to live estimate, p50, p99, max [ms].
     pub camera_to_estimate_ms: Option<[f64; 3]>,
     /// Segments sent.

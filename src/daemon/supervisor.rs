@@ -1,42 +1,42 @@
 //! The supervisor: walks the experiment's states, owns the channels, reacts
 //! to Ctrl-C (controlled stop) and faults (emergency stop), and closes
-//! everything whatever happens.
+//! everything whatever happens. It is generic over its endpoints: any
+//! [`MotionLink`] and any camera opener, passed in by the CLI (`run` and
+//! `dry-run` differ only in which) or by a test.
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::clock::Clock;
-
 use anyhow::Context;
 use tokio::sync::{mpsc, oneshot, watch};
 use tracing::{error, info, warn};
 
-use super::capture::{self, CaptureReport, CaptureRow, Opener, Shared};
+use super::capture::{self, CaptureReport, CaptureRow, Shared};
 use super::display::{self, Status};
 use super::events::EventsFile;
 use super::experiment::{verify, write_commanded, write_run_toml, RunMeta};
+use super::outcome::{AbortReason, RunStatus};
 use super::rundir::{logger, LogMsg, Logged, RunDir};
 use super::summary::{self, Summary};
 use super::tasks::{estimate, event_handler, timing};
-use super::{CameraEndpoint, RunRequest};
+use super::{Endpoints, RunRequest};
 use crate::dynamics::Model;
-use crate::link::serial::SerialLink;
 use crate::link::session::{Phase, Rig, StreamEnd, StreamReport, StreamStats};
-use crate::link::LinkError;
+use crate::link::MotionLink;
 use crate::profile::Profile;
-use crate::rig_config::CameraDevice;
-use crate::vision::live::LiveCamera;
 use crate::vision::replay::ReplayOptions;
-use crate::vision::socket::SocketCamera;
 
 /// Logger channel capacity: minutes of telemetry and frames.
 const LOG_CAPACITY: usize = 1 << 16;
 
-pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summary> {
+pub(super) async fn run<L: MotionLink + Send + 'static>(
+    req: &RunRequest,
+    dir: &RunDir,
+    ep: Endpoints<L>,
+) -> anyhow::Result<Summary> {
     let _events = EventsFile::start(&dir.file("events.jsonl"))?;
     let mut summary = Summary {
-        status: "running".into(),
         kind: if req.dry_run { "dry-run" } else { "run" }.into(),
         ..Summary::default()
     };
@@ -44,7 +44,6 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     dir.write("calibration.toml", &req.rig.calibration_text)?;
     info!(dir = %dir.path.display(), rig = %req.rig.origin, profile = %req.profile_path.display(), "run starts");
 
-    let clock = req.clock.clone();
     let shared = Arc::new(Shared::new());
     let (stop_tx, stop_rx) = watch::channel(false);
     spawn_signal_handler(stop_tx, shared.clone());
@@ -57,7 +56,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     phase(&status_tx, Phase::Connect, None);
     let cal = req.rig.calibration.clone();
     let capture = capture::spawn(
-        opener(&req.camera, &req.rig, clock.clone()),
+        ep.camera,
         cal.clone(),
         req.rig.l_m(),
         req.rig.config.camera.fps,
@@ -71,7 +70,8 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     let dry = req.dry_run;
     let logger = tokio::task::spawn_blocking(move || logger(&log_dir, log_rx, dry));
 
-    let started = before_motion(req, dir, ready_rx, &stop_rx).await;
+    let names = (ep.link_name.as_str(), ep.camera_name.as_str());
+    let started = before_motion(req, dir, ep.link, names, ready_rx, &stop_rx, &status_tx).await;
     let (mut rig, plan, l0, spm) = match started {
         Ok(v) => v,
         Err(e) => {
@@ -79,8 +79,12 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
             shared.stop.store(true, Ordering::SeqCst);
             drop(log_tx);
             let _ = close_workers(capture, logger, Duration::from_secs(5)).await;
-            summary.status = "aborted".into();
-            summary.reason = Some(format!("{e:#}"));
+            let why = AbortReason::BeforeMotion {
+                detail: format!("{e:#}"),
+            };
+            summary.status = RunStatus::Aborted;
+            summary.reason = Some(why.to_string());
+            summary.abort = Some(why);
             write_summary(dir, &summary)?;
             drop(status_tx);
             let _ = view.await;
@@ -89,30 +93,23 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     };
 
     // 4..8: spin-up, release, transit, observe, stop, in the streamer task.
-    let estimator = tokio::spawn(estimate(live_rx, status_tx.clone(), rig.clock()));
+    let clock = rig.clock();
+    let estimator = tokio::spawn(estimate(live_rx, status_tx.clone(), clock.clone()));
     let cfg = req.rig.stream_config();
     // The experiment on the rig's clock, spin-up to rest (even if it ends early).
     let rig_s = plan.motion.duration_s();
-    let (estop_tx, estop_rx) = oneshot::channel::<String>();
+    let (estop_tx, estop_rx) = oneshot::channel::<AbortReason>();
     let spr = f64::from(rig.info.axes[1].steps_per_unit);
-    let mut on_event = event_handler(
-        shared.clone(),
-        log_tx.clone(),
-        status_tx.clone(),
-        l0,
-        spm,
-        spr,
-        clock.clone(),
-    );
+    let mut on_event = event_handler(shared.clone(), log_tx.clone(), status_tx.clone(), l0, spm, spr, clock);
     drop(log_tx);
     let wall_start = Instant::now();
     let streamer = tokio::spawn(async move {
         let result = tokio::select! {
-            r = rig.stream_planned(plan, &cfg, stop_rx, &mut on_event) => r,
-            reason = estop_rx => Err(LinkError::Fault(reason.unwrap_or_else(|_| "supervisor gone".into()))),
+            r = rig.stream_planned(plan, &cfg, stop_rx, &mut on_event) => r.map_err(|e| AbortReason::from_link(&e)),
+            reason = estop_rx => Err(reason.unwrap_or(AbortReason::Check { detail: "the supervisor is gone".into() })),
         };
         if let Err(e) = &result {
-            error!(error = %e, "emergency stop");
+            error!(reason = %e, "emergency stop");
             if tokio::time::timeout(Duration::from_secs(1), rig.emergency_stop())
                 .await
                 .is_err()
@@ -126,27 +123,27 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     let (rig, result) = supervise(streamer, estop_tx, &shared).await?;
     let mcu_end = rig.mcu_now();
 
-    let (status, reason, stats) = match result {
-        Ok((_, StreamEnd::Completed, s)) => ("completed", None, s),
-        Ok((_, StreamEnd::Stopped, s)) => (
-            "aborted",
-            Some("stopped by the operator (Ctrl-C): reel halted, table ramped down".to_string()),
-            s,
-        ),
-        Err(e) => ("aborted", Some(e.to_string()), StreamStats::default()),
-    };
     let fault = shared.fault.lock().ok().and_then(|f| f.clone());
-    let reason = reason.or(fault.clone().filter(|_| status == "aborted"));
+    let (abort, stats) = match result {
+        Ok((_, StreamEnd::Completed, s)) => (None, s),
+        Ok((_, StreamEnd::Stopped, s)) => (Some(fault.unwrap_or(AbortReason::Operator { emergency: false })), s),
+        Err(e) => (Some(e), StreamStats::default()),
+    };
+    let status = if abort.is_none() {
+        RunStatus::Completed
+    } else {
+        RunStatus::Aborted
+    };
     phase(
         &status_tx,
-        if status == "completed" {
+        if abort.is_none() {
             Phase::Finished
         } else {
             Phase::Aborted
         },
         None,
     );
-    if status == "aborted" {
+    if let Some(why) = &abort {
         // Record up to now only.
         let tb = shared.run_clock.lock().ok().and_then(|g| *g);
         if let Some(tb) = tb {
@@ -154,15 +151,27 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
         } else {
             shared.stop.store(true, Ordering::SeqCst);
         }
-        warn!(reason = reason.as_deref().unwrap_or(""), "run aborted");
+        warn!(reason = %why, "run aborted");
     }
+    summary.status = status;
+    summary.reason = abort.as_ref().map(ToString::to_string);
+    summary.abort = abort;
     let (cap_report, logged) = match close_workers(capture, logger, Duration::from_secs(120)).await {
         Ok(v) => v,
         Err(e) => {
             // The files are as complete as the workers left them; say so and stop here.
             error!(error = %format!("{e:#}"), "closing the capture and the logger failed");
-            summary.status = "aborted".into();
-            summary.reason = Some(reason.map_or(format!("{e:#}"), |r| format!("{r}; then {e:#}")));
+            let why = AbortReason::Logger {
+                detail: format!("closing the capture and the logger failed: {e:#}"),
+            };
+            summary.status = RunStatus::Aborted;
+            summary.reason = Some(
+                summary
+                    .reason
+                    .take()
+                    .map_or(why.to_string(), |r| format!("{r}; then {why}")),
+            );
+            summary.abort.get_or_insert(why);
             write_summary(dir, &summary)?;
             return Ok(summary);
         }
@@ -175,9 +184,7 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
     drop(status_tx);
     let _ = view.await;
 
-    summary.status = status.into();
-    summary.reason = reason;
-    summary.timing = timing(rig_s, &stats, wall_s, &latency, clock_hz);
+    summary.timing = timing(rig_s, &stats, wall_s, &latency, clock_hz, status);
     let model = Model::new(&req.rig.params);
     let inputs = summary::Inputs {
         dir,
@@ -205,16 +212,18 @@ pub(super) async fn run(req: &RunRequest, dir: &RunDir) -> anyhow::Result<Summar
 
 /// States 1-3: connect, verify, slider. Nothing moves here. Returns the
 /// checked step plan (streamed as it is), L1 at reel position 0 and the reel's steps per metre.
-async fn before_motion(
+async fn before_motion<L: MotionLink>(
     req: &RunRequest,
     dir: &RunDir,
+    link: L,
+    (link_name, camera_name): (&str, &str),
     camera_ready: oneshot::Receiver<anyhow::Result<()>>,
     stop: &watch::Receiver<bool>,
-) -> anyhow::Result<(Rig<SerialLink>, StreamReport, f64, f64)> {
-    let link = SerialLink::open_with(&req.port, req.rig.config.serial.baud, req.clock.clone())?;
+    status: &watch::Sender<Status>,
+) -> anyhow::Result<(Rig<L>, StreamReport, f64, f64)> {
     let rig = Rig::connect_with(link, req.pace.clone())
         .await
-        .with_context(|| format!("no handshake with the motion controller on {}", req.port.display()))?;
+        .with_context(|| format!("no handshake with the motion controller on {link_name}"))?;
     info!(
         clock_hz = rig.info.clock_hz,
         firmware = rig.info.firmware_version,
@@ -224,8 +233,8 @@ async fn before_motion(
         .await
         .context("the camera gave no frame within 10 s")?
         .context("the camera thread ended")??;
-    info!(camera = %camera_name(&req.camera), "camera streaming");
-    info!(phase = "verify", "checking the profile and the limits");
+    info!(camera = camera_name, "camera streaming");
+    phase(status, Phase::Verify, None);
     verify(&req.rig, &rig.info, &req.profile_path, &req.profile)?;
     let cfg = req.rig.stream_config();
     let plan = rig.plan(&req.profile, &cfg, 0)?;
@@ -235,8 +244,8 @@ async fn before_motion(
         RunMeta {
             name: &req.name,
             kind: if req.dry_run { "dry-run" } else { "run" },
-            port: &req.port,
-            camera: &camera_name(&req.camera),
+            port: link_name,
+            camera: camera_name,
             simulator: req.simulator.clone(),
         },
         &req.rig,
@@ -256,19 +265,20 @@ async fn before_motion(
             req.rig.origin
         );
     }
-    info!(phase = "slider", "skipped: slider.enabled = false, R stays where it is");
+    phase(status, Phase::Slider, None);
+    info!("slider skipped: slider.enabled = false, R stays where it is");
     anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
     Ok((rig, plan, l0, spm))
 }
 
-type StreamResult = Result<(StreamReport, StreamEnd, StreamStats), LinkError>;
+type StreamResult = Result<(StreamReport, StreamEnd, StreamStats), AbortReason>;
 
 /// Waits for the streamer; raises an emergency stop on the first fault.
-async fn supervise(
-    mut streamer: tokio::task::JoinHandle<(Rig<SerialLink>, StreamResult)>,
-    estop: oneshot::Sender<String>,
+async fn supervise<L: Send + 'static>(
+    mut streamer: tokio::task::JoinHandle<(Rig<L>, StreamResult)>,
+    estop: oneshot::Sender<AbortReason>,
     shared: &Shared,
-) -> anyhow::Result<(Rig<SerialLink>, StreamResult)> {
+) -> anyhow::Result<(Rig<L>, StreamResult)> {
     let mut estop = Some(estop);
     let mut tick = tokio::time::interval(Duration::from_millis(20));
     loop {
@@ -292,7 +302,7 @@ fn spawn_signal_handler(stop: watch::Sender<bool>, shared: Arc<Shared>) {
     tokio::spawn(async move {
         while tokio::signal::ctrl_c().await.is_ok() {
             if *stop.borrow() {
-                shared.raise("a second Ctrl-C".into());
+                shared.raise(AbortReason::Operator { emergency: true });
             } else {
                 warn!("Ctrl-C: controlled stop (reel halts, table ramps down); Ctrl-C again for an emergency stop");
                 let _ = stop.send(true);
@@ -316,6 +326,7 @@ async fn close_workers(
     Ok((cap, logged))
 }
 
+/// Every phase change is logged here, under one name: `phase`.
 pub(super) fn phase(status: &watch::Sender<Status>, p: Phase, t_s: Option<f64>) {
     info!(phase = ?p, t_s, "state");
     status.send_modify(|s| s.phase = p);
@@ -323,28 +334,4 @@ pub(super) fn phase(status: &watch::Sender<Status>, p: Phase, t_s: Option<f64>) 
 
 fn write_summary(dir: &RunDir, s: &Summary) -> anyhow::Result<()> {
     dir.replace("summary.json", &serde_json::to_string_pretty(s)?)
-}
-
-fn camera_name(c: &CameraEndpoint) -> String {
-    match c {
-        CameraEndpoint::Device(CameraDevice::Index(i)) => format!("index {i}"),
-        CameraEndpoint::Device(CameraDevice::Path(p)) => p.clone(),
-        CameraEndpoint::Socket(p) => format!("unix:{}", p.display()),
-    }
-}
-
-fn opener(c: &CameraEndpoint, rig: &super::ResolvedRig, clock: Clock) -> Opener {
-    let cam = rig.config.camera.clone();
-    match c.clone() {
-        CameraEndpoint::Socket(p) => {
-            Box::new(move || Ok(Box::new(SocketCamera::connect(&p, Duration::from_secs(10))?) as _))
-        }
-        CameraEndpoint::Device(d) => Box::new(move || {
-            let dev = match &d {
-                CameraDevice::Index(i) => Ok(*i),
-                CameraDevice::Path(p) => Err(p.as_str()),
-            };
-            Ok(Box::new(LiveCamera::open(dev, cam.width_px, cam.height_px, cam.fps, clock)?) as _)
-        }),
-    }
 }

@@ -8,6 +8,7 @@ use tracing::info;
 
 use super::capture::{CaptureRow, RunClock, Shared};
 use super::display::Status;
+use super::outcome::{AbortReason, RunStatus};
 use super::rundir::LogMsg;
 use super::summary::Timing;
 use super::supervisor::phase;
@@ -68,7 +69,9 @@ pub(super) fn event_handler(
             let l1 = l0 + f64::from(t.position[0]) / spm;
             let shaft = f64::from(t.position[1]) / spr * std::f64::consts::TAU;
             if let Err(mpsc::error::TrySendError::Full(_)) = log.try_send(LogMsg::Telemetry(t, t_run, l1, shaft)) {
-                shared.raise("the logger cannot keep up with telemetry: stopping rather than losing data".into());
+                shared.raise(AbortReason::Logger {
+                    detail: "it cannot keep up with telemetry: stopping rather than losing data".into(),
+                });
             }
             let age = clock.now_s() - t.host_s;
             status.send_modify(|s| {
@@ -106,25 +109,28 @@ pub(super) async fn estimate(
     latency
 }
 
-pub(super) fn timing(rig_s: f64, stats: &StreamStats, wall_s: f64, latency: &[f64], clock_hz: f64) -> Timing {
-    let pct = |v: &[f64], scale: f64| -> [f64; 3] {
+pub(super) fn timing(
+    rig_s: f64,
+    stats: &StreamStats,
+    wall_s: f64,
+    latency: &[f64],
+    clock_hz: f64,
+    status: RunStatus,
+) -> Timing {
+    let pct = |v: &[f64], scale: f64| -> Option<[f64; 3]> {
         let mut v: Vec<f64> = v.iter().map(|x| x * scale).collect();
         v.sort_by(f64::total_cmp);
-        let at = |q: f64| {
-            v.get(((v.len() as f64 - 1.0) * q).round() as usize)
-                .copied()
-                .unwrap_or(f64::NAN)
-        };
-        [at(0.5), at(0.99), at(1.0)]
+        let at = |q: f64| v.get(((v.len() as f64 - 1.0) * q).round() as usize).copied();
+        Some([at(0.5)?, at(0.99)?, at(1.0)?])
     };
     Timing {
         rig_time_s: rig_s,
         wall_time_s: wall_s,
-        speedup: rig_s / wall_s,
+        speedup: (status == RunStatus::Completed).then_some(rig_s / wall_s),
         streaming_jitter_ms: pct(&stats.lateness_s, 1e3),
-        min_segment_lead_ms: 1e3 * stats.min_lead_s,
+        min_segment_lead_ms: (stats.segments_sent > 0).then_some(1e3 * stats.min_lead_s),
         release_error_ms: stats.release.and_then(|r| r.error_s(clock_hz)).map(|e| e * 1e3),
-        camera_to_estimate_ms: (!latency.is_empty()).then(|| pct(latency, 1e3)),
+        camera_to_estimate_ms: pct(latency, 1e3),
         segments_sent: stats.segments_sent,
     }
 }

@@ -67,12 +67,12 @@ pub enum LinkError {
 /// A link to the motion firmware: send host messages, receive MCU messages
 /// with their arrival time on the session's [`crate::clock::HostClock`].
 /// Implemented by the serial device and test doubles.
-#[allow(async_fn_in_trait)]
-pub trait MotionLink {
+/// Its futures are `Send`, so a run can stream on any tokio worker.
+pub trait MotionLink: Send {
     /// Queues one message for reliable, ordered delivery.
-    async fn send(&mut self, msg: HostMessage) -> Result<(), LinkError>;
+    fn send(&mut self, msg: HostMessage) -> impl std::future::Future<Output = Result<(), LinkError>> + Send;
     /// The next message from the MCU and when it arrived [host s].
-    async fn recv(&mut self) -> Result<(McuMessage, f64), LinkError>;
+    fn recv(&mut self) -> impl std::future::Future<Output = Result<(McuMessage, f64), LinkError>> + Send;
     /// The clock arrivals are stamped on: the session's one clock.
     fn clock(&self) -> crate::clock::Clock;
 }

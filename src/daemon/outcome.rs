@@ -1,0 +1,147 @@
+//! How a run ends, as types: [`RunStatus`] and, for an aborted run, its
+//! [`AbortReason`], both in `summary.json` (serde) and matched on by the CLI
+//! and `reproduce`, never compared as strings.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+use crate::link::LinkError;
+
+/// Where a run is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStatus {
+    /// Still running (a crash leaves this in `summary.json`).
+    #[default]
+    Running,
+    /// Ran to rest as planned.
+    Completed,
+    /// Ended early; see the [`AbortReason`].
+    Aborted,
+}
+
+impl fmt::Display for RunStatus {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Running => "running",
+            Self::Completed => "completed",
+            Self::Aborted => "aborted",
+        })
+    }
+}
+
+/// Why a run was aborted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum AbortReason {
+    /// The operator stopped it (Ctrl-C: a controlled stop; twice: an emergency stop).
+    Operator {
+        /// An emergency stop (a second Ctrl-C) rather than a controlled one.
+        emergency: bool,
+    },
+    /// Refused before any motion: a check, the connection, the camera.
+    BeforeMotion {
+        /// What was refused, with its context.
+        detail: String,
+    },
+    /// The link failed: disconnect, no answer, a protocol error, an MCU reboot.
+    Link {
+        /// The link's error.
+        detail: String,
+    },
+    /// The MCU shut down by itself.
+    McuShutdown {
+        /// Its reason (`firmware_protocol::message::ShutdownReason`).
+        reason: String,
+        /// When [MCU ticks].
+        clock: u64,
+    },
+    /// The MCU refused a message the run depends on.
+    Refused {
+        /// The message.
+        command: String,
+        /// Why (`RefuseReason`).
+        reason: String,
+    },
+    /// A check of the host failed while the run went on (table rate, clamp release, limits).
+    Check {
+        /// Which and by how much.
+        detail: String,
+    },
+    /// The camera or the tracking failed.
+    Camera {
+        /// What happened.
+        detail: String,
+    },
+    /// The logger could not keep up or write.
+    Logger {
+        /// What happened.
+        detail: String,
+    },
+}
+
+impl AbortReason {
+    /// The reason for a link error during the run.
+    pub fn from_link(e: &LinkError) -> Self {
+        match e {
+            LinkError::Shutdown { reason, clock } => Self::McuShutdown {
+                reason: format!("{reason:?}"),
+                clock: *clock,
+            },
+            LinkError::Refused { command, reason, .. } => Self::Refused {
+                command: (*command).to_string(),
+                reason: format!("{reason:?}"),
+            },
+            LinkError::Fault(_) | LinkError::Limits(_) => Self::Check { detail: e.to_string() },
+            _ => Self::Link { detail: e.to_string() },
+        }
+    }
+}
+
+impl fmt::Display for AbortReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Operator { emergency: false } => {
+                f.write_str("stopped by the operator (Ctrl-C): reel halted, table ramped down")
+            }
+            Self::Operator { emergency: true } => f.write_str("emergency stop by the operator (a second Ctrl-C)"),
+            Self::BeforeMotion { detail } => write!(f, "refused before any motion: {detail}"),
+            Self::Link { detail } => write!(f, "link: {detail}"),
+            Self::McuShutdown { reason, clock } => write!(f, "the MCU shut down: {reason} at MCU clock {clock}"),
+            Self::Refused { command, reason } => write!(f, "the MCU refused {command}: {reason}"),
+            Self::Check { detail } => write!(f, "{detail}"),
+            Self::Camera { detail } => write!(f, "camera: {detail}"),
+            Self::Logger { detail } => write!(f, "logger: {detail}"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use firmware_protocol::message::ShutdownReason;
+
+    #[test]
+    fn an_mcu_shutdown_keeps_its_reason_and_clock_and_serialises_tagged() {
+        let r = AbortReason::from_link(&LinkError::Shutdown {
+            reason: ShutdownReason::HeartbeatTimeout,
+            clock: 42,
+        });
+        assert_eq!(
+            r,
+            AbortReason::McuShutdown {
+                reason: "HeartbeatTimeout".into(),
+                clock: 42
+            }
+        );
+        let json = serde_json::to_string(&r).expect("json");
+        assert_eq!(
+            json,
+            r#"{"kind":"mcu_shutdown","reason":"HeartbeatTimeout","clock":42}"#
+        );
+        let back: AbortReason = serde_json::from_str(&json).expect("back");
+        assert_eq!(back, r);
+        assert_eq!(serde_json::to_string(&RunStatus::Aborted).expect("json"), "\"aborted\"");
+    }
+}
