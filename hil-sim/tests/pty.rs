@@ -309,13 +309,25 @@ async fn fast_mode_runs_the_same_motion_on_virtual_time() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stop_request_halts_the_reel_and_ramps_the_shaft_down_without_a_shutdown() {
-    use tetherlab::link::session::{Phase, StreamEnd, StreamEvent};
+    use tetherlab::daemon::phases::{next, Event, Phase, Schedule};
+    use tetherlab::link::session::{StreamEnd, StreamEvent};
     let sim = Sim::start(config(20_000), Faults::default()).expect("pty");
     let p = profile(6.0);
     let link = SerialLink::open(&sim.device).expect("open");
     let mut rig = Rig::connect(link).await.expect("handshake");
     let (stop_tx, stop) = tokio::sync::watch::channel(false);
+    // The phases as the daemon derives them from the stream's events.
     let mut phases = Vec::new();
+    let mut sched: Option<Schedule> = None;
+    let step = |ev: Event, sched: &Option<Schedule>, phases: &mut Vec<Phase>| {
+        if let Some(s) = sched {
+            let p = phases.last().copied().unwrap_or(Phase::SpinUp);
+            let q = next(p, s, ev);
+            if phases.is_empty() || q != p {
+                phases.push(q);
+            }
+        }
+    };
     let stopper = tokio::spawn(async move {
         // spin-up 1 s + settle 0.5 s + lead 0.5 s, then 2 s into the transit.
         tokio::time::sleep(std::time::Duration::from_secs(4)).await;
@@ -323,10 +335,17 @@ async fn a_stop_request_halts_the_reel_and_ramps_the_shaft_down_without_a_shutdo
         stop_tx
     });
     let (report, end, stats) = rig
-        .stream_with(&p, &stream_config(), stop, &mut |e| {
-            if let StreamEvent::Phase { phase, .. } = e {
-                phases.push(phase);
+        .stream_with(&p, &stream_config(), stop, &mut |e| match e {
+            StreamEvent::Planned(r) => {
+                sched = Some(Schedule::of(&r, stream_config().release_lead_s));
+                step(Event::Clock(0.0), &sched, &mut phases);
             }
+            StreamEvent::Telemetry(t) => step(Event::Clock(t.clock as f64), &sched, &mut phases),
+            StreamEvent::Stopping { clock } => {
+                step(Event::Clock(clock as f64), &sched, &mut phases);
+                step(Event::OperatorStop, &sched, &mut phases);
+            }
+            _ => {}
         })
         .await
         .expect("a controlled stop is not an error");

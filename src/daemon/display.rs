@@ -8,7 +8,7 @@ use std::time::Duration;
 use indicatif::{ProgressBar, ProgressStyle};
 use tokio::sync::watch;
 
-use crate::link::session::Phase;
+use super::phases::Phase;
 
 /// What the view shows.
 #[derive(Debug, Clone, Copy, PartialEq)]

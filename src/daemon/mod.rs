@@ -17,6 +17,7 @@ pub mod display;
 pub mod events;
 pub mod experiment;
 pub mod outcome;
+pub mod phases;
 pub mod rig;
 pub mod rundir;
 pub mod summary;

@@ -17,12 +17,13 @@ use super::display::{self, Status};
 use super::events::EventsFile;
 use super::experiment::{verify, write_commanded, write_run_toml, RunMeta};
 use super::outcome::{AbortReason, RunStatus};
+use super::phases::Phase;
 use super::rundir::{logger, LogMsg, Logged, RunDir};
 use super::summary::{self, Summary};
-use super::tasks::{estimate, event_handler, timing};
+use super::tasks::{estimate, event_handler, timing, Plan};
 use super::{Endpoints, RunRequest};
 use crate::dynamics::Model;
-use crate::link::session::{Phase, Rig, StreamEnd, StreamReport, StreamStats};
+use crate::link::session::{Rig, StreamEnd, StreamReport, StreamStats};
 use crate::link::MotionLink;
 use crate::profile::Profile;
 use crate::vision::replay::ReplayOptions;
@@ -100,7 +101,13 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     let rig_s = plan.motion.duration_s();
     let (estop_tx, estop_rx) = oneshot::channel::<AbortReason>();
     let spr = f64::from(rig.info.axes[1].steps_per_unit);
-    let mut on_event = event_handler(shared.clone(), log_tx.clone(), status_tx.clone(), l0, spm, spr, clock);
+    let units = Plan {
+        l0_m: l0,
+        reel_steps_per_m: spm,
+        shaft_steps_per_rev: spr,
+        release_lead_s: cfg.release_lead_s,
+    };
+    let mut on_event = event_handler(shared.clone(), log_tx.clone(), status_tx.clone(), units, clock);
     drop(log_tx);
     let wall_start = Instant::now();
     let streamer = tokio::spawn(async move {

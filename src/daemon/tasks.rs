@@ -9,6 +9,7 @@ use tracing::info;
 use super::capture::{CaptureRow, RunClock, Shared};
 use super::display::Status;
 use super::outcome::{AbortReason, RunStatus};
+use super::phases::{self, Event, Phase, Schedule};
 use super::rundir::LogMsg;
 use super::summary::Timing;
 use super::supervisor::phase;
@@ -16,17 +17,35 @@ use crate::clock::Clock;
 use crate::filter::LiveEstimator;
 use crate::link::session::{StreamEvent, StreamReport, StreamStats};
 
+/// What the event handler needs to turn telemetry into units and phases.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Plan {
+    /// L1 at reel position 0 [m].
+    pub l0_m: f64,
+    /// Reel steps per metre.
+    pub reel_steps_per_m: f64,
+    /// Main-shaft steps per revolution.
+    pub shaft_steps_per_rev: f64,
+    /// The clamp releases this long before the transit [s].
+    pub release_lead_s: f64,
+}
+
 /// The streamer's event handler: logs, updates the view, sets the capture timebase. Never blocks.
 pub(super) fn event_handler(
     shared: Arc<Shared>,
     log: mpsc::Sender<LogMsg>,
     status: watch::Sender<Status>,
-    l0: f64,
-    spm: f64,
-    spr: f64,
+    units: Plan,
     clock: Clock,
 ) -> impl FnMut(StreamEvent) + Send {
+    let Plan {
+        l0_m: l0,
+        reel_steps_per_m: spm,
+        shaft_steps_per_rev: spr,
+        release_lead_s,
+    } = units;
     let mut report: Option<StreamReport> = None;
+    let mut plan: Option<(Schedule, Phase)> = None;
     move |e| match e {
         StreamEvent::Planned(r) => {
             let hz = f64::from(r.clock_hz);
@@ -39,6 +58,9 @@ pub(super) fn event_handler(
                 rest_at_s = until,
                 "motion planned (run time: seconds from the transit start)"
             );
+            let sched = Schedule::of(&r, release_lead_s);
+            plan = Some((sched, Phase::SpinUp));
+            phase(&status, Phase::SpinUp, Some(r.run_time_s(sched.spin_up)));
             report = Some(r);
         }
         StreamEvent::ClockFit(fit) => {
@@ -50,9 +72,9 @@ pub(super) fn event_handler(
                 });
             }
         }
-        StreamEvent::Phase { phase: p, clock } => {
-            let t = report.as_ref().map(|r| r.run_time_s(clock as f64));
-            phase(&status, p, t);
+        StreamEvent::Stopping { clock } => {
+            on_phase(&status, &report, &mut plan, Event::Clock(clock as f64));
+            on_phase(&status, &report, &mut plan, Event::OperatorStop);
         }
         StreamEvent::Steady { measured_radps } => info!(measured_radps, "table at a steady rate"),
         StreamEvent::ActionRan {
@@ -62,8 +84,10 @@ pub(super) fn event_handler(
         } => {
             let late_ms = (scheduled > 0).then(|| (clock as f64 - scheduled as f64) / report_hz(&report) * 1e3);
             info!(?action, scheduled, clock, late_ms, "the MCU ran a timed action");
+            on_phase(&status, &report, &mut plan, Event::Clock(clock as f64));
         }
         StreamEvent::Telemetry(t) => {
+            on_phase(&status, &report, &mut plan, Event::Clock(t.clock as f64));
             let Some(r) = &report else { return };
             let t_run = r.run_time_s(t.clock as f64);
             let l1 = l0 + f64::from(t.position[0]) / spm;
@@ -80,6 +104,22 @@ pub(super) fn event_handler(
                 s.telemetry_age_s = age;
             });
         }
+    }
+}
+
+/// Moves the phase on by `ev` and logs a change, at the phase's scheduled start.
+fn on_phase(status: &watch::Sender<Status>, r: &Option<StreamReport>, plan: &mut Option<(Schedule, Phase)>, ev: Event) {
+    let (Some(r), Some((sched, p))) = (r, plan.as_mut()) else {
+        return;
+    };
+    let q = phases::next(*p, sched, ev);
+    if q != *p {
+        *p = q;
+        let at = match ev {
+            Event::Clock(now) => Some(sched.start_of(q).unwrap_or(now)),
+            _ => None,
+        };
+        phase(status, q, at.map(|a| r.run_time_s(a)));
     }
 }
 

@@ -1,45 +1,19 @@
-//! What a running stream reports: its phases, MCU telemetry, clock fits and
-//! its own timing health.
+//! What a running stream reports: the placed plan, MCU telemetry, timed
+//! actions, clock fits and its own timing health (it knows no phases:
+//! `daemon::phases` derives them).
 
 use firmware_protocol::message::{Action, AXES};
 
 use super::session::StreamReport;
-
-/// The experiment's states, in order (`Stop` also follows a Ctrl-C).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Phase {
-    /// 1. Connect and handshake.
-    Connect,
-    /// 2. Check limits and the profile.
-    Verify,
-    /// 3. Move the slider to R (when fitted).
-    Slider,
-    /// 4. Spin the table up and wait for a steady rate.
-    SpinUp,
-    /// 5. Release the subsatellite clamp.
-    Release,
-    /// 6. Stream the L1 profile.
-    Transit,
-    /// 7. Observe with the climber parked.
-    Observe,
-    /// 8. Reel stopped, shaft ramping down.
-    Stop,
-    /// The run completed.
-    Finished,
-    /// The run ended early (Ctrl-C or a fault).
-    Aborted,
-}
 
 /// What a stream reports while it runs.
 #[derive(Debug, Clone)]
 pub enum StreamEvent {
     /// The motion is planned; all clocks are known. Sent before anything moves.
     Planned(StreamReport),
-    /// A new phase from MCU clock `clock`.
-    Phase {
-        /// The phase.
-        phase: Phase,
+    /// A stop was requested at MCU clock `clock` [ticks]: the reel halts,
+    /// the table ramps down behind its queued segments.
+    Stopping {
         /// MCU clock [ticks].
         clock: u64,
     },

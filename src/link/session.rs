@@ -10,7 +10,7 @@ use firmware_protocol::PROTOCOL_VERSION;
 
 use super::axes::{check_limits, ShaftMotion, STEP_DT_S};
 use super::clock::ClockSync;
-pub use super::events::{Phase, Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
+pub use super::events::{Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
 use crate::clock::Clock;

@@ -1,4 +1,4 @@
-//! Streaming a transit: the phases from spin-up to rest, telemetry and clock
+//! Streaming a transit: the placed plan from spin-up to rest, telemetry and clock
 //! sync while the segments go out ahead of the MCU clock, and the controlled stop.
 
 use std::time::Duration;
@@ -6,7 +6,7 @@ use std::time::Duration;
 use firmware_protocol::message::{Action, Axis, HostMessage, McuMessage};
 
 use super::{
-    refused, shutdown, Phase, Release, Rig, StreamConfig, StreamEnd, StreamEvent, StreamReport, StreamStats, Telemetry,
+    refused, shutdown, Release, Rig, StreamConfig, StreamEnd, StreamEvent, StreamReport, StreamStats, Telemetry,
 };
 use crate::link::axes::{spin_down_plan, AxisStream};
 use crate::link::{LinkError, MotionLink};
@@ -24,7 +24,7 @@ impl<L: MotionLink> Rig<L> {
     }
 
     /// Spins the table up, checks its rate, releases the clamp, runs the reel
-    /// profile, observes, and spins down; every phase change, telemetry sample
+    /// profile, observes, and spins down; the placed plan, every telemetry sample
     /// and clock fit goes to `on_event` (which must not block). Refuses
     /// (before any motion) a profile outside the limits. When `stop` turns
     /// true: the reel halts at once and the shaft ramps down behind its
@@ -85,13 +85,6 @@ impl<L: MotionLink> Rig<L> {
                 })
                 .await?;
         }
-        let reel_end = reel.end_clock() as f64;
-        let observe_end = report.shaft.start_clock as f64 + report.motion.hold_until_s * hz;
-        let mut phase = Phase::SpinUp;
-        on_event(StreamEvent::Phase {
-            phase,
-            clock: start_clock,
-        });
         let mut end_kind = StreamEnd::Completed;
         let mut stats = StreamStats::default();
         let mut shaft_log: std::collections::VecDeque<(u64, i32)> = Default::default();
@@ -118,13 +111,6 @@ impl<L: MotionLink> Rig<L> {
                 let now = self.mcu_now();
                 // MCU ticks per host second (more than clock_hz on a fast simulated rig).
                 let rate = self.fit().map_or(hz, |f| f.1);
-                let next = match phase {
-                    Phase::SpinUp if now >= release_at as f64 => Some(Phase::Release),
-                    Phase::Release if now >= report.reel.start_clock as f64 => Some(Phase::Transit),
-                    Phase::Transit if now >= reel_end => Some(Phase::Observe),
-                    Phase::Observe if now >= observe_end => Some(Phase::Stop),
-                    _ => None,
-                };
                 // The steady-rate check may confirm after the release (telemetry lags on a busy
                 // host); a rate found wrong cancels a release still waiting, or aborts after it.
                 if !steady && end_kind == StreamEnd::Completed {
@@ -154,13 +140,6 @@ impl<L: MotionLink> Rig<L> {
                         release.scheduled
                     )));
                 }
-                if let Some(p) = next {
-                    phase = p;
-                    on_event(StreamEvent::Phase {
-                        phase,
-                        clock: now as u64,
-                    });
-                }
                 if *stop.borrow_and_update() && end_kind == StreamEnd::Completed {
                     end_kind = StreamEnd::Stopped;
                     if release.clock.is_none() {
@@ -177,11 +156,7 @@ impl<L: MotionLink> Rig<L> {
                         let spr = f64::from(self.info.axes[1].steps_per_unit);
                         shaft.append(&spin_down_plan(rate, decel, spr, shaft.last_sent_end, hz));
                     }
-                    phase = Phase::Stop;
-                    on_event(StreamEvent::Phase {
-                        phase,
-                        clock: now as u64,
-                    });
+                    on_event(StreamEvent::Stopping { clock: now as u64 });
                 }
                 // The lookahead is host time: on a faster-than-real-time MCU clock it covers more ticks.
                 let (ahead, margin) = (cfg.lookahead_s * rate, 0.05 * rate);
