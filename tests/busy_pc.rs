@@ -192,3 +192,32 @@ fn three_fast_dry_runs_side_by_side_complete_and_the_same_inputs_record_the_same
     let gaps = summary(&dirs[0])["camera"]["gaps"].as_array().map_or(0, Vec::len);
     assert!(gaps > 0, "no dropped frame recorded");
 }
+
+#[test]
+fn a_200_ms_stall_of_the_host_process_mid_transit_is_bridged_by_the_queued_motion() {
+    let _one = one_at_a_time();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let child = dry_run(tmp.path(), "stall", &[]).spawn().expect("spawn");
+    let pid = child.id().to_string();
+    // Connect ~1 s, spin-up 2 s, settle 1 s, lead 0.5 s: 5.5 s is inside the transit.
+    std::thread::sleep(std::time::Duration::from_secs_f64(5.5));
+    let signal = |s: &str| {
+        let ok = Command::new("kill").args([s, &pid]).status().expect("kill");
+        assert!(ok.success(), "kill {s}");
+    };
+    signal("-STOP");
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    signal("-CONT");
+    let o = child.wait_with_output().expect("wait");
+    let dir = run_dir(&o);
+    let s = summary(&dir);
+    assert_eq!(s["status"], "completed", "{}: {}", dir.display(), s["reason"]);
+    let silence = s["mcu_link"]["longest_host_silence_ms"].as_f64().expect("silence");
+    assert!(
+        (200.0..250.0).contains(&silence),
+        "the MCU saw the stall as {silence} ms of silence (its watchdog is 250 ms)"
+    );
+    let ahead = s["timing"]["min_queue_ahead_ms"].as_f64().expect("ahead");
+    assert!(ahead > 250.0, "only {ahead} ms of motion queued at worst");
+    eprintln!("200 ms host stall: MCU saw {silence:.1} ms of silence; motion queued ahead at least {ahead:.0} ms");
+}

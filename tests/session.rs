@@ -137,7 +137,7 @@ fn quick() -> StreamConfig {
 #[tokio::test]
 async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
     let sent = Arc::new(Mutex::new(Vec::new()));
-    let mcu = FakeMcu::new(sent.clone(), caps(16, 20_000));
+    let mcu = FakeMcu::new(sent.clone(), caps(64, 20_000));
     let mut rig = Rig::connect(mcu).await.expect("handshake");
     assert_eq!(rig.info.receive_window, 8);
     let profile = ConstantSpeed {
@@ -185,7 +185,7 @@ async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
     }
     for (k, (sent_at, _)) in reel.iter().enumerate() {
         let held = ends[..k].iter().filter(|&&e| e > *sent_at).count();
-        assert!(held < 16, "segment {k} sent while {held} were queued");
+        assert!(held < 64, "segment {k} sent while {held} were queued");
     }
     let release = log.iter().find_map(|(_, m)| match *m {
         HostMessage::Schedule {
@@ -212,7 +212,7 @@ async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
 #[tokio::test]
 async fn limits_are_checked_before_anything_moves() {
     let sent = Arc::new(Mutex::new(Vec::new()));
-    let mcu = FakeMcu::new(sent.clone(), caps(16, 500));
+    let mcu = FakeMcu::new(sent.clone(), caps(64, 500));
     let mut rig = Rig::connect(mcu).await.expect("handshake");
     let profile = ConstantSpeed {
         l1_start_m: 0.04,
@@ -242,7 +242,7 @@ async fn a_release_more_than_1_ms_from_its_schedule_aborts_the_run() {
         duration_s: 0.5,
     };
     for (late, aborts) in [(900, false), (1_100, true)] {
-        let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(16, 20_000));
+        let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(64, 20_000));
         mcu.release_late = late;
         let mut rig = Rig::connect(mcu).await.expect("handshake");
         let r = rig.stream(&profile, &quick()).await;
@@ -256,7 +256,7 @@ async fn a_release_more_than_1_ms_from_its_schedule_aborts_the_run() {
 
 #[tokio::test]
 async fn a_refusal_names_the_refused_command_and_ends_the_stream() {
-    let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(16, 20_000));
+    let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(64, 20_000));
     mcu.refuse = Some((4, RefuseReason::ShutDown));
     let mut rig = Rig::connect(mcu).await.expect("handshake");
     let profile = ConstantSpeed {
@@ -280,10 +280,28 @@ async fn a_refusal_names_the_refused_command_and_ends_the_stream() {
 
 #[tokio::test]
 async fn an_mcu_refusing_the_protocol_version_is_reported() {
-    let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(16, 20_000));
+    let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(64, 20_000));
     mcu.refuse = Some((0, RefuseReason::VersionMismatch));
     let Err(err) = Rig::connect(mcu).await else {
         panic!("connected to an MCU that refused the version")
     };
     assert!(err.to_string().contains("does not speak protocol version 2"), "{err}");
+}
+
+#[tokio::test]
+async fn a_queue_too_short_to_bridge_a_200_ms_host_stall_is_refused_before_any_motion() {
+    let sent = Arc::new(Mutex::new(Vec::new()));
+    let mcu = FakeMcu::new(sent.clone(), caps(6, 20_000));
+    let mut rig = Rig::connect(mcu).await.expect("handshake");
+    let profile = ConstantSpeed {
+        l1_start_m: 0.04,
+        l1_end_m: 0.06,
+        duration_s: 0.5,
+    };
+    let before = sent.lock().expect("lock").len();
+    let err = rig.stream(&profile, &quick()).await.expect_err("refused");
+    assert!(matches!(err, LinkError::Limits(_)), "{err}");
+    assert!(err.to_string().contains("host stall of 200 ms"), "{err}");
+    let after = sent.lock().expect("lock").len();
+    assert_eq!(before, after, "nothing was sent: {err}");
 }

@@ -139,6 +139,12 @@ pub struct Timing {
     /// Smallest lead of a segment over its first step [ms]: how long a
     /// stalled host could have gone on; none if no segment went out.
     pub min_segment_lead_ms: Option<f64>,
+    /// Smallest motion the MCU had queued ahead of its clock while more was
+    /// to come [ms]: the longest host stall this run could have bridged.
+    pub min_queue_ahead_ms: Option<f64>,
+    /// The least time full MCU queues cover on this plan [ms] (the plan is
+    /// refused below 250 ms: a 200 ms host stall must not underrun it).
+    pub queue_cover_ms: Option<f64>,
     /// Camera exposure to live estimate, p50, p99, max [ms].
     pub camera_to_estimate_ms: Option<[f64; 3]>,
     /// Segments sent.

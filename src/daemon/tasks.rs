@@ -169,6 +169,12 @@ pub(super) fn timing(
         speedup: (status == RunStatus::Completed).then_some(rig_s / wall_s),
         streaming_jitter_ms: pct(&stats.lateness_s, 1e3),
         min_segment_lead_ms: (stats.segments_sent > 0).then_some(1e3 * stats.min_lead_s),
+        min_queue_ahead_ms: stats
+            .min_ahead_s
+            .is_finite()
+            .then_some(1e3 * stats.min_ahead_s)
+            .filter(|_| stats.segments_sent > 0),
+        queue_cover_ms: Some(1e3 * stats.queue_cover_s).filter(|c| c.is_finite() && stats.segments_sent > 0),
         release_error_ms: stats.release.and_then(|r| r.error_s(clock_hz)).map(|e| e * 1e3),
         camera_to_estimate_ms: pct(latency, 1e3),
         segments_sent: stats.segments_sent,

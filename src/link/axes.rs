@@ -87,6 +87,9 @@ pub(crate) struct AxisStream {
     pub last_sent_end: u64,
     /// Smallest time between a segment's sending and its first step [ticks].
     pub min_lead_ticks: f64,
+    /// Smallest motion queued ahead of the MCU clock while more was to come
+    /// [ticks]: how long the host could have stalled at worst without an underrun.
+    pub min_ahead_ticks: f64,
 }
 
 impl AxisStream {
@@ -99,6 +102,7 @@ impl AxisStream {
             capacity: usize::from(capacity).saturating_sub(2).max(1),
             last_sent_end: plan.start_clock,
             min_lead_ticks: f64::INFINITY,
+            min_ahead_ticks: f64::INFINITY,
         };
         s.append(plan);
         s
@@ -126,6 +130,19 @@ impl AxisStream {
             };
             self.pending.push_back((msg, begin, t));
         }
+    }
+
+    /// The least time a full MCU queue covers anywhere in what is pending
+    /// [ticks]: the longest host stall the queue can bridge on this plan
+    /// (infinite when the whole rest fits in the queue).
+    pub fn queue_cover_ticks(&self) -> f64 {
+        let c = self.capacity;
+        if self.pending.len() <= c {
+            return f64::INFINITY;
+        }
+        (0..=self.pending.len() - c)
+            .map(|k| (self.pending[k + c - 1].2 - self.pending[k].1) as f64)
+            .fold(f64::INFINITY, f64::min)
     }
 
     /// Drops what has not been sent; returns whether anything was dropped.
@@ -162,6 +179,9 @@ impl AxisStream {
                 }
                 _ => break,
             }
+        }
+        if !self.pending.is_empty() && self.last_sent_end as f64 > now {
+            self.min_ahead_ticks = self.min_ahead_ticks.min(self.last_sent_end as f64 - now);
         }
         out
     }

@@ -70,6 +70,10 @@ pub struct StreamStats {
     pub lateness_s: Vec<f64>,
     /// Smallest lead of a segment over its first step [s] (time left when sent).
     pub min_lead_s: f64,
+    /// Smallest motion queued in the MCU ahead of its clock while more was to come [s].
+    pub min_ahead_s: f64,
+    /// The least time a full MCU queue covers on this plan [s]: the longest host stall it bridges.
+    pub queue_cover_s: f64,
     /// Segments sent.
     pub segments_sent: u64,
     /// The clamp release: scheduled and executed MCU clock.

@@ -20,8 +20,10 @@ use tokio::sync::mpsc;
 use super::{LinkError, MotionLink};
 use crate::clock::{Clock, WallClock};
 
-/// Host silence after which the I/O thread sends a `Heartbeat`.
-const HEARTBEAT_EVERY: Duration = Duration::from_millis(50);
+/// Host silence after which the I/O thread sends a `Heartbeat`. Well inside
+/// the MCU's 250 ms watchdog: a host stalled for 200 ms (the stall budget,
+/// `session::HOST_STALL_BUDGET_S`) is silent for at most 220 ms.
+const HEARTBEAT_EVERY: Duration = Duration::from_millis(20);
 
 /// The largest MCU receive window the host can use (the protocol allows < 128).
 const MAX_HOST_WINDOW: usize = 64;
@@ -126,6 +128,9 @@ fn send(port: &mut Box<dyn serialport::SerialPort>, bytes: &[u8]) -> Result<(), 
         .map_err(|e| LinkError::Disconnected(format!("write failed: {e}")))
 }
 
+/// The spacing of link-reset frames (spec section 3.1).
+const RESET_EVERY: Duration = Duration::from_millis(50);
+
 /// How long the link reset may take before the device is declared silent.
 const RESET_PATIENCE: Duration = Duration::from_secs(2);
 
@@ -137,9 +142,9 @@ fn reset_link(port: &mut Box<dyn serialport::SerialPort>, decoder: &mut Decoder)
     let mut frame = [0u8; MAX_FRAME];
     let mut read_buf = [0u8; 512];
     let mut nonce = 0u8;
-    let mut sent = start - HEARTBEAT_EVERY;
+    let mut sent = start - RESET_EVERY;
     while start.elapsed() < RESET_PATIENCE {
-        if sent.elapsed() >= HEARTBEAT_EVERY {
+        if sent.elapsed() >= RESET_EVERY {
             nonce = nonce % 255 + 1;
             let n = encode_reset(nonce, 0, &mut frame);
             send(port, &frame[..n])?;

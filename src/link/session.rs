@@ -5,10 +5,10 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use firmware_protocol::message::{AxisCaps, HostMessage, McuMessage, RefuseReason, ShutdownReason, AXES};
+use firmware_protocol::message::{Axis, AxisCaps, HostMessage, McuMessage, RefuseReason, ShutdownReason, AXES};
 use firmware_protocol::PROTOCOL_VERSION;
 
-use super::axes::{check_limits, ShaftMotion, STEP_DT_S};
+use super::axes::{check_limits, AxisStream, ShaftMotion, STEP_DT_S};
 use super::clock::ClockSync;
 pub use super::events::{Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
 use super::steps::{segments, step_times, StepPlan};
@@ -271,6 +271,17 @@ impl<L: MotionLink> Rig<L> {
         };
         check_limits("reel", &report.reel, &reel_caps, hz)?;
         check_limits("main shaft", &report.shaft, &shaft_caps, hz)?;
+        let cover_s = queue_cover_s(&report, &self.info);
+        if cover_s < HOST_STALL_BUDGET_S + 0.05 || cfg.lookahead_s < HOST_STALL_BUDGET_S + 0.05 {
+            return Err(LinkError::Limits(format!(
+                "the MCU's step queues cover only {:.0} ms of this plan at worst, and the lookahead is {:.0} ms: \
+                 a host stall of {:.0} ms would underrun them (expected at least {:.0} ms)",
+                cover_s * 1e3,
+                cfg.lookahead_s * 1e3,
+                HOST_STALL_BUDGET_S * 1e3,
+                (HOST_STALL_BUDGET_S + 0.05) * 1e3
+            )));
+        }
         Ok(report)
     }
 
@@ -278,6 +289,18 @@ impl<L: MotionLink> Rig<L> {
     pub async fn emergency_stop(&mut self) -> Result<(), LinkError> {
         self.link.send(HostMessage::EmergencyStop).await
     }
+}
+
+/// The host stall a run must survive [s]: the queued motion and the
+/// lookahead must both reach this far (with 50 ms to spare) anywhere in the plan.
+pub const HOST_STALL_BUDGET_S: f64 = 0.2;
+
+/// The least time full MCU queues cover on `report`'s plans [s].
+pub fn queue_cover_s(report: &StreamReport, info: &McuInfo) -> f64 {
+    let hz = f64::from(info.clock_hz);
+    let shaft = AxisStream::new(Axis::MainShaft, &report.shaft, info.axes[1].queue_capacity);
+    let reel = AxisStream::new(Axis::Reel, &report.reel, info.axes[0].queue_capacity);
+    shaft.queue_cover_ticks().min(reel.queue_cover_ticks()) / hz
 }
 
 /// The shaft motion for `cfg` around a transit of `tf_s`.

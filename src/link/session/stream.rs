@@ -86,7 +86,10 @@ impl<L: MotionLink> Rig<L> {
                 .await?;
         }
         let mut end_kind = StreamEnd::Completed;
-        let mut stats = StreamStats::default();
+        let mut stats = StreamStats {
+            queue_cover_s: super::queue_cover_s(&report, &self.info),
+            ..StreamStats::default()
+        };
         let mut shaft_log: std::collections::VecDeque<(u64, i32)> = Default::default();
         let mut last_sync_s = self.clock.now_s();
         let mut clock_request: Option<f64> = None;
@@ -238,6 +241,7 @@ impl<L: MotionLink> Rig<L> {
             self.finish().await?;
         }
         stats.min_lead_s = shaft.min_lead_ticks.min(reel.min_lead_ticks) / hz;
+        stats.min_ahead_s = shaft.min_ahead_ticks.min(reel.min_ahead_ticks) / hz;
         Ok((report, end_kind, stats))
     }
 
