@@ -10,8 +10,9 @@ use opencv::imgproc;
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture, VideoWriter};
 use tetherlab::vision::detect::Detector;
+use tetherlab::vision::pipeline::{Backlog, Pipelined};
 use tetherlab::vision::replay::{replay, ReplayOptions};
-use tetherlab::vision::source::VideoFile;
+use tetherlab::vision::source::{FrameSource, VideoFile};
 use tetherlab::vision::track::Tracker;
 use tetherlab::vision::Calibration;
 
@@ -83,6 +84,46 @@ fn main() -> anyhow::Result<()> {
     }
     let decode_fps = f64::from(n) / t.elapsed().as_secs_f64();
 
+    // imdecode (the live socket camera's decoder) on the same frames as JPEG.
+    let jpegs: Vec<opencv::core::Vector<u8>> = frames
+        .iter()
+        .map(|f| {
+            let mut b = opencv::core::Vector::<u8>::new();
+            opencv::imgcodecs::imencode(
+                ".jpg",
+                f,
+                &mut b,
+                &opencv::core::Vector::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, 95]),
+            )
+            .map(|_| b)
+        })
+        .collect::<opencv::Result<_>>()?;
+    let t = Instant::now();
+    for j in &jpegs {
+        std::hint::black_box(opencv::imgcodecs::imdecode(j, opencv::imgcodecs::IMREAD_COLOR)?);
+    }
+    println!("imdecode: {:.0} fps", jpegs.len() as f64 / t.elapsed().as_secs_f64());
+
+    // Tracking alone, on the decoded frames with their recorded times.
+    let mut src = VideoFile::open(&video, None)?;
+    let mut decoded = Vec::new();
+    let t = Instant::now();
+    while let Some(f) = src.next_frame()? {
+        decoded.push(f);
+    }
+    println!(
+        "VideoFile (decode + frame times): {:.0} fps",
+        decoded.len() as f64 / t.elapsed().as_secs_f64()
+    );
+    let mut tracker = Tracker::new(&cal, None)?;
+    let t = Instant::now();
+    for f in &decoded {
+        std::hint::black_box(tracker.track(&f.image, f.t_s, f.index)?);
+    }
+    let decoded_track_fps = decoded.len() as f64 / t.elapsed().as_secs_f64();
+    let times: Vec<f64> = decoded.iter().take(4).map(|f| f.t_s).collect();
+    println!("tracker on the decoded frames: {decoded_track_fps:.0} fps (frame times {times:?} s)");
+
     let mut src = VideoFile::open(&video, None)?;
     let t = Instant::now();
     let (rows, _) = replay(
@@ -97,6 +138,22 @@ fn main() -> anyhow::Result<()> {
     )?;
     let replay_fps = rows.len() as f64 / t.elapsed().as_secs_f64();
 
+    // The same, as `tetherlab replay` runs it: decode on its own thread beside the tracking.
+    let src = Pipelined::wrap(VideoFile::open(&video, None)?, 4, Backlog::Block)?;
+    let mut src = src;
+    let t = Instant::now();
+    let (rows, _) = replay(
+        &mut src,
+        &cal,
+        &ReplayOptions {
+            cutoff_hz: 5.0,
+            order: 4,
+            tether_m: None,
+        },
+        |_, _| Ok(()),
+    )?;
+    let piped_fps = rows.len() as f64 / t.elapsed().as_secs_f64();
+
     println!("full-frame detection (HSV + inRange + open + connected components): {full_fps:.0} fps");
     println!(
         "ROI tracker: {roi_fps:.0} fps ({:.1}x the full-frame pass)",
@@ -104,8 +161,12 @@ fn main() -> anyhow::Result<()> {
     );
     println!("decode only ({n} MJPG frames): {decode_fps:.0} fps");
     println!(
-        "replay (decode + track + filter): {replay_fps:.0} fps = {:.0} % of decode-only",
+        "replay single-threaded (decode + track + filter): {replay_fps:.0} fps = {:.0} % of decode-only",
         100.0 * replay_fps / decode_fps
+    );
+    println!(
+        "replay, decode pipelined beside tracking (as `tetherlab replay`): {piped_fps:.0} fps = {:.0} % of decode-only (target >= 100 %)",
+        100.0 * piped_fps / decode_fps
     );
     Ok(())
 }

@@ -65,6 +65,48 @@ pub struct Camera {
     /// Sensor noise frames (CV_16SC3), drawn once and cycled: drawing
     /// Gaussian noise for every pixel of every frame dominated the render time.
     noise: Vec<Mat>,
+    /// The blurred background plus each noise frame, made on first use.
+    backgrounds: std::sync::Mutex<std::collections::HashMap<usize, Mat>>,
+}
+
+/// The pixel rectangles to redraw: each splat's bounding box grown by
+/// `margin`, clipped to the frame, overlapping ones merged.
+fn patches(splats: &[Vec<(i32, i32, f32)>], margin: i32, w: i32, h: i32) -> Vec<core::Rect> {
+    let mut rects: Vec<(i32, i32, i32, i32)> = splats
+        .iter()
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            let (x0, x1) = s.iter().fold((i32::MAX, i32::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+            let (y0, y1) = s.iter().fold((i32::MAX, i32::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+            (
+                (x0 - margin).max(0),
+                (y0 - margin).max(0),
+                (x1 + margin + 1).min(w),
+                (y1 + margin + 1).min(h),
+            )
+        })
+        .filter(|r| r.0 < r.2 && r.1 < r.3)
+        .collect();
+    // Merge until no two overlap (a handful of rectangles).
+    let mut merged = true;
+    while merged {
+        merged = false;
+        'outer: for i in 0..rects.len() {
+            for j in i + 1..rects.len() {
+                let (a, b) = (rects[i], rects[j]);
+                if a.0 < b.2 && b.0 < a.2 && a.1 < b.3 && b.1 < a.3 {
+                    rects[i] = (a.0.min(b.0), a.1.min(b.1), a.2.max(b.2), a.3.max(b.3));
+                    rects.swap_remove(j);
+                    merged = true;
+                    break 'outer;
+                }
+            }
+        }
+    }
+    rects
+        .into_iter()
+        .map(|r| core::Rect::new(r.0, r.1, r.2 - r.0, r.3 - r.1))
+        .collect()
 }
 
 /// Noise frames in the bank (prime, so it does not beat with the frame rate).
@@ -95,6 +137,7 @@ impl Camera {
             h_inv: h.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity),
             opts,
             noise,
+            backgrounds: Default::default(),
         }
     }
 
@@ -115,10 +158,13 @@ impl Camera {
         [cx + fx * xd, cy + fy * yd]
     }
 
-    /// Renders frame `index` of state `s`.
+    /// Renders frame `index` of state `s`. Only the pixels near a marker are
+    /// drawn, blurred and noised each frame: the rest of the frame is the
+    /// background as blurred and noised once (a constant image blurs to
+    /// itself), so the result is the same as blurring and noising the whole
+    /// frame, at a fraction of the cost on a large sensor.
     pub fn render(&self, s: &MarkerTruth, index: u64) -> opencv::Result<Mat> {
         let (w, h) = (self.cal.camera.width_px as i32, self.cal.camera.height_px as i32);
-        let mut coverage = vec![0.0f32; (w * h) as usize];
         let mut discs: Vec<([f64; 2], f64)> = Vec::new();
         for (i, m) in [s.climber_m, s.sub_m].iter().enumerate() {
             let hidden = self
@@ -131,64 +177,108 @@ impl Camera {
             }
         }
         discs.extend(self.opts.distractors.iter().copied());
-        // Splat a fine grid of table points of each disc into the pixels (bilinear),
-        // so the image is the disc seen through the lens, edges included.
-        for (c, r) in discs {
-            // Sub-pixel sample spacing (a quarter pixel) over the disc's image.
-            let r_px = (self.image_area(c, r) / std::f64::consts::PI).sqrt();
-            let n = ((4.0 * r_px).ceil() as usize).clamp(8, 120);
-            let mut samples = 0usize;
-            let mut acc: Vec<(i32, i32, f32)> = Vec::new();
-            for a in 0..2 * n {
-                for b in 0..2 * n {
-                    let (dx, dy) = ((a as f64 + 0.5) / n as f64 - 1.0, (b as f64 + 0.5) / n as f64 - 1.0);
-                    if dx * dx + dy * dy > 1.0 {
-                        continue;
-                    }
-                    samples += 1;
-                    let [u, v] = self.project([c[0] + r * dx, c[1] + r * dy]);
-                    let (u0, v0) = (u.floor(), v.floor());
-                    let (fu, fv) = ((u - u0) as f32, (v - v0) as f32);
-                    for (du, dv, wgt) in [
-                        (0, 0, (1.0 - fu) * (1.0 - fv)),
-                        (1, 0, fu * (1.0 - fv)),
-                        (0, 1, (1.0 - fu) * fv),
-                        (1, 1, fu * fv),
-                    ] {
-                        acc.push((u0 as i32 + du, v0 as i32 + dv, wgt));
+        let splats: Vec<Vec<(i32, i32, f32)>> = discs.iter().map(|&(c, r)| self.splat(c, r)).collect();
+        let noise = self.noise.get((index % NOISE_BANK) as usize);
+        let mut out = self.background(noise)?;
+        // The blur reaches 3 sigma (OpenCV's kernel); twice that keeps patch edges at the background.
+        let margin = 2 * (3.0 * self.opts.blur_px).ceil() as i32 + 2;
+        for roi in patches(&splats, margin, w, h) {
+            let (rw, rh) = (roi.width, roi.height);
+            let mut coverage = vec![0.0f32; (rw * rh) as usize];
+            for splat in &splats {
+                for &(x, y, c) in splat {
+                    let (lx, ly) = (x - roi.x, y - roi.y);
+                    if lx >= 0 && ly >= 0 && lx < rw && ly < rh {
+                        coverage[(ly * rw + lx) as usize] += c;
                     }
                 }
             }
-            // Normalise: the disc's image area in pixels spread over its samples.
-            let area_px = self.image_area(c, r);
-            let per_sample = (area_px / samples.max(1) as f64) as f32;
-            for (x, y, wgt) in acc {
-                if x >= 0 && y >= 0 && x < w && y < h {
-                    coverage[(y * w + x) as usize] += wgt * per_sample;
-                }
+            let mut patch = Mat::new_rows_cols_with_default(rh, rw, CV_8UC3, Scalar::new(18.0, 18.0, 22.0, 0.0))?;
+            let data = patch.data_bytes_mut()?;
+            for (k, cov) in coverage.iter().enumerate() {
+                let a = f64::from(cov.min(1.0));
+                let px = &mut data[3 * k..3 * k + 3];
+                px[0] = (18.0 * (1.0 - a) + 35.0 * a) as u8;
+                px[1] = (18.0 * (1.0 - a) + 30.0 * a) as u8;
+                px[2] = (22.0 * (1.0 - a) + 225.0 * a) as u8;
             }
-        }
-        let mut img = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::new(18.0, 18.0, 22.0, 0.0))?;
-        let data = img.data_bytes_mut()?;
-        for (k, cov) in coverage.iter().enumerate() {
-            let a = f64::from(cov.min(1.0));
-            let px = &mut data[3 * k..3 * k + 3];
-            px[0] = (18.0 * (1.0 - a) + 35.0 * a) as u8;
-            px[1] = (18.0 * (1.0 - a) + 30.0 * a) as u8;
-            px[2] = (22.0 * (1.0 - a) + 225.0 * a) as u8;
-        }
-        let mut out = Mat::default();
-        if self.opts.blur_px > 0.0 {
-            imgproc::gaussian_blur_def(&img, &mut out, Size::new(0, 0), self.opts.blur_px)?;
-        } else {
-            out = img;
-        }
-        if let Some(noise) = self.noise.get((index % NOISE_BANK) as usize) {
-            let mut sum = Mat::default();
-            core::add(&out, noise, &mut sum, &core::no_array(), CV_8UC3)?;
-            out = sum;
+            let mut blurred = Mat::default();
+            if self.opts.blur_px > 0.0 {
+                imgproc::gaussian_blur_def(&patch, &mut blurred, Size::new(0, 0), self.opts.blur_px)?;
+            } else {
+                blurred = patch;
+            }
+            let mut noised = Mat::default();
+            match noise {
+                Some(n) => core::add(&blurred, &Mat::roi(n, roi)?, &mut noised, &core::no_array(), CV_8UC3)?,
+                None => noised = blurred,
+            }
+            let mut dst = Mat::roi_mut(&mut out, roi)?;
+            noised.copy_to(&mut dst)?;
         }
         Ok(out)
+    }
+
+    /// The background frame with noise `noise` (blurred background plus noise, once per bank entry).
+    fn background(&self, noise: Option<&Mat>) -> opencv::Result<Mat> {
+        let k = noise.map_or(usize::MAX, |n| {
+            self.noise.iter().position(|m| std::ptr::eq(m, n)).unwrap_or(0)
+        });
+        let mut cache = self
+            .backgrounds
+            .lock()
+            .map_err(|_| opencv::Error::new(core::StsError, "poisoned"))?;
+        if let Some(m) = cache.get(&k) {
+            return m.try_clone();
+        }
+        let (w, h) = (self.cal.camera.width_px as i32, self.cal.camera.height_px as i32);
+        let bg = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::new(18.0, 18.0, 22.0, 0.0))?;
+        let m = match noise {
+            Some(n) => {
+                let mut sum = Mat::default();
+                core::add(&bg, n, &mut sum, &core::no_array(), CV_8UC3)?;
+                sum
+            }
+            None => bg,
+        };
+        let out = m.try_clone()?;
+        cache.insert(k, m);
+        Ok(out)
+    }
+
+    /// A disc's image as bilinear splats `(x, y, coverage)`: a fine grid of
+    /// table points (a quarter pixel apart) projected through the lens, edges included.
+    fn splat(&self, c: [f64; 2], r: f64) -> Vec<(i32, i32, f32)> {
+        let r_px = (self.image_area(c, r) / std::f64::consts::PI).sqrt();
+        let n = ((4.0 * r_px).ceil() as usize).clamp(8, 120);
+        let mut samples = 0usize;
+        let mut acc: Vec<(i32, i32, f32)> = Vec::new();
+        for a in 0..2 * n {
+            for b in 0..2 * n {
+                let (dx, dy) = ((a as f64 + 0.5) / n as f64 - 1.0, (b as f64 + 0.5) / n as f64 - 1.0);
+                if dx * dx + dy * dy > 1.0 {
+                    continue;
+                }
+                samples += 1;
+                let [u, v] = self.project([c[0] + r * dx, c[1] + r * dy]);
+                let (u0, v0) = (u.floor(), v.floor());
+                let (fu, fv) = ((u - u0) as f32, (v - v0) as f32);
+                for (du, dv, wgt) in [
+                    (0, 0, (1.0 - fu) * (1.0 - fv)),
+                    (1, 0, fu * (1.0 - fv)),
+                    (0, 1, (1.0 - fu) * fv),
+                    (1, 1, fu * fv),
+                ] {
+                    acc.push((u0 as i32 + du, v0 as i32 + dv, wgt));
+                }
+            }
+        }
+        // Normalise: the disc's image area in pixels spread over its samples.
+        let per_sample = (self.image_area(c, r) / samples.max(1) as f64) as f32;
+        for p in &mut acc {
+            p.2 *= per_sample;
+        }
+        acc
     }
 
     /// Area of a disc's image [px^2] (its boundary polygon, projected).

@@ -37,6 +37,9 @@ pub struct StreamOptions {
     pub from_zero: bool,
 }
 
+/// A frame this far behind the MCU clock is dropped in real time [s].
+const LATE_FRAME_S: f64 = 0.1;
+
 /// Serves one client at a time on `listener` until the process ends.
 pub fn serve(
     listener: UnixListener,
@@ -69,6 +72,13 @@ pub fn serve(
                 let index = k;
                 k += 1;
                 if rng.uniform() < opts.drop_rate {
+                    continue;
+                }
+                // A real camera never falls behind its own clock: a frame this late
+                // (the simulator starved of CPU) is dropped, as a camera drops one, and
+                // the host sees the gap. A lockstep run keeps every frame.
+                let behind_s = truth.mcu_now() as f64 / opts.clock_hz - t_s;
+                if !opts.from_zero && behind_s > LATE_FRAME_S {
                     continue;
                 }
                 let d = model.displacements(&Vector3::new(state.theta1_rad, state.theta2_rad, state.l1_m));

@@ -11,6 +11,7 @@ use opencv::prelude::*;
 use opencv::videoio::VideoWriter;
 
 use tetherlab::plot::{plot_angles, AngleSeries};
+use tetherlab::vision::pipeline::{Backlog, Pipelined};
 use tetherlab::vision::replay::{annotate, replay, write_tracking_csv, ReplayError, ReplayOptions};
 use tetherlab::vision::source::{FrameSource, VideoFile};
 use tetherlab::vision::Calibration;
@@ -44,7 +45,10 @@ pub struct ReplayArgs {
 
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let cal = Calibration::load(&args.calibration)?;
-    let mut source = VideoFile::open(&args.video, args.timestamps.as_deref())?;
+    let file = VideoFile::open(&args.video, args.timestamps.as_deref())?;
+    let fps = file.fps().max(1.0);
+    // Decode on a thread of its own beside the tracking; a recording drops nothing.
+    let mut source = Pipelined::wrap(file, 4, Backlog::Block)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let bar = indicatif::ProgressBar::new(source.len_hint().unwrap_or(0));
     bar.set_style(
@@ -52,7 +56,6 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let mut writer: Option<VideoWriter> = None;
-    let fps = source.fps().max(1.0);
     let annotated = args.out.join("annotated.avi");
     let opts = ReplayOptions {
         cutoff_hz: args.cutoff_hz,

@@ -17,6 +17,7 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::rundir::LogMsg;
 use crate::vision::avi::AviWriter;
+use crate::vision::pipeline::{Backlog, Pipelined};
 use crate::vision::source::{Frame, FrameClock, FrameSource};
 use crate::vision::track::{FrameTrack, Tracker};
 use crate::vision::Calibration;
@@ -99,17 +100,20 @@ pub struct CaptureReport {
     pub gaps: Vec<(u64, u64)>,
     /// Live-estimator samples dropped (display only).
     pub live_dropped: u64,
+    /// Frames dropped undecoded because tracking was behind (they are in `gaps` too).
+    pub shed: u64,
     /// Why capture ended early, if it did.
     pub error: Option<String>,
 }
 
-/// Opens a camera on the capture thread.
-pub type Opener = Box<dyn FnOnce() -> anyhow::Result<Box<dyn FrameSource>> + Send>;
+/// Opens a camera on its reader thread.
+pub type Opener = crate::vision::pipeline::OpenSource;
 
 /// Starts the capture thread; `ready` answers once the first frame has been checked against the calibration.
 #[allow(clippy::too_many_arguments)]
 pub fn spawn(
     open: Opener,
+    backlog: Backlog,
     cal: Calibration,
     tether_m: f64,
     fps: f64,
@@ -125,6 +129,7 @@ pub fn spawn(
         let mut ready = Some(ready);
         let result = capture(
             open,
+            backlog,
             &cal,
             tether_m,
             fps,
@@ -154,6 +159,7 @@ pub fn spawn(
 #[allow(clippy::too_many_arguments)]
 fn capture(
     open: Opener,
+    backlog: Backlog,
     cal: &Calibration,
     tether_m: f64,
     fps: f64,
@@ -164,7 +170,8 @@ fn capture(
     ready: &mut Option<oneshot::Sender<anyhow::Result<()>>>,
     report: &mut CaptureReport,
 ) -> anyhow::Result<()> {
-    let mut source = open()?;
+    // Decode on a thread of its own, three frames ahead of the tracking here.
+    let mut source = Pipelined::open(open, 3, backlog)?;
     let clock = source.clock();
     let first = source.next_frame()?.context("the camera gave no frame")?;
     let (w, h) = (first.image.cols(), first.image.rows());
@@ -240,6 +247,7 @@ fn capture(
             report.live_dropped += 1;
         }
     }
+    report.shed = source.shed();
     rec.finish()
 }
 

@@ -113,6 +113,8 @@ pub struct CameraStats {
     pub gaps: Vec<(u64, u64)>,
     /// Frames missing in total.
     pub frames_missing: u64,
+    /// Of those, frames the host dropped undecoded because tracking was behind.
+    pub frames_shed: u64,
     /// Climber found [%].
     pub climber_found_pct: f64,
     /// Subsatellite found [%].
@@ -184,6 +186,7 @@ pub fn finish(inp: &Inputs, s: &mut Summary) -> anyhow::Result<()> {
     s.camera.frames = inp.capture.frames;
     s.camera.gaps.clone_from(&inp.capture.gaps);
     s.camera.frames_missing = inp.capture.gaps.iter().map(|g| g.1).sum();
+    s.camera.frames_shed = inp.capture.shed;
     s.camera.error.clone_from(&inp.capture.error);
     let frames = &inp.logged.frames;
     let rows = if frames.len() > 3 * inp.filter.order + 3 {

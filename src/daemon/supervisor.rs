@@ -26,6 +26,7 @@ use crate::dynamics::Model;
 use crate::link::session::{Rig, StreamEnd, StreamReport, StreamStats};
 use crate::link::MotionLink;
 use crate::profile::Profile;
+use crate::vision::pipeline::Backlog;
 use crate::vision::replay::ReplayOptions;
 
 /// Logger channel capacity: minutes of telemetry and frames.
@@ -56,8 +57,15 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
 
     phase(&status_tx, Phase::Connect, None);
     let cal = req.rig.calibration.clone();
+    // A live camera sheds frames when tracking falls behind; a lockstep run keeps every one.
+    let backlog = if req.pace.is_some() {
+        Backlog::Block
+    } else {
+        Backlog::Shed
+    };
     let capture = capture::spawn(
         ep.camera,
+        backlog,
         cal.clone(),
         req.rig.l_m(),
         req.rig.config.camera.fps,

@@ -58,16 +58,34 @@ impl LiveCamera {
 }
 
 impl FrameSource for LiveCamera {
+    fn skip_frame(&mut self) -> Result<bool, SourceError> {
+        // Grab without retrieving: the driver's frame is dropped undecoded.
+        let ok = self.cap.grab().map_err(|e| SourceError::Read {
+            path: self.name.clone(),
+            source: e,
+        })?;
+        self.read += u64::from(ok);
+        Ok(ok)
+    }
+
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        let err = |e| SourceError::Read {
+            path: self.name.clone(),
+            source: e,
+        };
+        // Stamped when the driver hands the frame over, before it is decoded.
+        if !self.cap.grab().map_err(err)? {
+            return Ok(None);
+        }
+        let t_s = self.clock.now_s();
         let mut image = Mat::default();
-        let ok = self.cap.read(&mut image).map_err(|e| SourceError::Read {
+        let ok = self.cap.retrieve(&mut image, 0).map_err(|e| SourceError::Read {
             path: self.name.clone(),
             source: e,
         })?;
         if !ok || image.empty() {
             return Ok(None);
         }
-        let t_s = self.clock.now_s();
         self.read += 1;
         Ok(Some(Frame {
             image,

@@ -7,6 +7,7 @@ pub mod calibrate;
 pub mod calibration;
 pub mod detect;
 pub mod live;
+pub mod pipeline;
 pub mod replay;
 pub mod socket;
 pub mod source;

@@ -116,8 +116,9 @@ impl SocketCamera {
     }
 }
 
-impl FrameSource for SocketCamera {
-    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+impl SocketCamera {
+    /// The next frame's header and JPEG bytes, not decoded; `None` at the end.
+    fn read_raw(&mut self) -> Result<Option<(FrameHeader, Vec<u8>)>, SourceError> {
         let mut hb = [0u8; HEADER_LEN];
         match self.conn.read_exact(&mut hb) {
             Ok(()) => {}
@@ -135,6 +136,19 @@ impl FrameSource for SocketCamera {
         self.conn
             .read_exact(&mut jpeg)
             .map_err(|e| self.fail(format!("frame {}: {e}", h.index)))?;
+        Ok(Some((h, jpeg)))
+    }
+}
+
+impl FrameSource for SocketCamera {
+    fn skip_frame(&mut self) -> Result<bool, SourceError> {
+        Ok(self.read_raw()?.is_some())
+    }
+
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        let Some((h, jpeg)) = self.read_raw()? else {
+            return Ok(None);
+        };
         let image = imgcodecs::imdecode(&Vector::<u8>::from_slice(&jpeg), imgcodecs::IMREAD_COLOR).map_err(|e| {
             SourceError::Read {
                 path: self.path.clone(),

@@ -41,6 +41,11 @@ pub trait FrameSource {
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError>;
     /// Frames expected in total, if known (for progress).
     fn len_hint(&self) -> Option<u64>;
+    /// Reads past the next frame without decoding it (shedding load);
+    /// `false` at the end. The default decodes and drops it.
+    fn skip_frame(&mut self) -> Result<bool, SourceError> {
+        Ok(self.next_frame()?.is_some())
+    }
     /// The clock of [`Frame::t_s`].
     fn clock(&self) -> FrameClock {
         FrameClock::Recording
