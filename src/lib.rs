@@ -26,5 +26,6 @@ pub mod qemu;
 pub mod realtime;
 pub mod reproduce;
 pub mod rig_config;
+pub mod sim_options;
 pub mod simulate;
 pub mod vision;

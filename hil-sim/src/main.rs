@@ -14,36 +14,15 @@ use hil_sim::runtime::{Faults, LinkReport, Sim, TruthSource};
 use hil_sim::stream::{serve, StreamOptions};
 use std::os::unix::net::UnixListener;
 use tetherlab::dynamics::{Model, ModelParams};
+use tetherlab::sim_options::SimFaults;
 use tetherlab::vision::Calibration;
 
 /// Simulated rig firmware behind a pseudo-terminal.
 #[derive(Debug, Parser)]
 #[command(name = "tetherlab-sim", version, about)]
 struct Args {
-    /// Probability that a byte is corrupted, each direction.
-    #[arg(long, default_value_t = 0.0)]
-    sim_corrupt_rate: f64,
-    /// Probability that a frame is dropped, each direction.
-    #[arg(long, default_value_t = 0.0)]
-    sim_drop_rate: f64,
-    /// Added one-way latency [ms].
-    #[arg(long, default_value_t = 0.0)]
-    sim_latency_ms: f64,
-    /// Extra uniform latency up to this [ms].
-    #[arg(long, default_value_t = 0.0)]
-    sim_jitter_ms: f64,
-    /// Pull the cable at this time [s].
-    #[arg(long)]
-    sim_disconnect_at_s: Option<f64>,
-    /// Reboot the MCU at this time [s].
-    #[arg(long)]
-    sim_reset_at_s: Option<f64>,
-    /// Probability that a reel step stalls.
-    #[arg(long, default_value_t = 0.0)]
-    sim_stall_rate: f64,
-    /// Press the e-stop button at this time [s].
-    #[arg(long)]
-    sim_estop_at_s: Option<f64>,
+    #[command(flatten)]
+    faults: SimFaults,
     /// Data frames the MCU buffers (its advertised receive window, 1 to 16).
     #[arg(long, default_value_t = 16)]
     receive_window: u8,
@@ -54,9 +33,6 @@ struct Args {
     /// With --mcu-events: the external MCU's clock [Hz] (QEMU's mps2-an386 board: 25 MHz).
     #[arg(long, default_value_t = 25_000_000)]
     mcu_clock_hz: u32,
-    /// Seed of the fault generator.
-    #[arg(long, default_value_t = 1)]
-    sim_seed: u64,
     /// Fast mode: run the MCU clock this many times faster than real time.
     #[arg(long)]
     sim_time_scale: Option<f64>,
@@ -87,9 +63,6 @@ struct Args {
     /// JPEG quality of the streamed frames.
     #[arg(long, default_value_t = 90)]
     jpeg_quality: i32,
-    /// Probability that a camera frame is dropped.
-    #[arg(long, default_value_t = 0.0)]
-    sim_drop_frame_rate: f64,
     /// Lockstep with the host on this socket path (`tetherlab::lockstep`): the
     /// MCU clock runs at --sim-time-scale but never past the horizon the host grants.
     #[arg(long, requires = "sim_time_scale")]
@@ -101,29 +74,8 @@ struct Args {
 
 fn main() -> anyhow::Result<()> {
     let a = Args::parse();
-    for (name, p) in [
-        ("--sim-corrupt-rate", a.sim_corrupt_rate),
-        ("--sim-drop-rate", a.sim_drop_rate),
-        ("--sim-stall-rate", a.sim_stall_rate),
-        ("--sim-drop-frame-rate", a.sim_drop_frame_rate),
-    ] {
-        anyhow::ensure!(
-            (0.0..=1.0).contains(&p),
-            "{name} must be a probability in [0, 1], got {p}"
-        );
-    }
-    let faults = Faults {
-        corrupt_rate: a.sim_corrupt_rate,
-        drop_rate: a.sim_drop_rate,
-        latency_ms: a.sim_latency_ms,
-        jitter_ms: a.sim_jitter_ms,
-        disconnect_at_s: a.sim_disconnect_at_s,
-        reset_at_s: a.sim_reset_at_s,
-        stall_rate: a.sim_stall_rate,
-        estop_at_s: a.sim_estop_at_s,
-        seed: a.sim_seed,
-        time_scale: a.sim_time_scale,
-    };
+    a.faults.validate().map_err(anyhow::Error::msg)?;
+    let faults = Faults::from_options(&a.faults, a.sim_time_scale);
     if let Some(s) = a.sim_time_scale {
         anyhow::ensure!(s > 0.0 && s.is_finite(), "--sim-time-scale must be > 0, got {s}");
     }
@@ -194,9 +146,9 @@ fn main() -> anyhow::Result<()> {
         let listener = UnixListener::bind(path).with_context(|| format!("cannot listen on {}", path.display()))?;
         let opts = StreamOptions {
             fps: a.camera_fps,
-            drop_rate: a.sim_drop_frame_rate,
+            drop_rate: a.faults.sim_drop_frame_rate.unwrap_or(0.0),
             jpeg_quality: a.jpeg_quality,
-            seed: a.sim_seed,
+            seed: faults.seed,
             clock_hz: f64::from(cfg.clock_hz),
             from_zero: a.lockstep.is_some(),
         };

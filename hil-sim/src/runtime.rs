@@ -49,6 +49,24 @@ pub struct Faults {
     pub time_scale: Option<f64>,
 }
 
+impl Faults {
+    /// The faults `o` asks for (seed 1 when not given), at `time_scale`.
+    pub fn from_options(o: &tetherlab::sim_options::SimFaults, time_scale: Option<f64>) -> Self {
+        Self {
+            corrupt_rate: o.sim_corrupt_rate.unwrap_or(0.0),
+            drop_rate: o.sim_drop_rate.unwrap_or(0.0),
+            latency_ms: o.sim_latency_ms.unwrap_or(0.0),
+            jitter_ms: o.sim_jitter_ms.unwrap_or(0.0),
+            disconnect_at_s: o.sim_disconnect_at_s,
+            reset_at_s: o.sim_reset_at_s,
+            stall_rate: o.sim_stall_rate.unwrap_or(0.0),
+            estop_at_s: o.sim_estop_at_s,
+            seed: o.sim_seed.unwrap_or(1),
+            time_scale,
+        }
+    }
+}
+
 /// What the simulator has seen, for tests and reports.
 #[derive(Debug, Clone, Default)]
 pub struct Record {

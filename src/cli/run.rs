@@ -18,6 +18,7 @@ use tetherlab::lockstep::Lockstep;
 use tetherlab::profile::SampledProfile;
 use tetherlab::qemu::{self, QemuMcu};
 use tetherlab::rig_config::CameraDevice;
+pub use tetherlab::sim_options::SimFaults;
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -81,59 +82,6 @@ pub enum Mcu {
     Qemu,
 }
 
-/// Fault injection in the simulated rig (passed to `tetherlab-sim`).
-#[derive(Debug, Args, Default, Clone)]
-pub struct SimFaults {
-    /// Probability that a byte on the serial link is corrupted, each direction.
-    #[arg(long)]
-    sim_corrupt_rate: Option<f64>,
-    /// Probability that a serial frame is dropped, each direction.
-    #[arg(long)]
-    sim_drop_rate: Option<f64>,
-    /// Added one-way serial latency [ms].
-    #[arg(long)]
-    sim_latency_ms: Option<f64>,
-    /// Extra uniform serial latency up to this [ms].
-    #[arg(long)]
-    sim_jitter_ms: Option<f64>,
-    /// Pull the serial cable at this MCU time [s after the simulator starts].
-    #[arg(long)]
-    sim_disconnect_at_s: Option<f64>,
-    /// Reboot the MCU at this MCU time [s].
-    #[arg(long)]
-    sim_reset_at_s: Option<f64>,
-    /// Probability that a reel step stalls.
-    #[arg(long)]
-    sim_stall_rate: Option<f64>,
-    /// Probability that a camera frame is dropped.
-    #[arg(long)]
-    sim_drop_frame_rate: Option<f64>,
-    /// Seed of the simulator's fault generator.
-    #[arg(long)]
-    sim_seed: Option<u64>,
-}
-
-impl SimFaults {
-    fn args(&self) -> Vec<[String; 2]> {
-        let mut v = Vec::new();
-        let mut put = |k: &str, x: Option<String>| {
-            if let Some(x) = x {
-                v.push([k.to_string(), x]);
-            }
-        };
-        put("--sim-corrupt-rate", self.sim_corrupt_rate.map(|x| x.to_string()));
-        put("--sim-drop-rate", self.sim_drop_rate.map(|x| x.to_string()));
-        put("--sim-latency-ms", self.sim_latency_ms.map(|x| x.to_string()));
-        put("--sim-jitter-ms", self.sim_jitter_ms.map(|x| x.to_string()));
-        put("--sim-disconnect-at-s", self.sim_disconnect_at_s.map(|x| x.to_string()));
-        put("--sim-reset-at-s", self.sim_reset_at_s.map(|x| x.to_string()));
-        put("--sim-stall-rate", self.sim_stall_rate.map(|x| x.to_string()));
-        put("--sim-drop-frame-rate", self.sim_drop_frame_rate.map(|x| x.to_string()));
-        put("--sim-seed", self.sim_seed.map(|x| x.to_string()));
-        v
-    }
-}
-
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let rig = ResolvedRig::load(Some(&args.config))?;
     let profile = SampledProfile::from_csv_path(&args.profile, rig.l_m())?;
@@ -178,7 +126,8 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
     if args.fast && !(args.time_scale > 1.0 && args.time_scale.is_finite()) {
         bail!("--time-scale {}: expected a number > 1", args.time_scale);
     }
-    if args.mcu == Mcu::Qemu && (args.fast || !args.faults.args().is_empty()) {
+    args.faults.validate().map_err(anyhow::Error::msg)?;
+    if args.mcu == Mcu::Qemu && (args.fast || !args.faults.is_empty()) {
         bail!("--mcu qemu runs in real time on the firmware image: --fast and the --sim-* faults need --mcu sim");
     }
     let dir = RunDir::create(&args.runs_dir, &args.name)?;
