@@ -12,6 +12,7 @@ pub mod board;
 pub mod camera;
 pub mod external;
 pub mod inprocess;
+pub mod inprocess_link;
 pub mod physics;
 pub mod runtime;
 pub mod stream;

@@ -81,12 +81,7 @@ pub fn serve(
                 if !opts.from_zero && behind_s > LATE_FRAME_S {
                     continue;
                 }
-                let d = model.displacements(&Vector3::new(state.theta1_rad, state.theta2_rad, state.l1_m));
-                let markers = MarkerTruth {
-                    t_s,
-                    climber_m: [model.r_m + d[0].x, d[0].y],
-                    sub_m: [model.r_m + d[1].x, d[1].y],
-                };
+                let markers = markers(&model, &state, t_s);
                 let Ok(jpeg) = render_jpeg(&camera, &markers, index, opts.jpeg_quality) else {
                     break;
                 };
@@ -104,7 +99,17 @@ pub fn serve(
     })
 }
 
-fn render_jpeg(camera: &Camera, m: &MarkerTruth, index: u64, quality: i32) -> opencv::Result<Vec<u8>> {
+/// Where the two markers are on the table [m] in the true state `s` at `t_s`.
+pub(crate) fn markers(model: &Model, s: &crate::physics::Truth, t_s: f64) -> MarkerTruth {
+    let d = model.displacements(&Vector3::new(s.theta1_rad, s.theta2_rad, s.l1_m));
+    MarkerTruth {
+        t_s,
+        climber_m: [model.r_m + d[0].x, d[0].y],
+        sub_m: [model.r_m + d[1].x, d[1].y],
+    }
+}
+
+pub(crate) fn render_jpeg(camera: &Camera, m: &MarkerTruth, index: u64, quality: i32) -> opencv::Result<Vec<u8>> {
     let img = camera.render(m, index)?;
     let mut buf = Vector::<u8>::new();
     let params = Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, quality]);

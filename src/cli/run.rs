@@ -12,7 +12,7 @@ use clap::Args;
 
 use tetherlab::clock::WallClock;
 use tetherlab::daemon::summary::McuLink;
-use tetherlab::daemon::{execute, CameraEndpoint, Endpoints, ResolvedRig, RunDir, RunOutcome, RunRequest};
+use tetherlab::daemon::{execute, Backlog, CameraEndpoint, Endpoints, ResolvedRig, RunDir, RunOutcome, RunRequest};
 use tetherlab::link::serial::SerialLink;
 use tetherlab::lockstep::Lockstep;
 use tetherlab::profile::SampledProfile;
@@ -99,6 +99,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         link_name: port.display().to_string(),
         camera: camera.opener(&rig, clock),
         camera_name: camera.name(),
+        backlog: Backlog::Shed,
     };
     let req = RunRequest {
         rig,
@@ -195,6 +196,8 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         link_name: port.display().to_string(),
         camera: camera.opener(&rig, clock),
         camera_name: camera.name(),
+        // A lockstep run keeps every frame (the same in every run); a real-time one sheds.
+        backlog: if pace.is_some() { Backlog::Block } else { Backlog::Shed },
     };
     let req = RunRequest {
         rig,

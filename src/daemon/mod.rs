@@ -28,6 +28,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
+pub use crate::vision::pipeline::Backlog;
 pub use capture::Opener;
 
 use crate::clock::Clock;
@@ -98,6 +99,9 @@ pub struct Endpoints<L> {
     pub camera: Opener,
     /// What it is, for `run.toml` and the log.
     pub camera_name: String,
+    /// What the camera's reader does while tracking is behind: a live
+    /// camera sheds frames; a lockstep or manual-clock run keeps every one.
+    pub backlog: Backlog,
 }
 
 impl<L> std::fmt::Debug for Endpoints<L> {

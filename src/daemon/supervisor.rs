@@ -26,7 +26,6 @@ use crate::dynamics::Model;
 use crate::link::session::{Rig, StreamEnd, StreamReport, StreamStats};
 use crate::link::MotionLink;
 use crate::profile::Profile;
-use crate::vision::pipeline::Backlog;
 use crate::vision::replay::ReplayOptions;
 
 /// Logger channel capacity: minutes of telemetry and frames.
@@ -57,15 +56,9 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
 
     phase(&status_tx, Phase::Connect, None);
     let cal = req.rig.calibration.clone();
-    // A live camera sheds frames when tracking falls behind; a lockstep run keeps every one.
-    let backlog = if req.pace.is_some() {
-        Backlog::Block
-    } else {
-        Backlog::Shed
-    };
     let capture = capture::spawn(
         ep.camera,
-        backlog,
+        ep.backlog,
         cal.clone(),
         req.rig.l_m(),
         req.rig.config.camera.fps,
