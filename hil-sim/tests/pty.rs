@@ -159,7 +159,10 @@ async fn disconnect_stops_every_axis_and_the_host_reports_it() {
     )
     .expect("pty");
     let err = run(&sim, &profile(6.0)).await.expect_err("the run must abort");
-    assert!(matches!(err, LinkError::Disconnected(_)), "{err}");
+    assert!(
+        matches!(err, LinkError::Disconnected(_) | LinkError::Io { .. }),
+        "{err}"
+    );
     std::thread::sleep(std::time::Duration::from_millis(600));
     let rec = sim.stop();
     assert!(rec.disconnected);
@@ -193,7 +196,13 @@ async fn mcu_reset_mid_run_is_reported() {
     )
     .expect("pty");
     let err = run(&sim, &profile(6.0)).await.expect_err("the run must abort");
-    assert!(matches!(err, LinkError::Reset | LinkError::Disconnected(_)), "{err}");
+    assert!(
+        matches!(
+            err,
+            LinkError::Reset | LinkError::Disconnected(_) | LinkError::Io { .. }
+        ),
+        "{err}"
+    );
     assert_eq!(err, LinkError::Reset, "the reset itself must be recognised");
     drop(sim);
 }

@@ -93,10 +93,22 @@ impl AbortReason {
                 command: (*command).to_string(),
                 reason: format!("{reason:?}"),
             },
-            LinkError::Fault(_) | LinkError::Limits(_) => Self::Check { detail: e.to_string() },
-            _ => Self::Link { detail: e.to_string() },
+            LinkError::Fault(_) | LinkError::Limits(_) => Self::Check { detail: chain(e) },
+            _ => Self::Link { detail: chain(e) },
         }
     }
+}
+
+/// An error and its sources, `outer: inner: ...` (the OS's reason included).
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut next = e.source();
+    while let Some(c) = next {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        next = c.source();
+    }
+    s
 }
 
 impl fmt::Display for AbortReason {
@@ -141,6 +153,19 @@ mod tests {
             r#"{"kind":"mcu_shutdown","reason":"HeartbeatTimeout","clock":42}"#
         );
         let back: AbortReason = serde_json::from_str(&json).expect("back");
+        // An OS error is kept as the source and reaches the reason's words.
+        let io = LinkError::Io {
+            what: "read",
+            source: std::sync::Arc::new(std::io::Error::from_raw_os_error(5)),
+        };
+        assert!(std::error::Error::source(&io).is_some());
+        let AbortReason::Link { detail } = AbortReason::from_link(&io) else {
+            panic!("a link error")
+        };
+        assert!(
+            detail.starts_with("rig disconnected: read failed: ") && detail.len() > 32,
+            "{detail}"
+        );
         assert_eq!(back, r);
         assert_eq!(serde_json::to_string(&RunStatus::Aborted).expect("json"), "\"aborted\"");
     }

@@ -13,22 +13,35 @@ pub mod serial;
 pub mod session;
 pub mod steps;
 
+use std::sync::Arc;
+
 use firmware_protocol::message::{HostMessage, McuMessage, RefuseReason, ShutdownReason};
 
-/// Why the link or a run over it stopped.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+/// Why the link or a run over it stopped. The OS's errors are kept as
+/// sources (`std::error::Error::source`), shared so the error stays `Clone`.
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum LinkError {
     /// The device could not be opened.
-    #[error("cannot open {device}: {reason}")]
+    #[error("cannot open {device}")]
     Open {
         /// Device path.
         device: String,
-        /// The OS's reason.
-        reason: String,
+        /// The OS's (or serialport's) error.
+        #[source]
+        source: Arc<serialport::Error>,
     },
     /// The device went away or stopped acknowledging; never silently reconnected.
     #[error("rig disconnected: {0}")]
     Disconnected(String),
+    /// Reading or writing the device failed: it went away.
+    #[error("rig disconnected: {what} failed")]
+    Io {
+        /// `read` or `write`.
+        what: &'static str,
+        /// The OS's error.
+        #[source]
+        source: Arc<std::io::Error>,
+    },
     /// The MCU sent something that does not parse.
     #[error("protocol error: {0}")]
     Protocol(String),
@@ -62,6 +75,13 @@ pub enum LinkError {
     /// The motion does not fit the axis limits; nothing was moved.
     #[error("refused before any motion: {0}")]
     Limits(String),
+}
+
+/// Errors compare by what they say (the OS errors they wrap have no equality).
+impl PartialEq for LinkError {
+    fn eq(&self, other: &Self) -> bool {
+        std::mem::discriminant(self) == std::mem::discriminant(other) && self.to_string() == other.to_string()
+    }
 }
 
 /// A link to the motion firmware: send host messages, receive MCU messages

@@ -9,6 +9,7 @@
 use std::collections::VecDeque;
 use std::io::ErrorKind;
 use std::path::Path;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use firmware_protocol::frame::{encode_reset, Decoder};
@@ -65,7 +66,7 @@ impl SerialLink {
             .open()
             .map_err(|e| LinkError::Open {
                 device: name.clone(),
-                reason: e.to_string(),
+                source: Arc::new(e),
             })?;
         let (tx, out_rx) = mpsc::channel(64);
         let thread_clock = clock.clone();
@@ -79,7 +80,10 @@ impl SerialLink {
             })
             .map_err(|e| LinkError::Open {
                 device: name,
-                reason: e.to_string(),
+                source: Arc::new(serialport::Error::new(
+                    serialport::ErrorKind::Io(e.kind()),
+                    e.to_string(),
+                )),
             })?;
         Ok(Self {
             tx,
@@ -124,8 +128,10 @@ impl MotionLink for SerialLink {
 
 /// Writes bytes to the device; a failed write means the device is gone.
 fn send(port: &mut Box<dyn serialport::SerialPort>, bytes: &[u8]) -> Result<(), LinkError> {
-    port.write_all(bytes)
-        .map_err(|e| LinkError::Disconnected(format!("write failed: {e}")))
+    port.write_all(bytes).map_err(|e| LinkError::Io {
+        what: "write",
+        source: Arc::new(e),
+    })
 }
 
 /// The spacing of link-reset frames (spec section 3.1).
@@ -162,7 +168,12 @@ fn reset_link(port: &mut Box<dyn serialport::SerialPort>, decoder: &mut Decoder)
                 }
             }
             Err(e) if is_quiet(&e) => {}
-            Err(e) => return Err(LinkError::Disconnected(format!("read failed: {e}"))),
+            Err(e) => {
+                return Err(LinkError::Io {
+                    what: "read",
+                    source: Arc::new(e),
+                })
+            }
         }
     }
     Err(LinkError::Timeout("the MCU's answer to a link reset"))
@@ -291,7 +302,12 @@ fn io_thread(
                 }
             }
             Err(e) if is_quiet(&e) => {}
-            Err(e) => return close(LinkError::Disconnected(format!("read failed: {e}"))),
+            Err(e) => {
+                return close(LinkError::Io {
+                    what: "read",
+                    source: Arc::new(e),
+                })
+            }
         }
     }
 }
