@@ -36,6 +36,9 @@ impl QemuMcu {
         Self::start_with(image, log, &[])
     }
 
+    /// The SCHED_FIFO priority of QEMU: below the serial link's ([`crate::realtime::FIFO_PRIORITY`]).
+    pub const FIFO_PRIORITY: u8 = QEMU_FIFO_PRIORITY;
+
     /// As [`QemuMcu::start`], with more QEMU arguments (`-icount shift=0` for a measurement).
     pub fn start_with(image: &Path, log: &Path, extra: &[&str]) -> anyhow::Result<Self> {
         if !image.is_file() {
@@ -44,7 +47,23 @@ impl QemuMcu {
                 image.display()
             );
         }
-        let mut child = Command::new("qemu-system-arm")
+        // The emulated MCU must not be descheduled by the PC's load more than a real
+        // one is: QEMU runs at SCHED_FIFO where allowed, below the host's serial link
+        // (which must always preempt it). Not under -icount: a measurement runs as it is.
+        let realtime = extra.is_empty() && realtime_allowed();
+        let mut cmd = if realtime {
+            let mut c = Command::new("chrt");
+            c.args(["-f", &QEMU_FIFO_PRIORITY.to_string(), "qemu-system-arm"]);
+            c
+        } else {
+            Command::new("qemu-system-arm")
+        };
+        if realtime {
+            tracing::info!(priority = QEMU_FIFO_PRIORITY, "QEMU at real-time priority (SCHED_FIFO)");
+        } else if extra.is_empty() {
+            tracing::warn!("QEMU at normal priority (SCHED_FIFO not allowed): a busy PC delays the emulated MCU");
+        }
+        let mut child = cmd
             .process_group(0)
             .args([
                 "-M",
@@ -130,4 +149,17 @@ impl Drop for QemuMcu {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// QEMU's SCHED_FIFO priority.
+const QEMU_FIFO_PRIORITY: u8 = crate::realtime::FIFO_PRIORITY - 10;
+
+/// `chrt -f` works here (root, `CAP_SYS_NICE` or an `rtprio` limit).
+fn realtime_allowed() -> bool {
+    Command::new("chrt")
+        .args(["-f", &QEMU_FIFO_PRIORITY.to_string(), "true"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
 }

@@ -172,6 +172,13 @@ fn run(
     let mut buf = [0u8; 4096];
     let mut stream = EventStream::default();
     let mut position = [0i32; 3];
+    // The event stream is the MCU's own output: a reader that falls behind
+    // would back it up into the firmware (its UART1 blocks). So this thread
+    // runs at real-time priority and never waits for a reader of the record.
+    if let tetherlab::realtime::Priority::Normal(why) = tetherlab::realtime::raise_current_thread() {
+        eprintln!("tetherlab-sim: the MCU event reader runs at normal priority (SCHED_FIFO not allowed: {why})");
+    }
+    let mut pending = Record::default();
     while !stop.load(Ordering::SeqCst) {
         let n = match port.read(&mut buf) {
             Ok(n) => n,
@@ -208,10 +215,13 @@ fn run(
             .as_mut()
             .map(|ph| ph.feed(&steps[0], release, now, hz))
             .unwrap_or_default();
-        if let Ok(mut r) = record.lock() {
-            r.add(new_truth, &steps, release);
-            r.now = r.now.max(now);
-            r.shutdowns.extend(shutdowns);
+        pending.add(new_truth, &steps, release);
+        pending.shutdowns.extend(shutdowns);
+        pending.now = pending.now.max(now);
+        if let Ok(mut r) = record.try_lock() {
+            r.merge(&mut pending);
+            r.now = r.now.max(pending.now);
+            r.shutdowns.append(&mut pending.shutdowns);
         }
     }
 }
