@@ -11,9 +11,8 @@ use std::io::Write;
 use std::os::unix::net::UnixListener;
 use std::time::{Duration, Instant};
 
-use opencv::core::{self, Mat, Point, Scalar, Size, Vector, CV_8UC3};
+use opencv::core::{self, Vector};
 use opencv::imgcodecs;
-use opencv::imgproc;
 use tetherlab::clock::WallClock;
 use tetherlab::filter::LiveEstimator;
 use tetherlab::vision::avi::AviWriter;
@@ -26,28 +25,16 @@ use tetherlab::vision::Calibration;
 const FPS: f64 = 60.0;
 const FRAMES: u64 = 600;
 
+#[path = "common/frames.rs"]
+mod frames;
+
+/// Frame `k` of the shared scene as the camera sends it (JPEG, quality 90).
 fn frame(k: u64) -> opencv::Result<Vec<u8>> {
-    let mut img = Mat::new_rows_cols_with_default(1024, 1280, CV_8UC3, Scalar::new(20.0, 18.0, 16.0, 0.0))?;
-    let t = k as f64 / FPS;
-    let c = Point::new((640.0 + 80.0 * (1.3 * t).sin()) as i32, 300);
-    let s = Point::new((640.0 + 150.0 * (0.9 * t).sin()) as i32, 700);
-    for p in [c, s] {
-        imgproc::circle(
-            &mut img,
-            p,
-            13,
-            Scalar::new(40.0, 35.0, 220.0, 0.0),
-            -1,
-            imgproc::LINE_AA,
-            0,
-        )?;
-    }
-    let mut blurred = Mat::default();
-    imgproc::gaussian_blur_def(&img, &mut blurred, Size::new(0, 0), 1.0)?;
+    let img = frames::frame(k as usize, FPS)?;
     let mut buf = Vector::<u8>::new();
     imgcodecs::imencode(
         ".jpg",
-        &blurred,
+        &img,
         &mut buf,
         &Vector::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, 90]),
     )?;
@@ -128,10 +115,7 @@ fn pct(v: &[f64], q: f64) -> f64 {
 
 fn main() -> anyhow::Result<()> {
     core::set_num_threads(1)?;
-    let cal = Calibration::from_toml_str(
-        "[camera]\nmounting = \"co-rotating\"\nwidth_px = 1280\nheight_px = 1024\n[table]\npixel_to_table = [[0.0, -0.0006, 0.7572], [-0.0006, 0.0, 0.384], [0.0, 0.0, 1.0]]\nreel_m = [0.70, 0.0]\n",
-        "bench",
-    )?;
+    let cal = frames::calibration()?;
     let jpegs: Vec<Vec<u8>> = (0..FRAMES).map(frame).collect::<opencv::Result<_>>()?;
     let period_ms = 1e3 / FPS;
     println!(

@@ -5,8 +5,7 @@
 
 use std::time::Instant;
 
-use opencv::core::{self, Mat, Point, Scalar, Size, CV_8UC3};
-use opencv::imgproc;
+use opencv::core::{self, Mat, Size};
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture, VideoWriter};
 use tetherlab::vision::detect::Detector;
@@ -18,34 +17,27 @@ use tetherlab::vision::Calibration;
 
 const FRAMES: usize = 300;
 
-fn frame(k: usize) -> opencv::Result<Mat> {
-    let mut img = Mat::new_rows_cols_with_default(1024, 1280, CV_8UC3, Scalar::new(20.0, 18.0, 16.0, 0.0))?;
-    let t = k as f64 / 60.0;
-    let c = Point::new((640.0 + 80.0 * (1.3 * t).sin()) as i32, 300);
-    let s = Point::new((640.0 + 150.0 * (0.9 * t).sin()) as i32, 700);
-    for p in [c, s] {
-        imgproc::circle(
-            &mut img,
-            p,
-            13,
-            Scalar::new(40.0, 35.0, 220.0, 0.0),
-            -1,
-            imgproc::LINE_AA,
-            0,
-        )?;
-    }
-    let mut noisy = Mat::default();
-    imgproc::gaussian_blur_def(&img, &mut noisy, Size::new(0, 0), 1.0)?;
-    Ok(noisy)
+#[path = "common/frames.rs"]
+mod frames;
+
+/// Replays `src` (track + filter) and returns frames per second.
+fn replay_rate(src: &mut dyn FrameSource, cal: &Calibration) -> anyhow::Result<f64> {
+    let t = Instant::now();
+    let opts = ReplayOptions {
+        cutoff_hz: 5.0,
+        order: 4,
+        tether_m: None,
+    };
+    let (rows, _) = replay(src, cal, &opts, |_, _| Ok(()))?;
+    Ok(rows.len() as f64 / t.elapsed().as_secs_f64())
 }
 
 fn main() -> anyhow::Result<()> {
     core::set_num_threads(1)?;
-    let cal = Calibration::from_toml_str(
-        "[camera]\nmounting = \"co-rotating\"\nwidth_px = 1280\nheight_px = 1024\n[table]\npixel_to_table = [[0.0, -0.0006, 0.7572], [-0.0006, 0.0, 0.384], [0.0, 0.0, 1.0]]\nreel_m = [0.70, 0.0]\n",
-        "bench",
-    )?;
-    let frames: Vec<Mat> = (0..FRAMES).map(frame).collect::<opencv::Result<_>>()?;
+    let cal = frames::calibration()?;
+    let frames: Vec<Mat> = (0..FRAMES)
+        .map(|k| frames::frame(k, 60.0))
+        .collect::<opencv::Result<_>>()?;
     let dir = tempfile::tempdir()?;
     let video = dir.path().join("video.avi");
     let mut w = VideoWriter::new(
@@ -83,6 +75,19 @@ fn main() -> anyhow::Result<()> {
         n += 1;
     }
     let decode_fps = f64::from(n) / t.elapsed().as_secs_f64();
+    let backend = cap.get_backend_name().unwrap_or_default();
+    // The same decoder held to one thread (FFmpeg otherwise decodes on every core):
+    // OpenCV 4.6 passes this variable's options to FFmpeg when it opens a file.
+    std::env::set_var("OPENCV_FFMPEG_CAPTURE_OPTIONS", "threads;1");
+    let mut cap1 = VideoCapture::from_file(video.display().to_string().as_str(), videoio::CAP_ANY)?;
+    std::env::remove_var("OPENCV_FFMPEG_CAPTURE_OPTIONS");
+    let t = Instant::now();
+    let mut n1 = 0;
+    while cap1.read(&mut m)? {
+        n1 += 1;
+    }
+    let decode1_fps = f64::from(n1) / t.elapsed().as_secs_f64();
+    println!("decode only, {backend}: {decode_fps:.0} fps; held to one thread: {decode1_fps:.0} fps");
 
     // imdecode (the live socket camera's decoder) on the same frames as JPEG.
     let jpegs: Vec<opencv::core::Vector<u8>> = frames
@@ -124,35 +129,12 @@ fn main() -> anyhow::Result<()> {
     let times: Vec<f64> = decoded.iter().take(4).map(|f| f.t_s).collect();
     println!("tracker on the decoded frames: {decoded_track_fps:.0} fps (frame times {times:?} s)");
 
-    let mut src = VideoFile::open(&video, None)?;
-    let t = Instant::now();
-    let (rows, _) = replay(
-        &mut src,
-        &cal,
-        &ReplayOptions {
-            cutoff_hz: 5.0,
-            order: 4,
-            tether_m: None,
-        },
-        |_, _| Ok(()),
-    )?;
-    let replay_fps = rows.len() as f64 / t.elapsed().as_secs_f64();
-
+    let replay_fps = replay_rate(&mut VideoFile::open(&video, None)?, &cal)?;
     // The same, as `tetherlab replay` runs it: decode on its own thread beside the tracking.
-    let src = Pipelined::wrap(VideoFile::open(&video, None)?, 4, Backlog::Block)?;
-    let mut src = src;
-    let t = Instant::now();
-    let (rows, _) = replay(
-        &mut src,
+    let piped_fps = replay_rate(
+        &mut Pipelined::wrap(VideoFile::open(&video, None)?, 4, Backlog::Block)?,
         &cal,
-        &ReplayOptions {
-            cutoff_hz: 5.0,
-            order: 4,
-            tether_m: None,
-        },
-        |_, _| Ok(()),
     )?;
-    let piped_fps = rows.len() as f64 / t.elapsed().as_secs_f64();
 
     println!("full-frame detection (HSV + inRange + open + connected components): {full_fps:.0} fps");
     println!(
