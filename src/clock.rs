@@ -97,7 +97,7 @@ pub struct RunClock {
 impl RunClock {
     /// Run time of MCU clock `mcu` [s].
     pub fn run_s_of_mcu(&self, mcu: f64) -> f64 {
-        (mcu - self.transit_start_clock) / self.clock_hz
+        run_s(mcu, self.transit_start_clock, self.clock_hz)
     }
 
     /// Host time of MCU clock `mcu` [s].
@@ -114,6 +114,13 @@ impl RunClock {
     pub fn run_s_of_host(&self, host_s: f64) -> f64 {
         self.run_s_of_mcu(self.mcu_of_host_s(host_s))
     }
+}
+
+/// Run time [s from the transit start] of MCU clock `mcu` [ticks], for a
+/// transit starting at `transit_start_clock` on a `clock_hz` clock: the one
+/// place that conversion is written (before the clock fit exists too).
+pub fn run_s(mcu: f64, transit_start_clock: f64, clock_hz: f64) -> f64 {
+    (mcu - transit_start_clock) / clock_hz
 }
 
 #[cfg(test)]

@@ -221,3 +221,28 @@ fn a_200_ms_stall_of_the_host_process_mid_transit_is_bridged_by_the_queued_motio
     assert!(ahead > 250.0, "only {ahead} ms of motion queued at worst");
     eprintln!("200 ms host stall: MCU saw {silence:.1} ms of silence; motion queued ahead at least {ahead:.0} ms");
 }
+
+#[test]
+fn a_real_time_dry_run_on_the_firmware_in_qemu_beside_two_busy_loops_completes() {
+    let _one = one_at_a_time();
+    let built = Command::new(repo("scripts/build-qemu-firmware"))
+        .stdout(Stdio::null())
+        .status()
+        .expect("scripts/build-qemu-firmware runs");
+    assert!(
+        built.success(),
+        "building the QEMU image failed: run scripts/setup first"
+    );
+    let image = repo(tetherlab::qemu::DEFAULT_IMAGE);
+    let tmp = tempfile::tempdir().expect("tmp");
+    let _busy = BusyLoops::start(2);
+    let args = ["--mcu", "qemu", "--qemu-firmware", image.to_str().expect("utf8")];
+    let o = dry_run(tmp.path(), "qemu-busy", &args).output().expect("run");
+    let dir = run_dir(&o);
+    let s = summary(&dir);
+    assert_eq!(s["status"], "completed", "{}: {}", dir.display(), s["reason"]);
+    eprintln!(
+        "QEMU beside two busy loops: completed, release {} ms from its schedule",
+        s["timing"]["release_error_ms"]
+    );
+}

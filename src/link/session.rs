@@ -104,7 +104,7 @@ impl StreamReport {
 
     /// Seconds from the transit start (profile t = 0) of an MCU clock value.
     pub fn run_time_s(&self, clock: f64) -> f64 {
-        (clock - self.reel.start_clock as f64) / f64::from(self.clock_hz)
+        crate::clock::run_s(clock, self.reel.start_clock as f64, f64::from(self.clock_hz))
     }
 }
 
