@@ -546,15 +546,7 @@ fn run_operates_a_rig_given_its_serial_port_and_camera() {
 #[test]
 fn a_real_time_dry_run_on_the_firmware_in_qemu_meets_the_dry_run_acceptance() {
     let _one = serial();
-    let status = Command::new(repo("scripts/build-qemu-firmware"))
-        .stdout(std::process::Stdio::null())
-        .status()
-        .expect("scripts/build-qemu-firmware runs");
-    assert!(
-        status.success(),
-        "building the QEMU image failed: run scripts/setup first"
-    );
-    let image = repo(tetherlab::qemu::DEFAULT_IMAGE);
+    let image = common::qemu_image();
     let tmp = tempfile::tempdir().expect("tmp");
     let o = tetherlab_owned(&dry_run_args(
         tmp.path(),

@@ -56,3 +56,17 @@ pub fn tetherlab(args: &[&str]) -> Output {
         .output()
         .expect("runs")
 }
+
+/// The firmware image for QEMU, built (incrementally) by `scripts/build-qemu-firmware`.
+pub fn qemu_image() -> std::path::PathBuf {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let status = Command::new(repo.join("scripts/build-qemu-firmware"))
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("scripts/build-qemu-firmware runs");
+    assert!(
+        status.success(),
+        "building the QEMU image failed: run scripts/setup first"
+    );
+    repo.join(tetherlab::qemu::DEFAULT_IMAGE)
+}
