@@ -16,7 +16,7 @@
 
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -37,7 +37,6 @@ pub struct Lockstep {
     clock_hz: f64,
     mcu: AtomicU64,
     horizon: AtomicU64,
-    stop: AtomicBool,
 }
 
 impl Lockstep {
@@ -52,16 +51,13 @@ impl Lockstep {
             clock_hz,
             mcu: AtomicU64::new(0),
             horizon: AtomicU64::new((HOLD_S * clock_hz) as u64),
-            stop: AtomicBool::new(false),
         });
+        // The reader holds only a weak handle: it ends with the last user of the lockstep.
         let weak = Arc::downgrade(&me);
         std::thread::Builder::new().name("lockstep".into()).spawn(move || {
             let mut buf = [0u8; 8];
             let mut sent = Instant::now() - Duration::from_secs(1);
             while let Some(l) = weak.upgrade() {
-                if l.stop.load(Ordering::SeqCst) {
-                    break;
-                }
                 if let Ok(8) = l.sock.recv(&mut buf) {
                     l.mcu.fetch_max(u64::from_le_bytes(buf), Ordering::SeqCst);
                 }
@@ -132,12 +128,6 @@ impl Lockstep {
 impl HostClock for Lockstep {
     fn now_s(&self) -> f64 {
         self.mcu_now() as f64 / self.clock_hz
-    }
-}
-
-impl Drop for Lockstep {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
     }
 }
 

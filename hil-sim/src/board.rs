@@ -107,6 +107,18 @@ impl SimBoard {
     pub fn take_output(&mut self) -> Vec<u8> {
         std::mem::take(&mut self.out)
     }
+
+    /// What the motors and the clamp did since last taken, for the physics:
+    /// the executed steps per axis, and the clock of the first clamp release.
+    pub fn take_motion(&mut self) -> ([Vec<(u64, i32)>; AXES], Option<u64>) {
+        let steps = std::mem::take(&mut self.steps);
+        let release = self
+            .pins
+            .drain(..)
+            .find(|&(pin, hold, _)| pin == Pin::Clamp && !hold)
+            .map(|p| p.2);
+        (steps, release)
+    }
 }
 
 impl Steppers for SimBoard {

@@ -65,8 +65,10 @@ pub struct Camera {
     /// Sensor noise frames (CV_16SC3), drawn once and cycled: drawing
     /// Gaussian noise for every pixel of every frame dominated the render time.
     noise: Vec<Mat>,
-    /// The blurred background plus each noise frame, made on first use.
-    backgrounds: std::sync::Mutex<std::collections::HashMap<usize, Mat>>,
+    /// The background as blurred (a constant image blurs to itself), alone
+    /// and plus each noise frame: what a frame is away from the markers.
+    background: Mat,
+    noisy_backgrounds: Vec<Mat>,
 }
 
 /// The pixel rectangles to redraw: each splat's bounding box grown by
@@ -132,12 +134,23 @@ impl Camera {
                 noise.push(m);
             }
         }
+        let background =
+            Mat::new_rows_cols_with_default(hgt, w, CV_8UC3, Scalar::new(18.0, 18.0, 22.0, 0.0)).unwrap_or_default();
+        let noisy_backgrounds = noise
+            .iter()
+            .map_while(|n| {
+                let mut sum = Mat::default();
+                core::add(&background, n, &mut sum, &core::no_array(), CV_8UC3).ok()?;
+                Some(sum)
+            })
+            .collect();
         Self {
             cal: cal.clone(),
             h_inv: h.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity),
             opts,
             noise,
-            backgrounds: Default::default(),
+            background,
+            noisy_backgrounds,
         }
     }
 
@@ -178,8 +191,11 @@ impl Camera {
         }
         discs.extend(self.opts.distractors.iter().copied());
         let splats: Vec<Vec<(i32, i32, f32)>> = discs.iter().map(|&(c, r)| self.splat(c, r)).collect();
-        let noise = self.noise.get((index % NOISE_BANK) as usize);
-        let mut out = self.background(noise)?;
+        let k = (index % NOISE_BANK) as usize;
+        let (noise, mut out) = match (self.noise.get(k), self.noisy_backgrounds.get(k)) {
+            (Some(n), Some(bg)) => (Some(n), bg.try_clone()?),
+            _ => (None, self.background.try_clone()?),
+        };
         // The blur reaches 3 sigma (OpenCV's kernel); twice that keeps patch edges at the background.
         let margin = 2 * (3.0 * self.opts.blur_px).ceil() as i32 + 2;
         for roi in patches(&splats, margin, w, h) {
@@ -219,37 +235,11 @@ impl Camera {
         Ok(out)
     }
 
-    /// The background frame with noise `noise` (blurred background plus noise, once per bank entry).
-    fn background(&self, noise: Option<&Mat>) -> opencv::Result<Mat> {
-        let k = noise.map_or(usize::MAX, |n| {
-            self.noise.iter().position(|m| std::ptr::eq(m, n)).unwrap_or(0)
-        });
-        let mut cache = self
-            .backgrounds
-            .lock()
-            .map_err(|_| opencv::Error::new(core::StsError, "poisoned"))?;
-        if let Some(m) = cache.get(&k) {
-            return m.try_clone();
-        }
-        let (w, h) = (self.cal.camera.width_px as i32, self.cal.camera.height_px as i32);
-        let bg = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::new(18.0, 18.0, 22.0, 0.0))?;
-        let m = match noise {
-            Some(n) => {
-                let mut sum = Mat::default();
-                core::add(&bg, n, &mut sum, &core::no_array(), CV_8UC3)?;
-                sum
-            }
-            None => bg,
-        };
-        let out = m.try_clone()?;
-        cache.insert(k, m);
-        Ok(out)
-    }
-
     /// A disc's image as bilinear splats `(x, y, coverage)`: a fine grid of
     /// table points (a quarter pixel apart) projected through the lens, edges included.
     fn splat(&self, c: [f64; 2], r: f64) -> Vec<(i32, i32, f32)> {
-        let r_px = (self.image_area(c, r) / std::f64::consts::PI).sqrt();
+        let area_px = self.image_area(c, r);
+        let r_px = (area_px / std::f64::consts::PI).sqrt();
         let n = ((4.0 * r_px).ceil() as usize).clamp(8, 120);
         let mut samples = 0usize;
         let mut acc: Vec<(i32, i32, f32)> = Vec::new();
@@ -274,7 +264,7 @@ impl Camera {
             }
         }
         // Normalise: the disc's image area in pixels spread over its samples.
-        let per_sample = (self.image_area(c, r) / samples.max(1) as f64) as f32;
+        let per_sample = (area_px / samples.max(1) as f64) as f32;
         for p in &mut acc {
             p.2 *= per_sample;
         }

@@ -140,11 +140,7 @@ impl External {
 
     /// What the event stream showed of the link (its shutdowns), without copying the steps and truth.
     pub fn link_report(&self, clock_hz: f64) -> crate::runtime::LinkReport {
-        let light = self.record.lock().map(|r| Record {
-            shutdowns: r.shutdowns.clone(),
-            ..Record::default()
-        });
-        light.map(|r| r.link_report(clock_hz)).unwrap_or_default()
+        crate::runtime::link_report_of(&self.record, clock_hz)
     }
 
     /// The physics' truth for the camera.

@@ -26,7 +26,7 @@ use tetherlab::dynamics::Model;
 use tetherlab::link::{LinkError, MotionLink};
 use tetherlab::vision::source::{Frame, FrameClock, FrameSource, SourceError};
 
-use crate::board::{Pin, SimBoard};
+use crate::board::SimBoard;
 use crate::camera::Camera;
 use crate::physics::Physics;
 use crate::runtime::{Record, TruthSource};
@@ -157,13 +157,7 @@ impl InProcessRig {
                 }
             }
         }
-        let steps = std::mem::take(&mut c.board.steps);
-        let release = c
-            .board
-            .pins
-            .drain(..)
-            .find(|&(pin, hold, _)| pin == Pin::Clamp && !hold)
-            .map(|p| p.2);
+        let (steps, release) = c.board.take_motion();
         let truth = c.physics.feed(&steps[0], release, c.now, c.hz);
         if let Ok(mut r) = self.record.lock() {
             r.add(truth, &steps, release);

@@ -19,7 +19,7 @@ use firmware_protocol::message::ShutdownReason;
 use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
-use crate::board::{Pin, Rng, SimBoard};
+use crate::board::{Rng, SimBoard};
 use crate::physics::{Physics, Truth};
 use tetherlab::lockstep::SimEnd;
 
@@ -200,14 +200,7 @@ impl Sim {
 
     /// The link as the MCU saw it so far, without copying the steps and truth.
     pub fn link_report(&self, clock_hz: f64) -> LinkReport {
-        let light = self.record.lock().map(|r| Record {
-            host_gaps: r.host_gaps.clone(),
-            longest_loop_gap_us: r.longest_loop_gap_us,
-            shutdowns: r.shutdowns.clone(),
-            stats: r.stats,
-            ..Record::default()
-        });
-        light.map(|r| r.link_report(clock_hz)).unwrap_or_default()
+        link_report_of(&self.record, clock_hz)
     }
 
     /// A handle on the physics' truth for other threads (the camera).
@@ -264,6 +257,19 @@ impl TruthSource {
     pub fn mcu_now(&self) -> u64 {
         self.0.lock().map(|r| r.now).unwrap_or(0)
     }
+}
+
+/// The link report of a record shared with a runtime: the link's fields are
+/// copied under the lock (not the steps and truth), the report made outside it.
+pub(crate) fn link_report_of(record: &Mutex<Record>, clock_hz: f64) -> LinkReport {
+    let light = record.lock().map(|r| Record {
+        host_gaps: r.host_gaps.clone(),
+        longest_loop_gap_us: r.longest_loop_gap_us,
+        shutdowns: r.shutdowns.clone(),
+        stats: r.stats,
+        ..Record::default()
+    });
+    light.map(|r| r.link_report(clock_hz)).unwrap_or_default()
 }
 
 /// One direction of the faulty wire: frames waiting for their delivery time.
@@ -409,12 +415,7 @@ fn run(
                 Err(_) => unsent.clear(),
             }
         }
-        let steps = std::mem::take(&mut board.steps);
-        let release = board
-            .pins
-            .drain(..)
-            .find(|&(pin, hold, _)| pin == Pin::Clamp && !hold)
-            .map(|p| p.2);
+        let (steps, release) = board.take_motion();
         let new_truth = physics
             .as_mut()
             .map(|ph| ph.feed(&steps[0], release, now, hz))

@@ -87,7 +87,7 @@ impl<L: MotionLink> Rig<L> {
         }
         let mut end_kind = StreamEnd::Completed;
         let mut stats = StreamStats {
-            queue_cover_s: super::queue_cover_s(&report, &self.info),
+            queue_cover_s: shaft.queue_cover_ticks().min(reel.queue_cover_ticks()) / hz,
             ..StreamStats::default()
         };
         let mut shaft_log: std::collections::VecDeque<(u64, i32)> = Default::default();
