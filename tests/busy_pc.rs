@@ -21,29 +21,9 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
-
 /// The paper rig observed for half an orbit, and a 3.6 s constant-speed descent.
 fn inputs(dir: &Path) -> (PathBuf, PathBuf) {
-    let text = std::fs::read_to_string(repo("calibration/paper-rig.toml")).expect("paper rig");
-    let cal = repo("calibration/paper-camera.toml");
-    let text = text.replace("observe_orbits = 2.0", "observe_orbits = 0.5").replace(
-        "calibration = \"paper-camera.toml\"",
-        &format!("calibration = {:?}", cal.display().to_string()),
-    );
-    let cfg = dir.join("rig.toml");
-    std::fs::write(&cfg, text).expect("write");
-    let (tf, v) = (3.6, 0.32 / 3.6);
-    let mut s = String::from("t_s,L1_m,L1dot_mps\n");
-    for k in 0..=100 {
-        let t = tf * f64::from(k) / 100.0;
-        s.push_str(&format!("{t},{},{v}\n", 0.04 + v * t));
-    }
-    let profile = dir.join("descent.csv");
-    std::fs::write(&profile, s).expect("write");
-    (cfg, profile)
+    (common::short_config(dir, 0.5), common::descent(dir, 3.6))
 }
 
 fn dry_run(dir: &Path, name: &str, extra: &[&str]) -> Command {
@@ -225,15 +205,7 @@ fn a_200_ms_stall_of_the_host_process_mid_transit_is_bridged_by_the_queued_motio
 #[test]
 fn a_real_time_dry_run_on_the_firmware_in_qemu_beside_two_busy_loops_completes() {
     let _one = one_at_a_time();
-    let built = Command::new(repo("scripts/build-qemu-firmware"))
-        .stdout(Stdio::null())
-        .status()
-        .expect("scripts/build-qemu-firmware runs");
-    assert!(
-        built.success(),
-        "building the QEMU image failed: run scripts/setup first"
-    );
-    let image = repo(tetherlab::qemu::DEFAULT_IMAGE);
+    let image = common::qemu_image();
     let tmp = tempfile::tempdir().expect("tmp");
     let _busy = BusyLoops::start(2);
     let args = ["--mcu", "qemu", "--qemu-firmware", image.to_str().expect("utf8")];

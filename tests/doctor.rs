@@ -89,17 +89,9 @@ fn doctor_names_a_config_that_disagrees_with_the_controller() {
 
 #[test]
 fn doctor_describes_the_firmware_in_qemu() {
-    let status = Command::new(repo("scripts/build-qemu-firmware"))
-        .stdout(Stdio::null())
-        .status()
-        .expect("scripts/build-qemu-firmware runs");
-    assert!(
-        status.success(),
-        "building the QEMU image failed: run scripts/setup first"
-    );
+    let image = common::qemu_image();
     let tmp = tempfile::tempdir().expect("tmp");
-    let qemu = tetherlab::qemu::QemuMcu::start(&repo(tetherlab::qemu::DEFAULT_IMAGE), &tmp.path().join("qemu.log"))
-        .expect("QEMU boots");
+    let qemu = tetherlab::qemu::QemuMcu::start(&image, &tmp.path().join("qemu.log")).expect("QEMU boots");
     let port = qemu.device.display().to_string();
     let o = tetherlab(&["doctor", "--port", &port, "--jog", "reel:+25"]);
     let out = stdout(&o);

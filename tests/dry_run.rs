@@ -11,7 +11,7 @@ use std::process::{Command, Output};
 use std::sync::Mutex;
 use std::time::Duration;
 
-use common::tetherlab;
+use common::{descent, short_config, tetherlab};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -91,35 +91,6 @@ fn assert_dry_run_acceptance(name: &str, s: &serde_json::Value) -> (f64, f64) {
 
 fn f(v: &serde_json::Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
-}
-
-/// The paper rig with a shorter observation and the calibration by absolute path.
-fn short_config(dir: &Path, observe_orbits: f64) -> PathBuf {
-    let text = std::fs::read_to_string(repo("calibration/paper-rig.toml")).expect("paper rig");
-    let cal = repo("calibration/paper-camera.toml");
-    let text = text
-        .replace("observe_orbits = 2.0", &format!("observe_orbits = {observe_orbits}"))
-        .replace(
-            "calibration = \"paper-camera.toml\"",
-            &format!("calibration = {:?}", cal.display().to_string()),
-        );
-    assert!(text.contains(&format!("observe_orbits = {observe_orbits}")));
-    let p = dir.join("rig.toml");
-    std::fs::write(&p, text).expect("write");
-    p
-}
-
-/// A constant-speed descent of the paper rig, 0.04 -> 0.36 m in `tf_s`.
-fn descent(dir: &Path, tf_s: f64) -> PathBuf {
-    let p = dir.join(format!("descent_{tf_s}.csv"));
-    let v = 0.32 / tf_s;
-    let mut s = String::from("t_s,L1_m,L1dot_mps\n");
-    for k in 0..=100 {
-        let t = tf_s * f64::from(k) / 100.0;
-        s.push_str(&format!("{t},{},{v}\n", 0.04 + v * t));
-    }
-    std::fs::write(&p, s).expect("write");
-    p
 }
 
 /// `dry-run` arguments for a constant-speed 3.6 s descent on the paper rig

@@ -70,3 +70,34 @@ pub fn qemu_image() -> std::path::PathBuf {
     );
     repo.join(tetherlab::qemu::DEFAULT_IMAGE)
 }
+
+/// The paper rig with a shorter observation and the calibration by absolute path.
+pub fn short_config(dir: &std::path::Path, observe_orbits: f64) -> std::path::PathBuf {
+    let text =
+        std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/paper-rig.toml"))
+            .expect("paper rig");
+    let cal = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/paper-camera.toml");
+    let text = text
+        .replace("observe_orbits = 2.0", &format!("observe_orbits = {observe_orbits}"))
+        .replace(
+            "calibration = \"paper-camera.toml\"",
+            &format!("calibration = {:?}", cal.display().to_string()),
+        );
+    assert!(text.contains(&format!("observe_orbits = {observe_orbits}")));
+    let p = dir.join("rig.toml");
+    std::fs::write(&p, text).expect("write");
+    p
+}
+
+/// A constant-speed descent of the paper rig, 0.04 -> 0.36 m in `tf_s`.
+pub fn descent(dir: &std::path::Path, tf_s: f64) -> std::path::PathBuf {
+    let p = dir.join(format!("descent_{tf_s}.csv"));
+    let v = 0.32 / tf_s;
+    let mut s = String::from("t_s,L1_m,L1dot_mps\n");
+    for k in 0..=100 {
+        let t = tf_s * f64::from(k) / 100.0;
+        s.push_str(&format!("{t},{},{v}\n", 0.04 + v * t));
+    }
+    std::fs::write(&p, s).expect("write");
+    p
+}
