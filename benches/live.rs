@@ -79,6 +79,7 @@ fn run(jpegs: &[Vec<u8>], cal: &Calibration, pipelined: bool) -> anyhow::Result<
         Box::new(Pipelined::open(
             Box::new(move || Ok(Box::new(SocketCamera::connect(&path, Duration::from_secs(5))?) as _)),
             3,
+            1,
             Backlog::Shed,
         )?)
     } else {

@@ -9,7 +9,8 @@ use opencv::core::{self, Mat, Size};
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture, VideoWriter};
 use tetherlab::vision::detect::Detector;
-use tetherlab::vision::pipeline::{Backlog, Pipelined};
+use tetherlab::vision::jpeg::JpegDecoder;
+use tetherlab::vision::pipeline::{self, Backlog, Pipelined};
 use tetherlab::vision::replay::{replay, ReplayOptions};
 use tetherlab::vision::source::{FrameSource, VideoFile};
 use tetherlab::vision::track::Tracker;
@@ -108,18 +109,33 @@ fn main() -> anyhow::Result<()> {
         std::hint::black_box(opencv::imgcodecs::imdecode(j, opencv::imgcodecs::IMREAD_COLOR)?);
     }
     println!("imdecode: {:.0} fps", jpegs.len() as f64 / t.elapsed().as_secs_f64());
+    let mut jpeg = JpegDecoder::new()?;
+    let t = Instant::now();
+    for j in &jpegs {
+        std::hint::black_box(jpeg.decode(j.as_slice())?);
+    }
+    println!(
+        "JpegDecoder (TurboJPEG; the live stream's and replay's decoder): {:.0} fps",
+        jpegs.len() as f64 / t.elapsed().as_secs_f64()
+    );
 
+    // Replay's reader alone, one thread: the AVI's chunks, decoded, stamped.
+    let mut src = VideoFile::open(&video, None)?;
+    let (t, mut k) = (Instant::now(), 0);
+    while let Some(f) = src.next_frame()? {
+        std::hint::black_box(f);
+        k += 1;
+    }
+    println!(
+        "VideoFile decode-only, one thread (the AVI's chunks + JpegDecoder + frame times): {:.0} fps",
+        f64::from(k) / t.elapsed().as_secs_f64()
+    );
     // Tracking alone, on the decoded frames with their recorded times.
     let mut src = VideoFile::open(&video, None)?;
     let mut decoded = Vec::new();
-    let t = Instant::now();
     while let Some(f) = src.next_frame()? {
         decoded.push(f);
     }
-    println!(
-        "VideoFile (decode + frame times): {:.0} fps",
-        decoded.len() as f64 / t.elapsed().as_secs_f64()
-    );
     let mut tracker = Tracker::new(&cal, None)?;
     let t = Instant::now();
     for f in &decoded {
@@ -132,7 +148,12 @@ fn main() -> anyhow::Result<()> {
     let replay_fps = replay_rate(&mut VideoFile::open(&video, None)?, &cal)?;
     // The same, as `tetherlab replay` runs it: decode on its own thread beside the tracking.
     let piped_fps = replay_rate(
-        &mut Pipelined::wrap(VideoFile::open(&video, None)?, 4, Backlog::Block)?,
+        &mut Pipelined::wrap(
+            VideoFile::open(&video, None)?,
+            4,
+            pipeline::one_per_core(),
+            Backlog::Block,
+        )?,
         &cal,
     )?;
 
@@ -141,14 +162,14 @@ fn main() -> anyhow::Result<()> {
         "ROI tracker: {roi_fps:.0} fps ({:.1}x the full-frame pass)",
         roi_fps / full_fps
     );
-    println!("decode only ({n} MJPG frames): {decode_fps:.0} fps");
+    println!("decode only ({n} MJPG frames, {backend}): {decode_fps:.0} fps; held to one thread: {decode1_fps:.0} fps");
     println!(
-        "replay single-threaded (decode + track + filter): {replay_fps:.0} fps = {:.0} % of decode-only",
-        100.0 * replay_fps / decode_fps
+        "replay single-threaded (decode + track + filter): {replay_fps:.0} fps = {:.0} % of single-threaded decode-only",
+        100.0 * replay_fps / decode1_fps
     );
     println!(
-        "replay, decode pipelined beside tracking (as `tetherlab replay`): {piped_fps:.0} fps = {:.0} % of decode-only (target >= 100 %)",
-        100.0 * piped_fps / decode_fps
+        "replay, decode pipelined beside tracking (as `tetherlab replay`): {piped_fps:.0} fps = {:.0} % of single-threaded decode-only (target >= 100 %)",
+        100.0 * piped_fps / decode1_fps
     );
     Ok(())
 }

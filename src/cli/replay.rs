@@ -11,7 +11,7 @@ use opencv::prelude::*;
 use opencv::videoio::VideoWriter;
 
 use tetherlab::plot::{plot_angles, AngleSeries};
-use tetherlab::vision::pipeline::{Backlog, Pipelined};
+use tetherlab::vision::pipeline::{self, Backlog, Pipelined};
 use tetherlab::vision::replay::{annotate, replay, write_tracking_csv, ReplayError, ReplayOptions};
 use tetherlab::vision::source::{FrameSource, VideoFile};
 use tetherlab::vision::Calibration;
@@ -48,7 +48,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let file = VideoFile::open(&args.video, args.timestamps.as_deref())?;
     let fps = file.fps().max(1.0);
     // Decode on a thread of its own beside the tracking; a recording drops nothing.
-    let mut source = Pipelined::wrap(file, 4, Backlog::Block)?;
+    let mut source = Pipelined::wrap(file, 4, pipeline::one_per_core(), Backlog::Block)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let bar = indicatif::ProgressBar::new(source.len_hint().unwrap_or(0));
     bar.set_style(

@@ -171,7 +171,9 @@ fn capture(
     report: &mut CaptureReport,
 ) -> anyhow::Result<()> {
     // Decode on a thread of its own, three frames ahead of the tracking here.
-    let mut source = Pipelined::open(open, 3, backlog)?;
+    // One decoder: a live camera's frame decodes in a fraction of its period,
+    // and the other core belongs to the link and the tracking.
+    let mut source = Pipelined::open(open, 3, 1, backlog)?;
     let clock = source.clock();
     let first = source.next_frame()?.context("the camera gave no frame")?;
     let (w, h) = (first.image.cols(), first.image.rows());

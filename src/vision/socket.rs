@@ -15,13 +15,11 @@
 use std::io::{ErrorKind, Read};
 use std::os::unix::net::UnixStream;
 use std::path::Path;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use opencv::core::Vector;
-use opencv::imgcodecs;
-use opencv::prelude::*;
-
-use super::source::{Frame, FrameClock, FrameSource, SourceError};
+use super::jpeg::JpegDecoder;
+use super::source::{EncodedFrame, Fetched, Frame, FrameClock, FrameSource, SourceError};
 
 /// Header size [bytes].
 pub const HEADER_LEN: usize = 52;
@@ -77,7 +75,10 @@ pub fn decode_header(b: &[u8; HEADER_LEN]) -> Option<FrameHeader> {
 #[derive(Debug)]
 pub struct SocketCamera {
     path: String,
+    /// The same, shared by the frames it hands out encoded.
+    origin: Arc<str>,
     conn: UnixStream,
+    jpeg: JpegDecoder,
 }
 
 impl SocketCamera {
@@ -95,7 +96,17 @@ impl SocketCamera {
                             device: name.clone(),
                             reason: e.to_string(),
                         })?;
-                    return Ok(Self { path: name, conn });
+                    let jpeg = JpegDecoder::new().map_err(|e| SourceError::Decode {
+                        path: name.clone(),
+                        frame: 0,
+                        source: e,
+                    })?;
+                    return Ok(Self {
+                        origin: name.as_str().into(),
+                        path: name,
+                        conn,
+                        jpeg,
+                    });
                 }
                 Err(e) if start.elapsed() >= wait => {
                     return Err(SourceError::Device {
@@ -146,25 +157,25 @@ impl FrameSource for SocketCamera {
     }
 
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        match self.fetch()? {
+            Some(Fetched::Encoded(e)) => e.decode(&mut self.jpeg).map(Some),
+            Some(Fetched::Frame(f)) => Ok(Some(f)),
+            None => Ok(None),
+        }
+    }
+
+    fn fetch(&mut self) -> Result<Option<Fetched>, SourceError> {
         let Some((h, jpeg)) = self.read_raw()? else {
             return Ok(None);
         };
-        let image = imgcodecs::imdecode(&Vector::<u8>::from_slice(&jpeg), imgcodecs::IMREAD_COLOR).map_err(|e| {
-            SourceError::Read {
-                path: self.path.clone(),
-                source: e,
-            }
-        })?;
-        if image.empty() {
-            return Err(self.fail(format!("frame {} is not a decodable JPEG", h.index)));
-        }
-        Ok(Some(Frame {
-            image,
+        Ok(Some(Fetched::Encoded(EncodedFrame {
+            jpeg,
             index: h.index,
             t_s: h.t_s,
             truth: h.truth,
-            jpeg: Some(jpeg),
-        }))
+            keep_jpeg: true,
+            origin: self.origin.clone(),
+        })))
     }
 
     fn len_hint(&self) -> Option<u64> {

@@ -4,10 +4,14 @@
 //! implement the same trait.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use opencv::core::Mat;
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
+
+use super::avi::{AviError, MjpegAvi};
+use super::jpeg::{JpegDecoder, JpegError};
 
 /// A frame and when it was taken.
 #[derive(Debug)]
@@ -22,6 +26,51 @@ pub struct Frame {
     pub truth: Option<[f64; 3]>,
     /// The JPEG the image was decoded from, when the camera sends JPEG (recorded as is).
     pub jpeg: Option<Vec<u8>>,
+}
+
+/// A frame as its camera encoded it, to be decoded on any thread
+/// ([`super::pipeline::Pipelined`] decodes several at once).
+#[derive(Debug)]
+pub struct EncodedFrame {
+    /// The JPEG.
+    pub jpeg: Vec<u8>,
+    /// As [`Frame::index`].
+    pub index: u64,
+    /// As [`Frame::t_s`].
+    pub t_s: f64,
+    /// As [`Frame::truth`].
+    pub truth: Option<[f64; 3]>,
+    /// Whether the decoded [`Frame::jpeg`] keeps the JPEG (to record it as is).
+    pub keep_jpeg: bool,
+    /// The source, for errors.
+    pub origin: Arc<str>,
+}
+
+impl EncodedFrame {
+    /// Decodes it with `jpeg`.
+    pub fn decode(self, jpeg: &mut JpegDecoder) -> Result<Frame, SourceError> {
+        let image = jpeg.decode(&self.jpeg).map_err(|e| SourceError::Decode {
+            path: self.origin.to_string(),
+            frame: self.index,
+            source: e,
+        })?;
+        Ok(Frame {
+            image,
+            index: self.index,
+            t_s: self.t_s,
+            truth: self.truth,
+            jpeg: self.keep_jpeg.then_some(self.jpeg),
+        })
+    }
+}
+
+/// What a source read: a frame, or one still encoded.
+#[derive(Debug)]
+pub enum Fetched {
+    /// Decoded already.
+    Frame(Frame),
+    /// Still JPEG.
+    Encoded(EncodedFrame),
 }
 
 /// Which clock a source stamps its frames with.
@@ -45,6 +94,11 @@ pub trait FrameSource {
     /// `false` at the end. The default decodes and drops it.
     fn skip_frame(&mut self) -> Result<bool, SourceError> {
         Ok(self.next_frame()?.is_some())
+    }
+    /// The next frame, left encoded where the source can (so that the
+    /// caller decodes it, on any thread); `None` at the end. The default decodes.
+    fn fetch(&mut self) -> Result<Option<Fetched>, SourceError> {
+        Ok(self.next_frame()?.map(Fetched::Frame))
     }
     /// The clock of [`Frame::t_s`].
     fn clock(&self) -> FrameClock {
@@ -76,6 +130,19 @@ pub enum SourceError {
         /// Why.
         reason: String,
     },
+    /// An MJPEG AVI that cannot be read.
+    #[error(transparent)]
+    Avi(#[from] AviError),
+    /// A frame that does not decode.
+    #[error("{path}: frame {frame}: {source}")]
+    Decode {
+        /// The video or stream.
+        path: String,
+        /// Frame number.
+        frame: u64,
+        /// The decoder's error.
+        source: JpegError,
+    },
     /// OpenCV failed while reading.
     #[error("reading {path}: {source}")]
     Read {
@@ -89,12 +156,23 @@ pub enum SourceError {
 /// A video file (MJPG AVI, MP4, an image sequence pattern such as `img_%04d.png`).
 #[derive(Debug)]
 pub struct VideoFile {
-    path: String,
-    cap: VideoCapture,
+    path: Arc<str>,
+    reader: Reader,
+    /// Decodes the frames of an MJPEG AVI read by [`VideoFile::next_frame`].
+    jpeg: JpegDecoder,
     times: Option<Vec<(u64, f64)>>,
     fps: f64,
     read: u64,
     count: Option<u64>,
+}
+
+/// Who reads the file.
+#[derive(Debug)]
+enum Reader {
+    /// An MJPEG AVI: its JPEG frames, decoded as the live path decodes them.
+    Mjpeg(MjpegAvi),
+    /// Anything else OpenCV (FFmpeg) opens.
+    OpenCv(VideoCapture),
 }
 
 impl VideoFile {
@@ -102,39 +180,52 @@ impl VideoFile {
     /// from `frame_times.csv` beside the video if present, else the container.
     pub fn open(path: &Path, timestamps: Option<&Path>) -> Result<Self, SourceError> {
         let name = path.display().to_string();
-        // An MJPEG AVI is read by OpenCV's own reader first: it decodes with
-        // the same JPEG library as live capture, so a replay of a pass-through
-        // recording sees exactly the live images (FFmpeg's decoder differs in
-        // the last bit). Anything else, or an AVI without an index, goes to FFmpeg.
+        // An MJPEG AVI (every run's recording) is read chunk by chunk and its
+        // frames decoded with the live stream's decoder, so that a replay sees
+        // exactly the images the live tracker saw, and fast. Anything else goes
+        // to OpenCV.
         let is_avi = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("avi"));
-        let own = is_avi
-            .then(|| VideoCapture::from_file(&name, videoio::CAP_OPENCV_MJPEG).ok())
-            .flatten()
-            .filter(|c| c.is_opened().unwrap_or(false));
-        let cap = match own {
-            Some(c) => c,
-            None => VideoCapture::from_file(&name, videoio::CAP_ANY).map_err(|e| SourceError::Read {
-                path: name.clone(),
-                source: e,
-            })?,
+        let mjpeg = match is_avi.then(|| MjpegAvi::open(path)) {
+            Some(Ok(avi)) => Some(avi),
+            Some(Err(AviError::NotMjpeg { .. })) | None => None,
+            Some(Err(e)) => return Err(e.into()),
         };
-        if !cap.is_opened().unwrap_or(false) {
-            return Err(SourceError::Open(name));
-        }
+        let jpeg = JpegDecoder::new().map_err(|e| SourceError::Decode {
+            path: name.clone(),
+            frame: 0,
+            source: e,
+        })?;
+        let (reader, fps, count) = match mjpeg {
+            Some(avi) => {
+                let (fps, count) = (avi.fps(), avi.frame_count());
+                (Reader::Mjpeg(avi), fps, count)
+            }
+            None => {
+                let cap = VideoCapture::from_file(&name, videoio::CAP_ANY).map_err(|e| SourceError::Read {
+                    path: name.clone(),
+                    source: e,
+                })?;
+                if !cap.is_opened().unwrap_or(false) {
+                    return Err(SourceError::Open(name));
+                }
+                let fps = cap.get(videoio::CAP_PROP_FPS).unwrap_or(0.0);
+                let count = cap
+                    .get(videoio::CAP_PROP_FRAME_COUNT)
+                    .ok()
+                    .filter(|c| *c > 0.0)
+                    .map(|c| c as u64);
+                (Reader::OpenCv(cap), fps, count)
+            }
+        };
         let sidecar: Option<PathBuf> = timestamps.map(Path::to_path_buf).or_else(|| {
             let p = path.with_file_name("frame_times.csv");
             p.exists().then_some(p)
         });
         let times = sidecar.map(|p| read_times(&p)).transpose()?;
-        let fps = cap.get(videoio::CAP_PROP_FPS).unwrap_or(0.0);
-        let count = cap
-            .get(videoio::CAP_PROP_FRAME_COUNT)
-            .ok()
-            .filter(|c| *c > 0.0)
-            .map(|c| c as u64);
         Ok(Self {
-            path: name,
-            cap,
+            path: name.into(),
+            reader,
+            jpeg,
             times,
             fps,
             read: 0,
@@ -146,48 +237,94 @@ impl VideoFile {
     pub fn fps(&self) -> f64 {
         self.fps
     }
-}
 
-impl FrameSource for VideoFile {
-    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        let mut image = Mat::default();
-        let ok = self.cap.read(&mut image).map_err(|e| SourceError::Read {
-            path: self.path.clone(),
-            source: e,
-        })?;
-        if !ok || image.empty() {
-            return Ok(None);
-        }
-        let k = self.read;
-        self.read += 1;
-        let (index, t_s) = match &self.times {
-            Some(t) => match t.get(k as usize) {
-                Some(&(i, ts)) => (i, ts),
-                None => {
-                    return Err(SourceError::Timestamps {
-                        path: self.path.clone(),
-                        line: 0,
-                        reason: format!("the video has more frames than the timestamps ({})", t.len()),
-                    })
+    /// The next frame, a JPEG left encoded; `None` at the end.
+    fn read_next(&mut self) -> Result<Option<Fetched>, SourceError> {
+        let fetched = match &mut self.reader {
+            Reader::Mjpeg(avi) => {
+                let Some(jpeg) = avi.next_jpeg()? else {
+                    return Ok(None);
+                };
+                let (index, t_s) = self.stamp(self.read)?;
+                Fetched::Encoded(EncodedFrame {
+                    jpeg,
+                    index,
+                    t_s,
+                    truth: None,
+                    keep_jpeg: false,
+                    origin: self.path.clone(),
+                })
+            }
+            Reader::OpenCv(cap) => {
+                let mut image = Mat::default();
+                let ok = cap.read(&mut image).map_err(|e| SourceError::Read {
+                    path: self.path.to_string(),
+                    source: e,
+                })?;
+                if !ok || image.empty() {
+                    return Ok(None);
                 }
-            },
+                let (index, t_s) = self.stamp(self.read)?;
+                Fetched::Frame(Frame {
+                    image,
+                    index,
+                    t_s,
+                    truth: None,
+                    jpeg: None,
+                })
+            }
+        };
+        self.read += 1;
+        Ok(Some(fetched))
+    }
+
+    /// The recording's number and time [s] of the frame read `k`-th.
+    fn stamp(&self, k: u64) -> Result<(u64, f64), SourceError> {
+        match &self.times {
+            Some(t) => t.get(k as usize).copied().ok_or_else(|| SourceError::Timestamps {
+                path: self.path.to_string(),
+                line: 0,
+                reason: format!("the video has more frames than the timestamps ({})", t.len()),
+            }),
             None => {
-                let ms = self.cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0);
+                let ms = match &self.reader {
+                    Reader::OpenCv(cap) => cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0),
+                    Reader::Mjpeg(_) => 0.0,
+                };
                 let t = if ms > 0.0 || k == 0 {
                     ms / 1000.0
                 } else {
                     k as f64 / self.fps.max(1e-9)
                 };
-                (k, t)
+                Ok((k, t))
             }
+        }
+    }
+}
+
+impl FrameSource for VideoFile {
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        match self.read_next()? {
+            None => Ok(None),
+            Some(Fetched::Frame(f)) => Ok(Some(f)),
+            Some(Fetched::Encoded(e)) => e.decode(&mut self.jpeg).map(Some),
+        }
+    }
+
+    fn fetch(&mut self) -> Result<Option<Fetched>, SourceError> {
+        self.read_next()
+    }
+
+    fn skip_frame(&mut self) -> Result<bool, SourceError> {
+        let more = match &mut self.reader {
+            Reader::Mjpeg(avi) => avi.next_jpeg()?.is_some(),
+            Reader::OpenCv(cap) => cap.grab().map_err(|e| SourceError::Read {
+                path: self.path.to_string(),
+                source: e,
+            })?,
         };
-        Ok(Some(Frame {
-            image,
-            index,
-            t_s,
-            truth: None,
-            jpeg: None,
-        }))
+        self.read += u64::from(more);
+        Ok(more)
     }
 
     fn len_hint(&self) -> Option<u64> {

@@ -1,8 +1,8 @@
-//! A minimal Motion-JPEG AVI writer that stores JPEG frames as they are
-//! (pass-through: no re-encoding, so a replay decodes exactly the images the
-//! live tracker saw). Each frame is flushed as it is written; the header
-//! sizes and the `idx1` index are completed by [`AviWriter::finish`], and a
-//! file cut short by a crash is still readable by FFmpeg-based players.
+//! The MJPEG AVI writer: it stores JPEG frames as they are (pass-through,
+//! no re-encoding). Each frame is flushed as it is written; the header sizes
+//! and the `idx1` index are completed by [`AviWriter::finish`], and a file cut
+//! short by a crash is still readable, by [`super::MjpegAvi`] and by
+//! FFmpeg-based players.
 
 use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};
@@ -132,76 +132,5 @@ impl AviWriter {
             self.out.write_all(&v.to_le_bytes())?;
         }
         self.out.flush()
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::vision::source::{FrameSource, VideoFile};
-    use opencv::core::{Mat, Scalar, Vector, CV_8UC3};
-    use opencv::imgcodecs;
-    use opencv::prelude::*;
-
-    fn jpeg(k: u8) -> Vec<u8> {
-        let img = Mat::new_rows_cols_with_default(48, 64, CV_8UC3, Scalar::new(f64::from(k) * 20.0, 30.0, 200.0, 0.0))
-            .expect("mat");
-        let mut buf = Vector::<u8>::new();
-        imgcodecs::imencode(".jpg", &img, &mut buf, &Vector::new()).expect("encode");
-        buf.as_slice().to_vec()
-    }
-
-    fn decoded(j: &[u8]) -> Vec<u8> {
-        let m = imgcodecs::imdecode(&Vector::<u8>::from_slice(j), imgcodecs::IMREAD_COLOR).expect("decode");
-        m.data_bytes().expect("bytes").to_vec()
-    }
-
-    fn read_all(path: &Path) -> Vec<Vec<u8>> {
-        let mut v = VideoFile::open(path, None).expect("opens");
-        let mut out = Vec::new();
-        while let Some(f) = v.next_frame().expect("reads") {
-            out.push(f.image.data_bytes().expect("bytes").to_vec());
-        }
-        out
-    }
-
-    #[test]
-    fn frames_come_back_exactly_as_decoded_from_their_jpeg() {
-        let dir = tempfile::tempdir().expect("tmp");
-        let path = dir.path().join("v.avi");
-        let frames: Vec<Vec<u8>> = (0..5).map(jpeg).collect();
-        let mut w = AviWriter::create(&path, 64, 48, 30.0).expect("create");
-        for j in &frames {
-            w.write_jpeg(j).expect("write");
-        }
-        assert_eq!(w.frames(), 5);
-        w.finish().expect("finish");
-        let read = read_all(&path);
-        assert_eq!(read.len(), 5);
-        for (r, j) in read.iter().zip(&frames) {
-            assert!(r == &decoded(j), "pass-through: identical pixels");
-        }
-    }
-
-    #[test]
-    fn a_recording_cut_short_by_a_crash_still_reads() {
-        let dir = tempfile::tempdir().expect("tmp");
-        let path = dir.path().join("v.avi");
-        let mut w = AviWriter::create(&path, 64, 48, 30.0).expect("create");
-        for k in 0..6 {
-            w.write_jpeg(&jpeg(k)).expect("write");
-        }
-        // No finish(): no index, header sizes zero, as after a crash.
-        drop(w);
-        // OpenCV's own reader needs the index, so FFmpeg reads it: the same
-        // frames, within its decoder's rounding.
-        let read = read_all(&path);
-        assert!(read.len() >= 5, "{} of 6 frames readable", read.len());
-        for (k, r) in read.iter().enumerate() {
-            let want = decoded(&jpeg(k as u8));
-            assert_eq!(r.len(), want.len());
-            let worst = r.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap_or(0);
-            assert!(worst <= 3, "frame {k}: pixels differ by up to {worst}");
-        }
     }
 }
