@@ -332,6 +332,17 @@ pub enum MessageError {
     Malformed,
 }
 
+impl core::fmt::Display for MessageError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::TooLong => "longer than a frame's payload",
+            Self::Malformed => "not a valid message",
+        })
+    }
+}
+
+impl core::error::Error for MessageError {}
+
 /// Serialises `msg` into a payload.
 pub fn encode<T: Serialize>(msg: &T) -> Result<heapless::Vec<u8, MAX_PAYLOAD>, MessageError> {
     let mut buf = [0u8; MAX_PAYLOAD];

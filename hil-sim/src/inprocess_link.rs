@@ -169,7 +169,10 @@ impl InProcessRig {
 
 /// Frames a host message onto the MCU at its clock now.
 fn send(c: &mut Core, m: &HostMessage) -> Result<(), LinkError> {
-    let payload = message::encode(m).map_err(|e| LinkError::Protocol(format!("cannot encode {m:?}: {e:?}")))?;
+    let payload = message::encode(m).map_err(|source| LinkError::Encode {
+        message: format!("{m:?}"),
+        source,
+    })?;
     let mut frame = [0u8; MAX_FRAME];
     let now_us = (c.now as f64 / c.hz * 1e6) as u64;
     let n = c

@@ -169,4 +169,22 @@ mod tests {
         assert_eq!(back, r);
         assert_eq!(serde_json::to_string(&RunStatus::Aborted).expect("json"), "\"aborted\"");
     }
+
+    #[test]
+    fn a_message_that_does_not_parse_or_encode_keeps_the_protocol_crates_error() {
+        let bad = firmware_protocol::message::decode::<firmware_protocol::message::McuMessage>(&[0xff, 0xff])
+            .expect_err("not a message");
+        let AbortReason::Link { detail } = AbortReason::from_link(&LinkError::Malformed(bad)) else {
+            panic!("a link error")
+        };
+        assert_eq!(detail, "malformed message from the MCU: not a valid message");
+        let e = LinkError::Encode {
+            message: "Heartbeat".into(),
+            source: firmware_protocol::message::MessageError::TooLong,
+        };
+        let AbortReason::Link { detail } = AbortReason::from_link(&e) else {
+            panic!("a link error")
+        };
+        assert_eq!(detail, "cannot encode Heartbeat: longer than a frame's payload");
+    }
 }

@@ -15,7 +15,7 @@ pub mod steps;
 
 use std::sync::Arc;
 
-use firmware_protocol::message::{HostMessage, McuMessage, RefuseReason, ShutdownReason};
+use firmware_protocol::message::{HostMessage, McuMessage, MessageError, RefuseReason, ShutdownReason};
 
 /// Why the link or a run over it stopped. The OS's errors are kept as
 /// sources (`std::error::Error::source`), shared so the error stays `Clone`.
@@ -42,7 +42,19 @@ pub enum LinkError {
         #[source]
         source: Arc<std::io::Error>,
     },
-    /// The MCU sent something that does not parse.
+    /// A message of ours does not encode; it was not sent.
+    #[error("cannot encode {message}")]
+    Encode {
+        /// The message, as debug text.
+        message: String,
+        /// Why.
+        #[source]
+        source: MessageError,
+    },
+    /// The MCU sent a frame whose payload is not a message.
+    #[error("malformed message from the MCU")]
+    Malformed(#[source] MessageError),
+    /// The MCU answered outside the protocol (version, clock).
     #[error("protocol error: {0}")]
     Protocol(String),
     /// No answer in time.

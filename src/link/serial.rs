@@ -100,7 +100,10 @@ impl MotionLink for SerialLink {
             return Err(e.clone());
         }
         // Refused here, to the caller, rather than skipped on the I/O thread.
-        message::encode(&msg).map_err(|e| LinkError::Protocol(format!("cannot encode {msg:?}: {e:?}")))?;
+        message::encode(&msg).map_err(|source| LinkError::Encode {
+            message: format!("{msg:?}"),
+            source,
+        })?;
         self.tx
             .send(msg)
             .await
@@ -242,7 +245,12 @@ fn io_thread(
             let payload = match message::encode(&m) {
                 Ok(p) => p,
                 // `send` checked it: unreachable, but never skipped silently.
-                Err(e) => return close(LinkError::Protocol(format!("cannot encode {m:?}: {e:?}"))),
+                Err(source) => {
+                    return close(LinkError::Encode {
+                        message: format!("{m:?}"),
+                        source,
+                    })
+                }
             };
             let seq = link.next_seq();
             match link.send(&payload, now_us(), &mut frame) {
@@ -286,7 +294,7 @@ fn io_thread(
                     };
                     let msg = match message::decode::<McuMessage>(payload) {
                         Ok(m) => m,
-                        Err(_) => return close(LinkError::Protocol("malformed message from the MCU".into())),
+                        Err(e) => return close(LinkError::Malformed(e)),
                     };
                     match msg {
                         McuMessage::Identify { receive_window, .. } => link.set_peer_window(receive_window),
