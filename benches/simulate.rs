@@ -14,6 +14,7 @@ fn transit(c: &mut Criterion) {
             l1_start_m: a,
             l1_end_m: b,
             duration_s: model.orbit_period_s(),
+            ramp_mps2: None,
         };
         let opts = SimOptions {
             tol: Tolerances {

@@ -9,6 +9,28 @@ use crate::dynamics::{Model, ModelParams};
 use crate::profile::Profile;
 use crate::simulate::{simulate, IntegrationError, SimOptions, Trajectory};
 
+/// How far a value may pass a limit and still meet it: this fraction of the
+/// limit's magnitude, and at least [`LIMIT_ABS_TOL`] in the limit's unit.
+///
+/// This is the one tolerance of every feasibility check: `plan` on its own
+/// output, `check-profile`, and `run`/`dry-run` before anything moves. It is
+/// far above the planner's solver tolerance (about 1e-8 relative) and the
+/// re-sampling of a profile CSV, and far below anything the rig could feel
+/// (1e-4 of a 0.1 N tension is 10 uN; of a 40 mm margin, 4 um, under one reel
+/// step).
+pub const LIMIT_REL_TOL: f64 = 1e-4;
+/// The floor of the tolerance, for limits at or near zero (T2 >= 0).
+pub const LIMIT_ABS_TOL: f64 = 1e-9;
+
+/// The tolerance of a limit (see [`LIMIT_REL_TOL`]).
+pub fn tolerance(limit: f64) -> f64 {
+    (LIMIT_REL_TOL * limit.abs()).max(LIMIT_ABS_TOL)
+}
+
+/// Samples over the transit of every feasibility check (the same grid for
+/// `plan`, `check-profile` and the daemon, so that they see the same dips).
+pub const CHECK_SAMPLES: usize = 2001;
+
 /// The limits a profile is checked against.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Limits {
@@ -27,7 +49,9 @@ pub struct Limits {
 /// One contiguous run of samples that break one limit.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Violation {
-    /// The quantity: `L1_m`, `L1dot_mps`, `L1ddot_mps2`, `T_N` or `T2_N`.
+    /// The quantity: `L1_m`, `L1dot_mps`, `L1ddot_mps2`, `T_N`, `T2_N`, or
+    /// `L1dot_step_mps`, a step of the speed from or to rest at 0 or tf,
+    /// which an acceleration-limited reel cannot make.
     pub quantity: &'static str,
     /// First violating sample [s].
     pub t_start_s: f64,
@@ -66,6 +90,14 @@ impl Limits {
 
 impl std::fmt::Display for Violation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.quantity == "L1dot_step_mps" {
+            return write!(
+                f,
+                "L1dot_step_mps = {:.6e} at t = {:.4} s: the speed steps to or from rest, which an \
+                 acceleration-limited reel cannot do (ramp it at the reel's limit, as the rig model's constant-speed transit does)",
+                self.worst_value, self.t_worst_s
+            );
+        }
         write!(
             f,
             "{} = {:.6e} at t = {:.4} s (limit {:.6e}; violated from {:.4} s to {:.4} s)",
@@ -91,6 +123,7 @@ pub fn check_profile(
     )?;
     let rows = &traj.samples[..=traj.tf_index];
     let mut out = Vec::new();
+    let mut steps = Vec::new();
     let (lo, hi) = (limits.margin_m, model.l_m - limits.margin_m);
     // Each check: quantity, value, limit, and the signed excess (> 0 is a violation).
     let mut scan = |quantity: &'static str, value: &dyn Fn(usize) -> f64, excess: &dyn Fn(f64) -> (f64, f64)| {
@@ -98,7 +131,7 @@ pub fn check_profile(
         for (k, s) in rows.iter().enumerate() {
             let v = value(k);
             let (over, limit) = excess(v);
-            if over > 1e-12 * limit.abs().max(1e-9) {
+            if over > tolerance(limit) {
                 let r = run.get_or_insert(Violation {
                     quantity,
                     t_start_s: s.t_s,
@@ -130,14 +163,82 @@ pub fn check_profile(
         scan("L1dot_mps", &|k| rows[k].profile.l1dot_mps, &|v| (v.abs() - vmax, vmax));
     }
     if let Some(amax) = limits.max_accel_mps2 {
-        scan("L1ddot_mps2", &|k| rows[k].profile.l1ddot_mps2, &|v| {
-            (v.abs() - amax, amax)
-        });
+        // The acceleration a sample states, or the one its speed implies
+        // since the sample before, whichever is larger: a profile CSV whose
+        // speed jumps between rows while its L1ddot column says 0 is caught.
+        let accel = |k: usize| {
+            let stated = rows[k].profile.l1ddot_mps2;
+            let implied = k.checked_sub(1).map_or(0.0, |j| {
+                (rows[k].profile.l1dot_mps - rows[j].profile.l1dot_mps) / (rows[k].t_s - rows[j].t_s)
+            });
+            if implied.abs() > stated.abs() {
+                implied
+            } else {
+                stated
+            }
+        };
+        scan("L1ddot_mps2", &accel, &|v| (v.abs() - amax, amax));
+        // Before 0 and after tf the climber is at rest: a speed at either end
+        // is a step the reel cannot make (its largest step is zero).
+        let ends = [0, rows.len() - 1];
+        for k in ends {
+            let v = rows[k].profile.l1dot_mps;
+            let step_tol = limits.max_speed_mps.map_or(LIMIT_ABS_TOL, tolerance);
+            if v.abs() > step_tol {
+                steps.push(Violation {
+                    quantity: "L1dot_step_mps",
+                    t_start_s: rows[k].t_s,
+                    t_end_s: rows[k].t_s,
+                    worst_value: v,
+                    t_worst_s: rows[k].t_s,
+                    limit: 0.0,
+                });
+            }
+        }
     }
     if let Some(tmin) = limits.min_tension_n {
         scan("T_N", &|k| rows[k].t_n, &|v| (tmin - v, tmin));
     }
     let t2min = limits.min_tension2_n;
     scan("T2_N", &|k| rows[k].t2_n, &|v| (t2min - v, t2min));
+    out.extend(steps);
     Ok((out, traj))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::profile::{ConstantSpeed, SampledProfile};
+
+    fn rig() -> (Model, Limits) {
+        let params = ModelParams::preset("rig-paper").expect("preset");
+        (Model::new(&params), Limits::from_params(&params, Some(0.04)))
+    }
+
+    /// An ascent that ends `short_m` inside the 0.04 m margin, ramped at 1 m/s^2.
+    fn ascent_ending(short_m: f64) -> SampledProfile {
+        let p = ConstantSpeed::new(0.36, 0.04 - short_m, 4.0, Some(1.0)).expect("feasible");
+        let t: Vec<f64> = (0..=400).map(|k| 4.0 * f64::from(k) / 400.0).collect();
+        let pts: Vec<_> = t.iter().map(|&t| p.at(t)).collect();
+        SampledProfile::from_knots(
+            t,
+            pts.iter().map(|p| p.l1_m).collect(),
+            Some(pts.iter().map(|p| p.l1dot_mps).collect()),
+            Some(pts.iter().map(|p| p.l1ddot_mps2).collect()),
+        )
+    }
+
+    #[test]
+    fn one_tolerance_a_solver_rounding_passes_and_a_real_excess_does_not() {
+        let (model, limits) = rig();
+        assert!((tolerance(0.04) - 4e-6).abs() < 1e-18 && tolerance(0.0) == LIMIT_ABS_TOL);
+        // 0.039999 m against a 0.04 m margin: inside the tolerance.
+        let (v, _) = check_profile(&model, &ascent_ending(1e-6), &limits, CHECK_SAMPLES).expect("sim");
+        assert!(v.is_empty(), "{v:?}");
+        // 0.0399 m: a real excess of 0.1 mm.
+        let (v, _) = check_profile(&model, &ascent_ending(1e-4), &limits, CHECK_SAMPLES).expect("sim");
+        assert_eq!(v.len(), 1, "{v:?}");
+        assert_eq!(v[0].quantity, "L1_m");
+        assert!((v[0].worst_value - 0.0399).abs() < 1e-9);
+    }
 }

@@ -68,13 +68,9 @@ pub fn run_case(model: &Model, direction: Direction, tf_orbits: f64) -> Result<C
         observe_s: OBSERVE_ORBITS * period,
         ..SimOptions::default()
     };
-    let (a, b) = direction.endpoints_m(model.l_m, model.e_m);
     let sim = |p: &dyn Profile| simulate(model, p, &opts).map_err(|e| PlanError::Qp(format!("simulation failed: {e}")));
-    let constant = sim(&ConstantSpeed {
-        l1_start_m: a,
-        l1_end_m: b,
-        duration_s: tf_s,
-    })?;
+    let constant = ConstantSpeed::for_model(model, direction, tf_s).map_err(|e| PlanError::Invalid(e.to_string()))?;
+    let constant = sim(&constant)?;
     let planned = plan(model, &PlanRequest::new(direction, tf_s))?;
     let optimal = sim(&planned.profile())?;
     Ok(Case {

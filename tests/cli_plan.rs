@@ -125,8 +125,7 @@ fn scale_to_rig_replays_the_orbit_plan_in_normalised_units() {
         );
     }
     let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(rig_csv.with_file_name("profile.json")).expect("json"))
-            .expect("json");
+        serde_json::from_str(&std::fs::read_to_string(rig_csv.with_extension("json")).expect("json")).expect("json");
     assert_eq!(report["model"], "rig");
     assert_eq!(report["planned_on"], "orbit");
 }
@@ -154,7 +153,7 @@ fn bad_plan_requests_exit_non_zero_and_write_nothing() {
             stderr(&run)
         );
         assert!(
-            !csv.exists() && !dir.path().join("profile.json").exists(),
+            !csv.exists() && !dir.path().join("p.json").exists(),
             "{extra:?} left a profile behind"
         );
     }
@@ -219,4 +218,96 @@ fn reproduce_writes_table_and_figures() {
     assert!(std::fs::read_to_string(dir.path().join("table1.md"))
         .expect("md")
         .contains("| rig | descent | 0.6 | optimal |"));
+}
+
+#[test]
+fn a_plan_with_a_tension_bound_passes_that_bound_in_check_profile() {
+    // tf = 0.6 orbit with 0.1 N: the planner's T dips 3e-5 N below the bound
+    // between its nodes, which check-profile and the daemon refused.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let csv = dir.path().join("tight.csv");
+    let c = csv.to_str().expect("utf8");
+    let plan = tetherlab(&[
+        "plan",
+        "--model",
+        "rig",
+        "--direction",
+        "descent",
+        "--tf-orbits",
+        "0.6",
+        "--min-tension-n",
+        "0.1",
+        "--out",
+        c,
+    ]);
+    assert!(plan.status.success(), "{}", stderr(&plan));
+    assert!(!stderr(&plan).contains("infeasible"), "{}", stderr(&plan));
+    let check = tetherlab(&["check-profile", c, "--model", "rig", "--min-tension-n", "0.1"]);
+    assert!(check.status.success(), "{}", stderr(&check));
+}
+
+#[test]
+fn check_profile_refuses_a_speed_step_from_rest_and_passes_the_reels_ramp() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    // The constant-speed descent with the paper's ideal steps: 0.089 m/s from rest.
+    let step = dir.path().join("step.csv");
+    let v = 0.32 / 3.6;
+    let rows: String = (0..=100)
+        .map(|k| {
+            let t = 3.6 * f64::from(k) / 100.0;
+            format!("{t},{},{v}\n", 0.04 + v * t)
+        })
+        .collect();
+    std::fs::write(&step, format!("t_s,L1_m,L1dot_mps\n{rows}")).expect("write");
+    let run = tetherlab(&["check-profile", step.to_str().expect("utf8"), "--model", "rig"]);
+    assert!(!run.status.success());
+    let err = stderr(&run);
+    assert_eq!(
+        err.matches("L1dot_step_mps = 8.888889e-2").count(),
+        2,
+        "at 0 and at tf: {err}"
+    );
+    // The same transit as the reel runs it, ramped at its 2 m/s^2 limit.
+    let ramp = dir.path().join("ramp.csv");
+    let p = tetherlab::profile::ConstantSpeed::new(0.04, 0.36, 3.6, Some(2.0)).expect("feasible");
+    tetherlab::profile::write_csv(std::fs::File::create(&ramp).expect("create"), &p, 201).expect("write");
+    let run = tetherlab(&["check-profile", ramp.to_str().expect("utf8"), "--model", "rig"]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    // A speed that jumps between rows while L1ddot says 0 breaks the acceleration limit.
+    let jump = dir.path().join("jump.csv");
+    std::fs::write(
+        &jump,
+        "t_s,L1_m,L1dot_mps,L1ddot_mps2\n0,0.04,0,0\n1,0.04,0,0\n1.01,0.0405,0.1,0\n2,0.1395,0.1,0\n2.1,0.1445,0,0\n3,0.1445,0,0\n",
+    )
+    .expect("write");
+    let run = tetherlab(&["check-profile", jump.to_str().expect("utf8"), "--model", "rig"]);
+    assert!(!run.status.success());
+    assert!(stderr(&run).contains("L1ddot_mps2"), "{}", stderr(&run));
+}
+
+#[test]
+fn two_plans_in_one_directory_keep_their_own_reports() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for d in ["descent", "ascent"] {
+        let csv = dir.path().join(format!("{d}.csv"));
+        let run = tetherlab(&[
+            "plan",
+            "--model",
+            "rig",
+            "--direction",
+            d,
+            "--tf-orbits",
+            "1.0",
+            "--out",
+            csv.to_str().expect("utf8"),
+        ]);
+        assert!(run.status.success(), "{}", stderr(&run));
+    }
+    for d in ["descent", "ascent"] {
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join(format!("{d}.json"))).expect("report"))
+                .expect("json");
+        assert_eq!(json["request"]["direction"], d, "{d}.json is {d}'s report");
+    }
+    assert!(!dir.path().join("profile.json").exists());
 }

@@ -27,6 +27,7 @@ fn jacobi_integral_is_conserved_with_l1_fixed_and_no_friction() {
                 l1_start_m: l1,
                 l1_end_m: l1,
                 duration_s: 3.0 * model.orbit_period_s(),
+                ramp_mps2: None,
             };
             let opts = SimOptions {
                 tol: Tolerances {
@@ -96,6 +97,7 @@ fn energy_balance_holds_with_the_climber_moving() {
             l1_start_m: e,
             l1_end_m: l - e,
             duration_s: 0.8 * period,
+            ramp_mps2: None,
         };
         check_energy_balance(&format!("{name}, constant descent"), model, &constant);
         // A smooth rest-to-rest ascent through the sampled-profile path.
@@ -121,6 +123,7 @@ fn jacobi_drops_when_friction_acts() {
         l1_start_m: 0.2,
         l1_end_m: 0.2,
         duration_s: 12.0,
+        ramp_mps2: None,
     };
     let opts = SimOptions {
         samples: 241,

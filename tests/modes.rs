@@ -18,6 +18,7 @@ fn free(model: &Model, l1_m: f64, initial: [f64; 4], w_radps: f64, periods: f64)
         l1_start_m: l1_m,
         l1_end_m: l1_m,
         duration_s,
+        ramp_mps2: None,
     };
     let opts = SimOptions {
         tol: Tolerances {

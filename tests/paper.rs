@@ -13,6 +13,7 @@ fn constant(direction: Direction, tf_orbits: f64) -> (tetherlab::dynamics::Model
         l1_start_m: a,
         l1_end_m: b,
         duration_s: tf_orbits * model.orbit_period_s(),
+        ramp_mps2: None,
     };
     let traj = simulate(
         &model,

@@ -144,6 +144,7 @@ async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
         l1_start_m: 0.04,
         l1_end_m: 0.06,
         duration_s: 0.5,
+        ramp_mps2: None,
     };
     let report = rig.stream(&profile, &quick()).await.expect("streams");
     let log = sent.lock().expect("lock").clone();
@@ -218,6 +219,7 @@ async fn limits_are_checked_before_anything_moves() {
         l1_start_m: 0.04,
         l1_end_m: 0.36,
         duration_s: 4.0,
+        ramp_mps2: None,
     };
     let err = rig
         .stream(&profile, &quick())
@@ -240,6 +242,7 @@ async fn a_release_more_than_1_ms_from_its_schedule_aborts_the_run() {
         l1_start_m: 0.04,
         l1_end_m: 0.06,
         duration_s: 0.5,
+        ramp_mps2: None,
     };
     for (late, aborts) in [(900, false), (1_100, true)] {
         let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(64, 20_000));
@@ -263,6 +266,7 @@ async fn a_refusal_names_the_refused_command_and_ends_the_stream() {
         l1_start_m: 0.04,
         l1_end_m: 0.06,
         duration_s: 0.5,
+        ramp_mps2: None,
     };
     let err = rig.stream(&profile, &quick()).await.expect_err("refused");
     assert!(
@@ -297,6 +301,7 @@ async fn a_queue_too_short_to_bridge_a_200_ms_host_stall_is_refused_before_any_m
         l1_start_m: 0.04,
         l1_end_m: 0.06,
         duration_s: 0.5,
+        ramp_mps2: None,
     };
     let before = sent.lock().expect("lock").len();
     let err = rig.stream(&profile, &quick()).await.expect_err("refused");

@@ -31,6 +31,7 @@ fn truth() -> (Vec<MarkerTruth>, Vec<(f64, f64)>) {
         l1_start_m: a,
         l1_end_m: b,
         duration_s: tf,
+        ramp_mps2: None,
     };
     let traj = simulate(
         &model,

@@ -31,14 +31,11 @@ fn a_whole_run_goes_through_the_in_process_rig_on_a_manual_clock() {
     );
     let cfg_path = tmp.path().join("rig.toml");
     std::fs::write(&cfg_path, text).expect("write");
-    let (tf, v) = (3.6, 0.32 / 3.6);
-    let mut csv = String::from("t_s,L1_m,L1dot_mps\n");
-    for k in 0..=100 {
-        let t = tf * f64::from(k) / 100.0;
-        csv.push_str(&format!("{t},{},{v}\n", 0.04 + v * t));
-    }
+    // A constant-speed descent as the reel runs it: ramped at its 2 m/s^2 limit.
+    let descent = tetherlab::profile::ConstantSpeed::new(0.04, 0.36, 3.6, Some(2.0)).expect("feasible");
     let profile_path = tmp.path().join("descent.csv");
-    std::fs::write(&profile_path, csv).expect("write");
+    let file = std::fs::File::create(&profile_path).expect("create");
+    tetherlab::profile::write_csv(std::io::BufWriter::new(file), &descent, 201).expect("write");
 
     let rig = ResolvedRig::load(Some(&cfg_path)).expect("rig");
     let profile = SampledProfile::from_csv_path(&profile_path, rig.l_m()).expect("profile");

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use clap::Args;
 
-use tetherlab::check::{check_profile, Limits, Violation};
+use tetherlab::check::{check_profile, Limits, Violation, CHECK_SAMPLES};
 use tetherlab::dynamics::{Model, ModelKind, ModelParams};
 use tetherlab::plan::{plan, write_profile_csv, Guess, Plan, PlanReport, PlanRequest, Terminal, TerminalState};
 use tetherlab::plot::{plot_panels, Series};
@@ -45,13 +45,14 @@ pub struct PlanArgs {
     /// SQP iteration limit per grid.
     #[arg(long, default_value_t = 60)]
     max_iterations: usize,
-    /// Output profile CSV; profile.json is written beside it.
+    /// Output profile CSV; its report goes beside it under the same name with
+    /// `.json` (`descent.csv` -> `descent.json`), so one plan does not overwrite another's.
     #[arg(long)]
     out: PathBuf,
     /// Rows of the profile CSV (uniform in time, both ends included).
     #[arg(long, default_value_t = 1001)]
     rows: usize,
-    /// Print profile.json on stdout.
+    /// Print the report (the `.json` beside the CSV) on stdout.
     #[arg(long)]
     json: bool,
     /// Draw L1/L, th1, th2 with the constant-speed transit overlaid (PNG beside the CSV).
@@ -101,7 +102,7 @@ pub fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
     if scale_to_rig && !matches!(params, ModelParams::Orbit(_)) {
         bail!("--scale-to rig re-expresses an orbit plan: use it with --model orbit");
     }
-    let req = PlanRequest {
+    let mut req = PlanRequest {
         terminal: args.terminal,
         weights,
         min_tension_n: args.min_tension_n,
@@ -109,26 +110,57 @@ pub fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
         max_iterations: args.max_iterations,
         ..PlanRequest::new(args.direction, args.tf_orbits * model.orbit_period_s())
     };
-    let plan = plan(&model, &req).context("planning failed")?;
-
-    // The profile is written for the rig when --scale-to rig, otherwise for the planning model.
-    let (target_params, profile) = if scale_to_rig {
-        let rig_params = resolve_params(Some(ModelKind::Rig), args.rig_params.as_deref())?;
-        let rig = Model::new(&rig_params);
-        let scaled = plan
-            .profile()
-            .scaled(rig.orbit_period_s() / model.orbit_period_s(), rig.l_m / model.l_m);
-        (rig_params, scaled)
-    } else {
-        (params.clone(), plan.profile())
+    // The planner holds T >= bound at its nodes; between them T can dip a
+    // little below it. The plan must pass the same check as check-profile and
+    // the daemon, so a dip is planned away: the bound is raised by twice the
+    // dip and the plan solved again (a few times at most).
+    let mut tightenings = 0;
+    let (plan, target_params, profile, target, violations) = loop {
+        let plan = plan(&model, &req).context("planning failed")?;
+        // The profile is written for the rig when --scale-to rig, otherwise for the planning model.
+        let (target_params, profile) = if scale_to_rig {
+            let rig_params = resolve_params(Some(ModelKind::Rig), args.rig_params.as_deref())?;
+            let rig = Model::new(&rig_params);
+            let scaled = plan
+                .profile()
+                .scaled(rig.orbit_period_s() / model.orbit_period_s(), rig.l_m / model.l_m);
+            (rig_params, scaled)
+        } else {
+            (params.clone(), plan.profile())
+        };
+        let target = Model::new(&target_params);
+        let mut limits = Limits::from_params(&target_params, None);
+        if let Some(t) = args.min_tension_n {
+            limits.min_tension_n = Some(t);
+        }
+        let (violations, _) =
+            check_profile(&target, &profile, &limits, CHECK_SAMPLES).context("re-simulating the plan failed")?;
+        let dip_n = violations
+            .iter()
+            .filter(|v| v.quantity == "T_N")
+            .map(|v| v.limit - v.worst_value)
+            .fold(0.0, f64::max);
+        match req.min_tension_n {
+            Some(bound) if dip_n > 0.0 && !scale_to_rig && tightenings < 3 => {
+                tightenings += 1;
+                req.min_tension_n = Some(bound + 2.0 * dip_n);
+                eprintln!(
+                    "plan: T(t) dips {dip_n:.2e} N below {bound} N between the planner's nodes; planning again with a bound of {:.6} N",
+                    bound + 2.0 * dip_n
+                );
+            }
+            _ => break (plan, target_params, profile, target, violations),
+        }
     };
-    let target = Model::new(&target_params);
-    let mut limits = Limits::from_params(&target_params, None);
-    if let Some(t) = args.min_tension_n {
-        limits.min_tension_n = Some(t);
-    }
-    let (violations, traj) =
-        check_profile(&target, &profile, &limits, args.rows).context("re-simulating the plan failed")?;
+    let traj = simulate(
+        &target,
+        &profile,
+        &SimOptions {
+            samples: args.rows,
+            ..SimOptions::default()
+        },
+    )
+    .context("re-simulating the plan failed")?;
 
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -147,7 +179,7 @@ pub fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
         violations,
     );
     let json = serde_json::to_string_pretty(&report)?;
-    let json_path = args.out.with_file_name("profile.json");
+    let json_path = args.out.with_extension("json");
     std::fs::write(&json_path, &json).with_context(|| format!("cannot write {}", json_path.display()))?;
     print_violations(&args.out, &report.violations);
     if args.plot {
@@ -238,12 +270,7 @@ pub fn draw_with_constant(
     direction: Direction,
     label: &str,
 ) -> anyhow::Result<()> {
-    let (a, b) = direction.endpoints_m(model.l_m, model.e_m);
-    let constant = ConstantSpeed {
-        l1_start_m: a,
-        l1_end_m: b,
-        duration_s: traj.tf_s,
-    };
+    let constant = ConstantSpeed::for_model(model, direction, traj.tf_s)?;
     let opts = SimOptions {
         samples: traj.tf_index + 1,
         observe_s: traj.samples[traj.samples.len() - 1].t_s - traj.tf_s,
@@ -268,7 +295,8 @@ pub fn run_check(args: CheckArgs) -> anyhow::Result<()> {
         limits.min_tension_n = Some(t);
     }
     let profile = SampledProfile::from_csv_path(&args.file, model.l_m)?;
-    let (violations, _) = check_profile(&model, &profile, &limits, 2001).context("simulating the profile failed")?;
+    let (violations, _) =
+        check_profile(&model, &profile, &limits, CHECK_SAMPLES).context("simulating the profile failed")?;
     if violations.is_empty() {
         println!(
             "{}: feasible ({:.3} s transit)",

@@ -120,12 +120,11 @@ fn build_profile(args: &SimulateArgs, model: &Model, period_s: f64) -> anyhow::R
         if !(tf_orbits > 0.0 && tf_orbits.is_finite()) {
             bail!("--tf-orbits must be a finite number > 0, got {tf_orbits}");
         }
-        let (l1_start_m, l1_end_m) = direction.endpoints_m(model.l_m, model.e_m);
-        return Ok(Box::new(ConstantSpeed {
-            l1_start_m,
-            l1_end_m,
-            duration_s: tf_orbits * period_s,
-        }));
+        return Ok(Box::new(ConstantSpeed::for_model(
+            model,
+            direction,
+            tf_orbits * period_s,
+        )?));
     }
     let path = PathBuf::from(&args.profile);
     let p = SampledProfile::from_csv_path(&path, model.l_m)?;

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use super::rig::ResolvedRig;
 use super::rundir::{sha256_hex, RunDir};
-use crate::check::check_profile;
+use crate::check::{check_profile, CHECK_SAMPLES};
 use crate::dynamics::Model;
 use crate::link::session::{shaft_motion, McuInfo, StreamConfig};
 use crate::profile::Profile;
@@ -19,7 +19,7 @@ use crate::rig_config::RigConfig;
 /// every problem names its source, the field and what was expected.
 pub fn verify(rig: &ResolvedRig, info: &McuInfo, profile_path: &Path, profile: &dyn Profile) -> anyhow::Result<()> {
     let model = Model::new(&rig.params);
-    let (violations, _) = check_profile(&model, profile, &rig.limits(), 2001)?;
+    let (violations, _) = check_profile(&model, profile, &rig.limits(), CHECK_SAMPLES)?;
     if !violations.is_empty() {
         let mut msg = format!(
             "{}: the profile breaks the limits of {}:",

@@ -69,6 +69,9 @@ pub struct Model {
     pub orbit_rate_radps: f64,
     /// Viscous drag per unit mass, relative to the rotating frame [1/s].
     pub c_per_s: f64,
+    /// The reel's acceleration limit [m/s^2] on the rig (`None` for the
+    /// orbit): its constant-speed transit ramps at it.
+    pub reel_accel_mps2: Option<f64>,
     field: Field,
 }
 
@@ -101,6 +104,7 @@ impl Model {
                     w_radps: omega,
                     orbit_rate_radps: omega,
                     c_per_s: 0.0,
+                    reel_accel_mps2: None,
                     field: Field::Orbit {
                         mu_m3ps2: p.mu_m3ps2,
                         omega2: omega * omega,
@@ -119,6 +123,7 @@ impl Model {
                     w_radps: w * c,
                     orbit_rate_radps: w,
                     c_per_s: p.drag_per_s(),
+                    reel_accel_mps2: Some(p.reel_max_accel_mps2),
                     field: Field::Rig {
                         g_in_plane_mps2: p.g_mps2 * s,
                         wc2: w * w * c * c,

@@ -1,4 +1,4 @@
-//! What `tetherlab plan` writes: the profile CSV and `profile.json`.
+//! What `tetherlab plan` writes: the profile CSV and its JSON report.
 
 use std::io::Write;
 
@@ -30,7 +30,7 @@ pub struct TerminalState {
     pub l1dot_mps: f64,
 }
 
-/// The content of `profile.json`.
+/// The content of the JSON report beside the profile CSV.
 #[derive(Debug, Clone, Serialize)]
 pub struct PlanReport {
     /// `orbit` or `rig`: the model the profile is for.

@@ -89,15 +89,16 @@ pub fn short_config(dir: &std::path::Path, observe_orbits: f64) -> std::path::Pa
     p
 }
 
-/// A constant-speed descent of the paper rig, 0.04 -> 0.36 m in `tf_s`.
+/// A constant-speed descent of the paper rig, 0.04 -> 0.36 m in `tf_s`, as
+/// its reel runs it: ramped at its 2 m/s^2 limit. A transit too short to
+/// ramp keeps the ideal steps (too fast for the reel: for tests of the refusal).
 pub fn descent(dir: &std::path::Path, tf_s: f64) -> std::path::PathBuf {
+    use tetherlab::profile::ConstantSpeed;
     let p = dir.join(format!("descent_{tf_s}.csv"));
-    let v = 0.32 / tf_s;
-    let mut s = String::from("t_s,L1_m,L1dot_mps\n");
-    for k in 0..=100 {
-        let t = tf_s * f64::from(k) / 100.0;
-        s.push_str(&format!("{t},{},{v}\n", 0.04 + v * t));
-    }
-    std::fs::write(&p, s).expect("write");
+    let profile = ConstantSpeed::new(0.04, 0.36, tf_s, Some(2.0))
+        .or_else(|_| ConstantSpeed::new(0.04, 0.36, tf_s, None))
+        .expect("a profile");
+    let file = std::fs::File::create(&p).expect("create");
+    tetherlab::profile::write_csv(std::io::BufWriter::new(file), &profile, 201).expect("write");
     p
 }
