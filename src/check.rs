@@ -6,7 +6,7 @@
 use serde::Serialize;
 
 use crate::dynamics::{Model, ModelParams};
-use crate::profile::Profile;
+use crate::profile::{ConstantSpeed, Direction, Profile, RampError};
 use crate::simulate::{simulate, IntegrationError, SimOptions, Trajectory};
 
 /// How far a value may pass a limit and still meet it: this fraction of the
@@ -104,6 +104,53 @@ impl std::fmt::Display for Violation {
             self.quantity, self.worst_value, self.t_worst_s, self.limit, self.t_start_s, self.t_end_s
         )
     }
+}
+
+/// The least tension [N] a reel's constant-speed ramps leave in either tether.
+pub const RAMP_TENSION_MARGIN_N: f64 = 1e-3;
+
+/// The constant-speed transit of `direction` in `duration_s` that `model`'s
+/// reel can run: ideal steps on the orbit (no reel); on the rig, smooth ramps
+/// ([`ConstantSpeed`]) with the largest peak acceleration, up to the reel's
+/// limit, that keeps both tensions at or above [`RAMP_TENSION_MARGIN_N`] (a
+/// string only pulls: ramping a descent's climber away from the reel unloads
+/// tether 1; the margin keeps the written CSV's re-sampling above 0). If no
+/// ramp keeps them, the gentlest that covers the distance is returned and
+/// the check will say why.
+pub fn reel_constant_speed(model: &Model, direction: Direction, duration_s: f64) -> Result<ConstantSpeed, RampError> {
+    let (a, b) = direction.endpoints_m(model.l_m, model.e_m);
+    let Some(amax) = model.reel_accel_mps2 else {
+        return ConstantSpeed::new(a, b, duration_s, None);
+    };
+    let at = |accel: f64| ConstantSpeed::new(a, b, duration_s, Some(accel));
+    let strings_pull = |p: &ConstantSpeed| {
+        let limits = Limits {
+            margin_m: 0.0,
+            max_speed_mps: None,
+            max_accel_mps2: None,
+            min_tension_n: Some(RAMP_TENSION_MARGIN_N),
+            min_tension2_n: RAMP_TENSION_MARGIN_N,
+        };
+        check_profile(model, p, &limits, CHECK_SAMPLES).is_ok_and(|(v, _)| v.is_empty())
+    };
+    let fastest = at(amax)?;
+    if strings_pull(&fastest) {
+        return Ok(fastest);
+    }
+    // Bisect between the gentlest ramp that covers the distance and the limit.
+    let (mut lo, mut hi) = (8.0 * (b - a).abs() / (duration_s * duration_s) * (1.0 + 1e-9), amax);
+    if !strings_pull(&at(lo)?) {
+        return at(lo);
+    }
+    for _ in 0..30 {
+        let mid = 0.5 * (lo + hi);
+        if strings_pull(&at(mid)?) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    at(lo)
 }
 
 /// Simulates `profile` (from rest, `samples` over the transit) and lists every violation.

@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use crate::dynamics::Model;
 use crate::plan::{plan, PlanError, PlanRequest};
-use crate::profile::{ConstantSpeed, Direction, Profile};
+use crate::profile::{Direction, Profile};
 use crate::simulate::{simulate, SimOptions, Trajectory};
 
 /// The paper's transit times [orbits].
@@ -69,7 +69,8 @@ pub fn run_case(model: &Model, direction: Direction, tf_orbits: f64) -> Result<C
         ..SimOptions::default()
     };
     let sim = |p: &dyn Profile| simulate(model, p, &opts).map_err(|e| PlanError::Qp(format!("simulation failed: {e}")));
-    let constant = ConstantSpeed::for_model(model, direction, tf_s).map_err(|e| PlanError::Invalid(e.to_string()))?;
+    let constant =
+        crate::check::reel_constant_speed(model, direction, tf_s).map_err(|e| PlanError::Invalid(e.to_string()))?;
     let constant = sim(&constant)?;
     let planned = plan(model, &PlanRequest::new(direction, tf_s))?;
     let optimal = sim(&planned.profile())?;

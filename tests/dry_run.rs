@@ -228,17 +228,30 @@ fn every_paper_profile_completes_a_dry_run_and_its_recording_replays_exactly() {
                 "{name}: no {phase} in events"
             );
         }
+        // The simulated rig follows the rig model the plans are made on.
+        let fidelity = [0, 1].map(|j| f(&s["truth"]["rms_truth_minus_model_rad"][j]));
+        let bound = if name.to_string().contains("constant") {
+            1.5e-3
+        } else {
+            0.5e-3
+        };
+        assert!(
+            fidelity.iter().all(|&e| e <= bound),
+            "{name}: truth departs from the rig model by {fidelity:?} rad RMS (bound {bound})"
+        );
         let worst = replay_difference(dir, &tmp.path().join(format!("replay{k}")));
         assert!(
             worst == 0.0,
             "{name}: replay differs from the live tracking by {worst} rad"
         );
         eprintln!(
-            "{}: {:.2}x real time, camera-truth {:.2}/{:.2} mrad, reel {reel:.2} steps, release {release_ms:+.3} ms",
+            "{}: {:.2}x real time, camera-truth {:.2}/{:.2} mrad, truth-model {:.2}/{:.2} mrad, reel {reel:.2} steps, release {release_ms:+.3} ms",
             dir.file_name().and_then(|n| n.to_str()).unwrap_or(""),
             f(&s["timing"]["speedup"]),
             1e3 * f(&s["truth"]["rms_filtered_rad"][0]),
             1e3 * f(&s["truth"]["rms_filtered_rad"][1]),
+            1e3 * fidelity[0],
+            1e3 * fidelity[1],
         );
     }
 }

@@ -7,11 +7,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use clap::Args;
 
-use tetherlab::check::{check_profile, Limits, Violation, CHECK_SAMPLES};
+use tetherlab::check::{check_profile, reel_constant_speed, Limits, Violation, CHECK_SAMPLES};
 use tetherlab::dynamics::{Model, ModelKind, ModelParams};
 use tetherlab::plan::{plan, write_profile_csv, Guess, Plan, PlanReport, PlanRequest, Terminal, TerminalState};
 use tetherlab::plot::{plot_panels, Series};
-use tetherlab::profile::{ConstantSpeed, Direction, Profile, SampledProfile};
+use tetherlab::profile::{Direction, Profile, SampledProfile};
 use tetherlab::simulate::{simulate, SimOptions, Trajectory};
 
 use super::resolve_params;
@@ -270,7 +270,7 @@ pub fn draw_with_constant(
     direction: Direction,
     label: &str,
 ) -> anyhow::Result<()> {
-    let constant = ConstantSpeed::for_model(model, direction, traj.tf_s)?;
+    let constant = reel_constant_speed(model, direction, traj.tf_s)?;
     let opts = SimOptions {
         samples: traj.tf_index + 1,
         observe_s: traj.samples[traj.samples.len() - 1].t_s - traj.tf_s,

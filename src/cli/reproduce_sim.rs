@@ -27,15 +27,15 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
     let mut csv = String::from(
         "direction,tf_orbits,profile,sim_theta1_tf_rad,sim_theta2_tf_rad,sim_residual_theta1_rad,sim_residual_theta2_rad,\
          exp_theta1_tf_rad,exp_theta2_tf_rad,exp_residual_theta1_rad,exp_residual_theta2_rad,\
-         camera_vs_truth_rms_theta1_rad,camera_vs_truth_rms_theta2_rad,reel_max_error_steps,speedup,release_error_ms,status,run_dir\n",
+         camera_vs_truth_rms_theta1_rad,camera_vs_truth_rms_theta2_rad,truth_vs_model_rms_theta1_rad,truth_vs_model_rms_theta2_rad,reel_max_error_steps,speedup,release_error_ms,status,run_dir\n",
     );
     let mut md = String::from(
         "# Table 1 (rig): simulation and experiment on the simulated rig\n\n\
          θ at arrival and the largest |θ| over the 2 orbits after it, in degrees; \"exp\" is the camera \
          measurement after zero-phase filtering.\n\n\
          A run that did not complete says so in the last column, and its \"exp\" cells are left empty.\n\n\
-         | direction | tf [orbits] | profile | θ1(tf) sim | θ1(tf) exp | θ2(tf) sim | θ2(tf) exp | max\\|θ1\\| sim | max\\|θ1\\| exp | max\\|θ2\\| sim | max\\|θ2\\| exp | camera−truth RMS [mrad] | run |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+         | direction | tf [orbits] | profile | θ1(tf) sim | θ1(tf) exp | θ2(tf) sim | θ2(tf) exp | max\\|θ1\\| sim | max\\|θ1\\| exp | max\\|θ2\\| sim | max\\|θ2\\| exp | camera−truth RMS [mrad] | truth−model RMS [mrad] | run |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut failed = Vec::new();
     for direction in [Direction::Descent, Direction::Ascent] {
@@ -73,13 +73,14 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                         .map_or("--".into(), |v| format!("{:.3}", v.to_degrees()))
                 };
                 let truth = s.truth.as_ref().map(|t| t.rms_filtered_rad).filter(|_| done);
+                let fidelity = s.truth.as_ref().map(|t| t.rms_truth_minus_model_rad).filter(|_| done);
                 let status = match &s.abort {
                     None => s.status.to_string(),
                     Some(why) => format!("aborted: {why}"),
                 };
                 writeln!(
                     csv,
-                    "{dir},{tf},{label},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\",{}",
+                    "{dir},{tf},{label},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\",{}",
                     m.theta1_tf_rad,
                     m.theta2_tf_rad,
                     m.residual_theta1_rad,
@@ -90,6 +91,8 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                     opt(s.residual_amplitude_rad[1]),
                     opt(truth.map(|t| t[0])),
                     opt(truth.map(|t| t[1])),
+                    opt(fidelity.map(|t| t[0])),
+                    opt(fidelity.map(|t| t[1])),
                     opt(s.reel.max_error_steps),
                     opt(s.timing.speedup),
                     opt(s.timing.release_error_ms),
@@ -98,7 +101,7 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                 )?;
                 writeln!(
                     md,
-                    "| {dir} | {tf} | {label} | {:.3} | {} | {:.3} | {} | {:.3} | {} | {:.3} | {} | {} | {status} |",
+                    "| {dir} | {tf} | {label} | {:.3} | {} | {:.3} | {} | {:.3} | {} | {:.3} | {} | {} | {} | {status} |",
                     m.theta1_tf_rad.to_degrees(),
                     deg(s.theta_tf_rad[0]),
                     m.theta2_tf_rad.to_degrees(),
@@ -107,7 +110,8 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                     deg(s.residual_amplitude_rad[0]),
                     m.residual_theta2_rad.to_degrees(),
                     deg(s.residual_amplitude_rad[1]),
-                    truth.map_or("--".into(), |t| format!("{:.2} / {:.2}", 1e3 * t[0], 1e3 * t[1]))
+                    truth.map_or("--".into(), |t| format!("{:.2} / {:.2}", 1e3 * t[0], 1e3 * t[1])),
+                    fidelity.map_or("--".into(), |t| format!("{:.2} / {:.2}", 1e3 * t[0], 1e3 * t[1]))
                 )?;
                 series.push(Series::from_trajectory(
                     &format!("{label}: simulation"),

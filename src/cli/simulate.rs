@@ -7,9 +7,10 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use clap::Args;
 
+use tetherlab::check::reel_constant_speed;
 use tetherlab::dynamics::{Model, ModelKind};
 use tetherlab::plot::{plot_panels, Series};
-use tetherlab::profile::{ConstantSpeed, Direction, Profile, SampledProfile};
+use tetherlab::profile::{Direction, Profile, SampledProfile};
 use tetherlab::simulate::{simulate, write_trajectory_csv, SimOptions, Summary, Tolerances};
 
 use super::resolve_params;
@@ -120,11 +121,7 @@ fn build_profile(args: &SimulateArgs, model: &Model, period_s: f64) -> anyhow::R
         if !(tf_orbits > 0.0 && tf_orbits.is_finite()) {
             bail!("--tf-orbits must be a finite number > 0, got {tf_orbits}");
         }
-        return Ok(Box::new(ConstantSpeed::for_model(
-            model,
-            direction,
-            tf_orbits * period_s,
-        )?));
+        return Ok(Box::new(reel_constant_speed(model, direction, tf_orbits * period_s)?));
     }
     let path = PathBuf::from(&args.profile);
     let p = SampledProfile::from_csv_path(&path, model.l_m)?;

@@ -89,6 +89,10 @@ pub struct TruthComparison {
     pub rms_filtered_rad: [f64; 2],
     /// RMS of the raw camera angles minus truth [rad].
     pub rms_raw_rad: [f64; 2],
+    /// RMS of truth minus the rig model's prediction for the same profile,
+    /// from the transit start to the end of the observation [rad]: how
+    /// faithfully the simulated rig follows the model the plans are made on.
+    pub rms_truth_minus_model_rad: [f64; 2],
     /// Frames compared.
     pub samples: usize,
 }
@@ -242,6 +246,15 @@ pub fn finish(inp: &Inputs, s: &mut Summary) -> anyhow::Result<()> {
             .filter(|r| (0.0..=end).contains(&r.track.t_s))
             .filter_map(|r| Some(r.filtered[j]? - model_at(r.track.t_s, j))))
     };
+    if let Some(t) = s.truth.as_mut() {
+        t.rms_truth_minus_model_rad = std::array::from_fn(|j| {
+            rms(frames
+                .iter()
+                .filter(|f| (0.0..=end).contains(&f.track.t_s))
+                .filter_map(|f| Some(f.truth?[j + 1] - model_at(f.track.t_s, j))))
+            .unwrap_or(f64::NAN)
+        });
+    }
     let m = Metrics::of(&traj);
     s.model = Some(ModelComparison {
         theta_tf_rad: [m.theta1_tf_rad, m.theta2_tf_rad],
@@ -293,6 +306,7 @@ fn truth_comparison(frames: &[CaptureRow], rows: &[Row]) -> Option<TruthComparis
     Some(TruthComparison {
         rms_filtered_rad: [d(0, true), d(1, true)],
         rms_raw_rad: [d(0, false), d(1, false)],
+        rms_truth_minus_model_rad: [f64::NAN; 2],
         samples: pairs.len(),
     })
 }
