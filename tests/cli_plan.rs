@@ -267,9 +267,18 @@ fn check_profile_refuses_a_speed_step_from_rest_and_passes_the_reels_ramp() {
         2,
         "at 0 and at tf: {err}"
     );
-    // The same transit as the reel runs it, ramped at its 2 m/s^2 limit.
+    // The same transit as the reel runs it: smooth ramps within its limit
+    // that keep the tethers taut.
     let ramp = dir.path().join("ramp.csv");
-    let p = tetherlab::profile::ConstantSpeed::new(0.04, 0.36, 3.6, Some(2.0)).expect("feasible");
+    let model =
+        tetherlab::dynamics::Model::new(&tetherlab::dynamics::ModelParams::preset("rig-paper").expect("preset"));
+    let p =
+        tetherlab::check::reel_constant_speed(&model, tetherlab::profile::Direction::Descent, 3.6).expect("feasible");
+    let peak = p.ramp_mps2.expect("ramped");
+    assert!(
+        peak > 0.5 && peak < 2.0,
+        "the tension, not the reel's 2 m/s^2, limits a descent's ramp: {peak}"
+    );
     tetherlab::profile::write_csv(std::fs::File::create(&ramp).expect("create"), &p, 201).expect("write");
     let run = tetherlab(&["check-profile", ramp.to_str().expect("utf8"), "--model", "rig"]);
     assert!(run.status.success(), "{}", stderr(&run));

@@ -31,8 +31,10 @@ fn a_whole_run_goes_through_the_in_process_rig_on_a_manual_clock() {
     );
     let cfg_path = tmp.path().join("rig.toml");
     std::fs::write(&cfg_path, text).expect("write");
-    // A constant-speed descent as the reel runs it: ramped at its 2 m/s^2 limit.
-    let descent = tetherlab::profile::ConstantSpeed::new(0.04, 0.36, 3.6, Some(2.0)).expect("feasible");
+    // A constant-speed descent as the reel runs it: smooth ramps that keep the tethers taut.
+    let paper = Model::new(&tetherlab::dynamics::ModelParams::preset("rig-paper").expect("preset"));
+    let descent =
+        tetherlab::check::reel_constant_speed(&paper, tetherlab::profile::Direction::Descent, 3.6).expect("feasible");
     let profile_path = tmp.path().join("descent.csv");
     let file = std::fs::File::create(&profile_path).expect("create");
     tetherlab::profile::write_csv(std::io::BufWriter::new(file), &descent, 201).expect("write");

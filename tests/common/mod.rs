@@ -90,12 +90,15 @@ pub fn short_config(dir: &std::path::Path, observe_orbits: f64) -> std::path::Pa
 }
 
 /// A constant-speed descent of the paper rig, 0.04 -> 0.36 m in `tf_s`, as
-/// its reel runs it: ramped at its 2 m/s^2 limit. A transit too short to
-/// ramp keeps the ideal steps (too fast for the reel: for tests of the refusal).
+/// its reel runs it (`check::reel_constant_speed`: smooth ramps that keep the
+/// tethers taut). A transit too short to ramp keeps the ideal steps (too fast
+/// for the reel: for tests of the refusal).
 pub fn descent(dir: &std::path::Path, tf_s: f64) -> std::path::PathBuf {
-    use tetherlab::profile::ConstantSpeed;
+    use tetherlab::dynamics::{Model, ModelParams};
+    use tetherlab::profile::{ConstantSpeed, Direction};
     let p = dir.join(format!("descent_{tf_s}.csv"));
-    let profile = ConstantSpeed::new(0.04, 0.36, tf_s, Some(2.0))
+    let model = Model::new(&ModelParams::preset("rig-paper").expect("preset"));
+    let profile = tetherlab::check::reel_constant_speed(&model, Direction::Descent, tf_s)
         .or_else(|_| ConstantSpeed::new(0.04, 0.36, tf_s, None))
         .expect("a profile");
     let file = std::fs::File::create(&p).expect("create");
