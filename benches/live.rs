@@ -97,7 +97,7 @@ fn run(jpegs: &[Vec<u8>], cal: &Calibration, pipelined: bool) -> anyhow::Result<
             avi.write_jpeg(j)?;
         }
         let t = tracker.track(&f.image, f.t_s, f.index)?;
-        std::hint::black_box(est.update(f.t_s, t.angles(cal.table.reel_m).map(|a| a.0)));
+        std::hint::black_box(est.update(f.t_s, t.angles(cal.table.reel_m)[0]));
         out.latency_ms.push(1e3 * (clock.now_s() - f.t_s));
         out.kept += 1;
     }

@@ -58,14 +58,41 @@ fn check_against_scipy(case: &str, args: &[&str]) {
 
 #[test]
 fn constant_speed_transits_agree_with_scipy_on_both_models() {
+    // The paper's ideal steps (the orbit's constant speed; on the rig, asked for).
     for (case, model, direction, tf) in [
         ("orbit_descent_constant", "orbit", "descent", "0.8"),
         ("orbit_ascent_constant", "orbit", "ascent", "0.6"),
         ("rig_descent_constant", "rig", "descent", "0.8"),
         ("rig_ascent_constant", "rig", "ascent", "1.0"),
     ] {
-        check_against_scipy(case, &["--model", model, "--direction", direction, "--tf-orbits", tf]);
+        check_against_scipy(
+            case,
+            &[
+                "--model",
+                model,
+                "--direction",
+                direction,
+                "--tf-orbits",
+                tf,
+                "--ideal-steps",
+            ],
+        );
     }
+    // The reel's smooth ramps, at a given peak: SciPy integrates its own
+    // raised-cosine profile.
+    check_against_scipy(
+        "rig_descent_ramped",
+        &[
+            "--model",
+            "rig",
+            "--direction",
+            "descent",
+            "--tf-orbits",
+            "0.8",
+            "--ramp-mps2",
+            "1.0",
+        ],
+    );
 }
 
 #[test]

@@ -101,7 +101,7 @@ fn replay_recovers_angles_within_3_mrad_and_flags_every_gap() {
             .any(|&(a, b, _)| states[k].t_s >= a && states[k].t_s <= b);
         if occluded {
             assert!(
-                r.track.climber.is_none() && r.raw.is_none(),
+                r.track.climber.is_none() && r.raw == [None, None],
                 "frame {k}: the occluded climber must not be invented"
             );
             continue;
@@ -118,7 +118,9 @@ fn replay_recovers_angles_within_3_mrad_and_flags_every_gap() {
             (s.x_m - ts[0]).hypot(s.y_m - ts[1]) < 0.003,
             "frame {k}: subsatellite identity/position"
         );
-        let (a1, a2) = r.raw.expect("both found");
+        let [Some(a1), Some(a2)] = r.raw else {
+            panic!("frame {k}: both found, yet {:?}", r.raw)
+        };
         se += (a1 - angles[k].0).powi(2) + (a2 - angles[k].1).powi(2);
         n += 2;
     }

@@ -95,9 +95,9 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let series = AngleSeries {
         t_s: rows.iter().map(|r| r.track.t_s).collect(),
         curves: [
-            rows.iter().map(|r| r.raw.map(|a| a.0)).collect(),
+            rows.iter().map(|r| r.raw[0]).collect(),
             rows.iter().map(|r| r.filtered[0]).collect(),
-            rows.iter().map(|r| r.raw.map(|a| a.1)).collect(),
+            rows.iter().map(|r| r.raw[1]).collect(),
             rows.iter().map(|r| r.filtered[1]).collect(),
         ],
     };

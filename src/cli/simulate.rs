@@ -10,7 +10,7 @@ use clap::Args;
 use tetherlab::check::reel_constant_speed;
 use tetherlab::dynamics::{Model, ModelKind};
 use tetherlab::plot::{plot_panels, Series};
-use tetherlab::profile::{Direction, Profile, SampledProfile};
+use tetherlab::profile::{ConstantSpeed, Direction, Profile, SampledProfile};
 use tetherlab::simulate::{simulate, write_trajectory_csv, SimOptions, Summary, Tolerances};
 
 use super::resolve_params;
@@ -29,10 +29,19 @@ pub struct SimulateArgs {
     /// Transit time in orbits (required for `--profile constant`; checked against a file).
     #[arg(long)]
     tf_orbits: Option<f64>,
-    /// `constant` for the paper's constant-speed transit, or a profile CSV
-    /// with columns t_s,L1_m[,L1dot_mps,L1ddot_mps2].
+    /// `constant` for the constant-speed transit (on the rig, with the
+    /// reel's smooth ramps; see README), or a profile CSV with columns
+    /// t_s,L1_m[,L1dot_mps,L1ddot_mps2].
     #[arg(long, default_value = "constant")]
     profile: String,
+    /// With `--profile constant`: ramp at this peak acceleration [m/s^2]
+    /// instead of the largest that keeps the rig's tethers taut.
+    #[arg(long, conflicts_with = "ideal_steps")]
+    ramp_mps2: Option<f64>,
+    /// With `--profile constant`: the paper's ideal speed steps, on the rig too
+    /// (what the paper's Table 1 integrates; no reel can run it).
+    #[arg(long)]
+    ideal_steps: bool,
     /// Output directory for trajectory.csv, trajectory.png and summary.json.
     #[arg(long, default_value = "out/simulate")]
     out: PathBuf,
@@ -121,7 +130,18 @@ fn build_profile(args: &SimulateArgs, model: &Model, period_s: f64) -> anyhow::R
         if !(tf_orbits > 0.0 && tf_orbits.is_finite()) {
             bail!("--tf-orbits must be a finite number > 0, got {tf_orbits}");
         }
-        return Ok(Box::new(reel_constant_speed(model, direction, tf_orbits * period_s)?));
+        let tf_s = tf_orbits * period_s;
+        let (a, b) = direction.endpoints_m(model.l_m, model.e_m);
+        let profile = match (args.ideal_steps, args.ramp_mps2) {
+            (true, _) => ConstantSpeed::new(a, b, tf_s, None)?,
+            (false, Some(peak)) if peak > 0.0 && peak.is_finite() => ConstantSpeed::new(a, b, tf_s, Some(peak))?,
+            (false, Some(peak)) => bail!("--ramp-mps2 must be a finite number > 0, got {peak}"),
+            (false, None) => reel_constant_speed(model, direction, tf_s)?,
+        };
+        return Ok(Box::new(profile));
+    }
+    if args.ideal_steps || args.ramp_mps2.is_some() {
+        bail!("--ideal-steps and --ramp-mps2 shape `--profile constant`, not a profile file");
     }
     let path = PathBuf::from(&args.profile);
     let p = SampledProfile::from_csv_path(&path, model.l_m)?;

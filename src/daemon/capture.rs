@@ -82,7 +82,7 @@ pub struct CaptureRow {
     /// Tracking (its `t_s` is run time).
     pub track: FrameTrack,
     /// Raw th1, th2 [rad].
-    pub raw: Option<(f64, f64)>,
+    pub raw: [Option<f64>; 2],
     /// Simulator truth `[L1, th1, th2]`.
     pub truth: Option<[f64; 3]>,
     /// Exposure in host seconds (for latency).

@@ -294,11 +294,7 @@ fn truth_comparison(frames: &[CaptureRow], rows: &[Row]) -> Option<TruthComparis
     let d = |j: usize, filtered: bool| {
         rms(pairs.iter().filter_map(|(f, r)| {
             let truth = f.truth?[j + 1];
-            let v = if filtered {
-                r.filtered[j]?
-            } else {
-                r.raw.map(|a| if j == 0 { a.0 } else { a.1 })?
-            };
+            let v = if filtered { r.filtered[j]? } else { r.raw[j]? };
             Some(v - truth)
         }))
         .unwrap_or(f64::NAN)

@@ -138,8 +138,8 @@ pub(super) async fn estimate(
     let mut latency = Vec::new();
     while let Some(r) = rx.recv().await {
         let t = r.track.t_s;
-        let a = e1.update(t, r.raw.map(|a| a.0));
-        let b = e2.update(t, r.raw.map(|a| a.1));
+        let a = e1.update(t, r.raw[0]);
+        let b = e2.update(t, r.raw[1]);
         latency.push(clock.now_s() - r.exposure_host_s);
         status.send_modify(|s| {
             s.theta_rad = a.zip(b);

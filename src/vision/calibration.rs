@@ -174,10 +174,14 @@ impl Calibration {
 
 /// th1, th2 [rad] from the climber and subsatellite table positions (physics.md section 10).
 pub fn angles(reel_m: [f64; 2], climber_m: [f64; 2], sub_m: [f64; 2]) -> (f64, f64) {
-    let r = reel_m[0];
     let (x1, y1) = (climber_m[0], climber_m[1] - reel_m[1]);
     let (x2, y2) = (sub_m[0], sub_m[1] - reel_m[1]);
-    ((-y1).atan2(r - x1), (y1 - y2).atan2(x1 - x2))
+    (theta1(reel_m, climber_m), (y1 - y2).atan2(x1 - x2))
+}
+
+/// th1 alone [rad]: the reel-to-climber tether's angle needs no subsatellite.
+pub fn theta1(reel_m: [f64; 2], climber_m: [f64; 2]) -> f64 {
+    (reel_m[1] - climber_m[1]).atan2(reel_m[0] - climber_m[0])
 }
 
 #[cfg(test)]

@@ -59,8 +59,8 @@ pub struct ReplaySummary {
 pub struct Row {
     /// Tracking of the frame.
     pub track: FrameTrack,
-    /// Raw angles.
-    pub raw: Option<(f64, f64)>,
+    /// Raw th1, th2 [rad] ([`FrameTrack::angles`]: th1 needs only the climber).
+    pub raw: [Option<f64>; 2],
     /// Filtered angles.
     pub filtered: [Option<f64>; 2],
 }
@@ -156,20 +156,20 @@ pub fn filter_tracks(
         }
     }
     // A uniform series with None for missing frames, so runs split at every gap.
-    // (index into tracks, raw angles); (None, None) for a missing frame.
-    type Sample = (Option<usize>, Option<(f64, f64)>);
+    // (index into tracks, raw angles); (None, [None, None]) for a missing frame.
+    type Sample = (Option<usize>, [Option<f64>; 2]);
     let mut series: Vec<Sample> = Vec::new();
     for (k, t) in tracks.iter().enumerate() {
         if k > 0 {
             if let Some(&(_, m)) = gaps.iter().find(|g| g.0 == tracks[k - 1].frame) {
-                series.extend((0..m).map(|_| (None, None)));
+                series.extend((0..m).map(|_| (None, [None, None])));
             }
         }
         series.push((Some(k), t.angles(cal.table.reel_m)));
     }
     let filter = LowPass::butterworth(opts.order, opts.cutoff_hz, 1.0 / dt)?;
-    let out1 = filter.filter_gappy(&series.iter().map(|s| s.1.map(|a| a.0)).collect::<Vec<_>>());
-    let out2 = filter.filter_gappy(&series.iter().map(|s| s.1.map(|a| a.1)).collect::<Vec<_>>());
+    let out1 = filter.filter_gappy(&series.iter().map(|s| s.1[0]).collect::<Vec<_>>());
+    let out2 = filter.filter_gappy(&series.iter().map(|s| s.1[1]).collect::<Vec<_>>());
     let mut rows = Vec::with_capacity(tracks.len());
     for (i, s) in series.iter().enumerate() {
         if let Some(k) = s.0 {
@@ -228,8 +228,8 @@ pub fn write_tracking_row(mut out: impl Write, r: &Row) -> std::io::Result<()> {
         t.frame,
         m(t.climber),
         m(t.sub),
-        opt(r.raw.map(|a| a.0)),
-        opt(r.raw.map(|a| a.1)),
+        opt(r.raw[0]),
+        opt(r.raw[1]),
         opt(r.filtered[0]),
         opt(r.filtered[1])
     )
@@ -259,4 +259,69 @@ pub fn annotate(frame: &Mat, t: &FrameTrack) -> opencv::Result<Mat> {
         }
     }
     Ok(img)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::track::Observation;
+
+    fn at(x_m: f64, y_m: f64) -> Observation {
+        Observation {
+            u_px: 0.0,
+            v_px: 0.0,
+            x_m,
+            y_m,
+            area_px: 100.0,
+        }
+    }
+
+    #[test]
+    fn theta1_is_reported_while_the_subsatellite_is_hidden_and_theta2_is_not() {
+        let cal = Calibration::from_toml_str(
+            "[camera]\nmounting = \"co-rotating\"\nwidth_px = 64\nheight_px = 48\n[table]\npixel_to_table = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nreel_m = [0.70, 0.0]\n",
+            "test",
+        )
+        .expect("calibration");
+        // th1 = 0.05 sin(t), the climber 0.2 m from the reel; the subsatellite
+        // hidden from frame 100 to 149.
+        let tracks: Vec<FrameTrack> = (0..300u32)
+            .map(|k| {
+                let t = f64::from(k) / 60.0;
+                let th1 = 0.05 * t.sin();
+                let c = (0.70 - 0.2 * th1.cos(), -0.2 * th1.sin());
+                FrameTrack {
+                    t_s: t,
+                    frame: u64::from(k),
+                    climber: Some(at(c.0, c.1)),
+                    sub: (!(100..150).contains(&k)).then(|| at(c.0 - 0.15, c.1)),
+                }
+            })
+            .collect();
+        let opts = ReplayOptions {
+            cutoff_hz: 5.0,
+            order: 4,
+            tether_m: None,
+        };
+        let (rows, _) = filter_tracks(tracks, &cal, &opts).expect("filters");
+        for r in &rows {
+            let want = 0.05 * r.track.t_s.sin();
+            let th1 = r.raw[0].expect("th1 whenever the climber is found");
+            assert!((th1 - want).abs() < 1e-12, "frame {}", r.track.frame);
+            let filtered = r.filtered[0].expect("filtered th1 all along");
+            assert!(
+                (filtered - want).abs() < 2e-3,
+                "frame {}: {filtered} vs {want}",
+                r.track.frame
+            );
+            let hidden = (100..150).contains(&r.track.frame);
+            assert_eq!(
+                r.raw[1].is_none(),
+                hidden,
+                "frame {}: th2 only with both markers",
+                r.track.frame
+            );
+            assert_eq!(r.filtered[1].is_none(), hidden, "frame {}", r.track.frame);
+        }
+    }
 }

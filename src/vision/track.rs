@@ -6,7 +6,7 @@ use opencv::calib3d;
 use opencv::core::{self, Mat, Point2d, Vector};
 use opencv::prelude::*;
 
-use super::calibration::{angles, Calibration};
+use super::calibration::{angles, theta1, Calibration};
 use super::detect::{roi_around, Blob, Detector};
 
 /// One marker in one frame.
@@ -38,10 +38,14 @@ pub struct FrameTrack {
 }
 
 impl FrameTrack {
-    /// Raw th1, th2 [rad] when both markers were found.
-    pub fn angles(&self, reel_m: [f64; 2]) -> Option<(f64, f64)> {
-        let (c, s) = (self.climber?, self.sub?);
-        Some(angles(reel_m, [c.x_m, c.y_m], [s.x_m, s.y_m]))
+    /// Raw th1, th2 [rad]: th1 whenever the climber was found (it needs only
+    /// the climber and the reel), th2 when both markers were.
+    pub fn angles(&self, reel_m: [f64; 2]) -> [Option<f64>; 2] {
+        let Some(c) = self.climber else {
+            return [None, None];
+        };
+        let th2 = self.sub.map(|s| angles(reel_m, [c.x_m, c.y_m], [s.x_m, s.y_m]).1);
+        [Some(theta1(reel_m, [c.x_m, c.y_m])), th2]
     }
 }
 

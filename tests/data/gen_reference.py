@@ -72,6 +72,35 @@ def constant(p, direction, tf_orbits):
     return (lambda t: (a + v * t, v, 0.0)), tf
 
 
+def ramped(p, direction, tf_orbits, peak):
+    """The reel's constant speed: raised-cosine ramps of peak acceleration
+    `peak` up from rest and back to rest at tf, the same distance in the same
+    time (README, `simulate --profile constant`)."""
+    tf = tf_orbits * p["period"]
+    a, b = (p["e"], p["L"] - p["e"]) if direction == "descent" else (p["L"] - p["e"], p["e"])
+    D, s = abs(b - a), math.copysign(1.0, b - a)
+    v = (tf - math.sqrt(tf * tf - 8 * D / peak)) * peak / 4
+    tau = 2 * v / peak
+    w = 2 * math.pi / tau
+
+    def ramp(u):
+        return (peak / 2 * (u * u / 2 + (math.cos(w * u) - 1) / w**2),
+                peak / 2 * (u - math.sin(w * u) / w),
+                peak / 2 * (1 - math.cos(w * u)))
+
+    def prof(t):
+        if t < tau:
+            x, vel, acc = ramp(t)
+        elif t <= tf - tau:
+            x, vel, acc = v * (t - tau / 2), v, 0.0
+        else:
+            x, vel, acc = ramp(tf - t)
+            x, acc = D - x, -acc
+        return a + s * x, s * vel, s * acc
+
+    return prof, tf
+
+
 def cubic(p, direction, tf_orbits, name):
     """Rest-to-rest cubic, also written as a profile CSV for `--profile FILE`."""
     tf = tf_orbits * p["period"]
@@ -95,6 +124,8 @@ if __name__ == "__main__":
     for p, direction, tf_orbits in [(ORBIT, "descent", 0.8), (ORBIT, "ascent", 0.6), (RIG, "descent", 0.8), (RIG, "ascent", 1.0)]:
         prof, tf = constant(p, direction, tf_orbits)
         run(p, prof, tf, f"{p['kind']}_{direction}_constant")
+    prof, tf = ramped(RIG, "descent", 0.8, 1.0)
+    run(RIG, prof, tf, "rig_descent_ramped")
     for p, direction, tf_orbits in [(RIG, "ascent", 1.0), (ORBIT, "descent", 0.6)]:
         name = f"{p['kind']}_{direction}_cubic"
         prof, tf = cubic(p, direction, tf_orbits, name)
