@@ -55,6 +55,22 @@ fn run_dir(out: &Output) -> PathBuf {
     }))
 }
 
+/// What a failed run leaves to explain it: the simulator's log (its late
+/// passes), the daemon's warnings and errors, and the MCU's view of the link.
+fn diagnosis(dir: &Path) -> String {
+    let sim = std::fs::read_to_string(dir.join("sim.log")).unwrap_or_default();
+    let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap_or_default();
+    let warnings: Vec<&str> = events
+        .lines()
+        .filter(|l| l.contains("\"WARN\"") || l.contains("\"ERROR\""))
+        .collect();
+    format!(
+        "sim.log:\n{sim}\nwarnings and errors:\n{}\nmcu_link: {}",
+        warnings.join("\n"),
+        std::fs::read_to_string(dir.join("mcu_link.json")).unwrap_or_default()
+    )
+}
+
 fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary")).expect("JSON")
 }
@@ -99,14 +115,22 @@ fn real_time_dry_runs_beside_two_busy_loops_complete_and_the_mcu_never_misses_th
         let o = dry_run(tmp.path(), &format!("busy{k}"), &[]).output().expect("run");
         let dir = run_dir(&o);
         let s = summary(&dir);
-        assert_eq!(s["status"], "completed", "{}: {}", dir.display(), s["reason"]);
+        assert_eq!(
+            s["status"],
+            "completed",
+            "{}: {}\n{}",
+            dir.display(),
+            s["reason"],
+            diagnosis(&dir)
+        );
         let link = &s["mcu_link"];
         let worst = link["longest_host_silence_ms"].as_f64().expect("silence");
         let p100 = link["host_gap_ms"][2].as_f64().expect("gaps");
         assert!(
             worst < 100.0 && p100 < 100.0,
-            "{}: the MCU saw the host silent {worst} ms",
-            dir.display()
+            "{}: the MCU saw the host silent {worst} ms\n{}",
+            dir.display(),
+            diagnosis(&dir)
         );
         assert!(link["host_gaps"].as_u64().expect("count") > 100, "{link}");
         eprintln!(

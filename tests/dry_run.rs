@@ -161,34 +161,35 @@ fn raw_angles(p: &Path) -> Vec<(u64, Option<f64>, Option<f64>)> {
         .collect()
 }
 
-/// Replays the run's video and returns the largest raw-angle difference to the live tracking [rad].
-fn replay_difference(dir: &Path, out: &Path) -> f64 {
-    let video = dir.join("video.avi");
-    let cal = dir.join("calibration.toml");
+/// Replays the run directory (`tetherlab replay RUN_DIR`: its video, frame
+/// times, calibration, tether and filter) and returns the first line of its
+/// tracking.csv that differs from the live one, if any.
+fn replay_difference(dir: &Path, out: &Path) -> Option<String> {
     let o = tetherlab(&[
         "replay",
-        video.to_str().expect("utf8"),
-        "--calibration",
-        cal.to_str().expect("utf8"),
+        dir.to_str().expect("utf8"),
         "--out",
         out.to_str().expect("utf8"),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let live = raw_angles(&dir.join("tracking.csv"));
-    let replayed = raw_angles(&out.join("tracking.csv"));
-    assert_eq!(live.len(), replayed.len(), "same frames");
-    let mut worst: f64 = 0.0;
-    for (l, r) in live.iter().zip(&replayed) {
-        assert_eq!(l.0, r.0);
-        for (x, y) in [(l.1, r.1), (l.2, r.2)] {
-            match (x, y) {
-                (Some(x), Some(y)) => worst = worst.max((x - y).abs()),
-                (None, None) => {}
-                _ => panic!("frame {}: found live xor in replay", l.0),
-            }
-        }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("JSON");
+    assert_eq!(
+        summary["frame_times_guessed"], false,
+        "a run's frame times are measured"
+    );
+    let live = std::fs::read_to_string(dir.join("tracking.csv")).expect("live tracking.csv");
+    let replayed = std::fs::read_to_string(out.join("tracking.csv")).expect("replayed tracking.csv");
+    let first = live
+        .lines()
+        .zip(replayed.lines())
+        .enumerate()
+        .find(|(_, (a, b))| a != b);
+    match first {
+        Some((k, (a, b))) => Some(format!("line {}: live `{a}`, replay `{b}`", k + 1)),
+        None if live.lines().count() != replayed.lines().count() => Some("a different number of rows".into()),
+        None => None,
     }
-    worst
 }
 
 #[test]
@@ -239,11 +240,8 @@ fn every_paper_profile_completes_a_dry_run_and_its_recording_replays_exactly() {
             fidelity.iter().all(|&e| e <= bound),
             "{name}: truth departs from the rig model by {fidelity:?} rad RMS (bound {bound})"
         );
-        let worst = replay_difference(dir, &tmp.path().join(format!("replay{k}")));
-        assert!(
-            worst == 0.0,
-            "{name}: replay differs from the live tracking by {worst} rad"
-        );
+        let diff = replay_difference(dir, &tmp.path().join(format!("replay{k}")));
+        assert!(diff.is_none(), "{name}: its replay's tracking.csv differs: {diff:?}");
         eprintln!(
             "{}: {:.2}x real time, camera-truth {:.2}/{:.2} mrad, truth-model {:.2}/{:.2} mrad, reel {reel:.2} steps, release {release_ms:+.3} ms",
             dir.file_name().and_then(|n| n.to_str()).unwrap_or(""),
@@ -311,7 +309,8 @@ fn a_disconnect_mid_run_stops_the_motors_by_watchdog_and_leaves_readable_files()
     csvs_readable(&dir);
     let frames = raw_angles(&dir.join("tracking.csv")).len();
     assert!(frames > 30, "{frames} frames recorded before the abort");
-    assert!(replay_difference(&dir, &tmp.path().join("replay")) == 0.0);
+    let diff = replay_difference(&dir, &tmp.path().join("replay"));
+    assert!(diff.is_none(), "replay differs: {diff:?}");
 }
 
 #[test]

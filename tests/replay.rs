@@ -81,6 +81,26 @@ fn replay_of_an_independent_recording_is_accurate_and_honest() {
             .expect("json");
     assert_eq!(summary["frames_read"], 35);
     assert_eq!(summary["frames_missing"], 1);
+    assert_eq!(summary["frame_times_guessed"], false);
+    assert_eq!(summary["frame_times"]["kind"], "file");
+    // The same video without its frame times: they are guessed, and it says so.
+    let alone = dir.path().join("alone");
+    std::fs::create_dir_all(&alone).expect("dir");
+    std::fs::copy(format!("{DATA}/video.avi"), alone.join("video.avi")).expect("copy");
+    let guessed = tetherlab(&[
+        "replay",
+        alone.join("video.avi").to_str().expect("utf8"),
+        "--calibration",
+        &format!("{DATA}/calibration.toml"),
+        "--out",
+        alone.join("out").to_str().expect("utf8"),
+    ]);
+    assert!(guessed.status.success(), "{}", String::from_utf8_lossy(&guessed.stderr));
+    assert!(String::from_utf8_lossy(&guessed.stderr).contains("guessed"));
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(alone.join("out/summary.json")).expect("summary")).expect("json");
+    assert_eq!(s["frame_times_guessed"], true);
+    assert_eq!(s["frame_times"]["kind"], "guessed");
     assert!(std::fs::metadata(dir.path().join("angles.png")).expect("plot").len() > 10_000);
     assert!(
         std::fs::metadata(dir.path().join("annotated.avi"))

@@ -10,31 +10,41 @@ use opencv::core::Size;
 use opencv::prelude::*;
 use opencv::videoio::VideoWriter;
 
+use serde::{Deserialize, Serialize};
+use tetherlab::daemon::experiment::TrackingSection;
 use tetherlab::plot::{plot_angles, AngleSeries};
+use tetherlab::rig_config::FilterConfig;
 use tetherlab::vision::pipeline::{self, Backlog, Pipelined};
-use tetherlab::vision::replay::{annotate, replay, write_tracking_csv, ReplayError, ReplayOptions};
-use tetherlab::vision::source::{FrameSource, VideoFile};
+use tetherlab::vision::replay::{annotate, replay, write_tracking_csv, ReplayError, ReplayOptions, ReplaySummary};
+use tetherlab::vision::source::{FrameSource, FrameTimes, VideoFile};
 use tetherlab::vision::Calibration;
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
-    /// Recording: any file OpenCV reads (MJPG AVI, MP4) or an image sequence like `img_%04d.png`.
+    /// A run directory (its video, frame times, calibration, tether length and
+    /// filter are taken from its run.toml, so the replay reproduces its
+    /// tracking.csv), or a recording: any file OpenCV reads (MJPG AVI, MP4) or
+    /// an image sequence like `img_%04d.png`.
     video: PathBuf,
-    /// Calibration file (schema: calibration/README.md).
+    /// Calibration file (schema: calibration/README.md); required for a recording,
+    /// taken from the run for a run directory.
     #[arg(long)]
-    calibration: PathBuf,
-    /// Frame times CSV `frame,t_s` (default: frame_times.csv beside the video, else the container).
+    calibration: Option<PathBuf>,
+    /// Frame times CSV `frame,t_s` (default: frame_times.csv beside the video,
+    /// else the container's; times that are guessed are reported as such).
     #[arg(long)]
     timestamps: Option<PathBuf>,
-    /// Low-pass cutoff of the zero-phase filter [Hz].
-    #[arg(long, default_value_t = 2.0)]
-    cutoff_hz: f64,
-    /// Butterworth order.
-    #[arg(long, default_value_t = 4)]
-    order: usize,
-    /// Total tether length [m], to pick the markers among distractors (default: the paper's rig, 0.40 m).
-    #[arg(long, default_value_t = 0.40)]
-    tether_m: f64,
+    /// Low-pass cutoff of the zero-phase filter [Hz] (default: the run's, else
+    /// the rig config's default, 5 Hz).
+    #[arg(long)]
+    cutoff_hz: Option<f64>,
+    /// Butterworth order (default: the run's, else 4).
+    #[arg(long)]
+    order: Option<usize>,
+    /// Total tether length [m], to pick the markers among distractors
+    /// (default: the run's, else the paper's rig, 0.40 m).
+    #[arg(long)]
+    tether_m: Option<f64>,
     /// Also write annotated.avi with the detected markers drawn.
     #[arg(long)]
     annotate: bool,
@@ -43,9 +53,110 @@ pub struct ReplayArgs {
     out: PathBuf,
 }
 
+/// What a replay reads, resolved from a run directory or the arguments.
+#[derive(Debug, Serialize)]
+struct Inputs {
+    video: PathBuf,
+    timestamps: Option<PathBuf>,
+    calibration: PathBuf,
+    cutoff_hz: f64,
+    order: usize,
+    tether_m: f64,
+    /// The run directory the settings came from, if any.
+    run: Option<PathBuf>,
+}
+
+/// `summary.json` of a replay.
+#[derive(Debug, Serialize)]
+struct Report<'a> {
+    #[serde(flatten)]
+    summary: &'a ReplaySummary,
+    inputs: &'a Inputs,
+    frame_times: &'a FrameTimes,
+    frame_times_guessed: bool,
+}
+
+/// The `[tracking]` section of a run's `run.toml`.
+#[derive(Debug, Deserialize)]
+struct RunToml {
+    tracking: TrackingSection,
+}
+
+fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
+    let defaults = FilterConfig::default();
+    if !args.video.is_dir() {
+        let calibration = args.calibration.clone().with_context(|| {
+            format!(
+                "{}: a recording needs --calibration FILE (a run directory brings its own)",
+                args.video.display()
+            )
+        })?;
+        return Ok(Inputs {
+            video: args.video.clone(),
+            timestamps: args.timestamps.clone(),
+            calibration,
+            cutoff_hz: args.cutoff_hz.unwrap_or(defaults.cutoff_hz),
+            order: args.order.unwrap_or(defaults.order),
+            tether_m: args.tether_m.unwrap_or(0.40),
+            run: None,
+        });
+    }
+    let dir = &args.video;
+    let path = dir.join("run.toml");
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "{} is a directory but not a run directory: cannot read {}",
+            dir.display(),
+            path.display()
+        )
+    })?;
+    let run: RunToml = toml::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: {} (a run recorded before run.toml had a [tracking] section: replay its video.avi with --calibration instead)",
+            path.display(),
+            e.message()
+        )
+    })?;
+    let t = run.tracking;
+    let overridden: Vec<&str> = [
+        ("--calibration", args.calibration.is_some()),
+        ("--timestamps", args.timestamps.is_some()),
+        ("--cutoff-hz", args.cutoff_hz.is_some()),
+        ("--order", args.order.is_some()),
+        ("--tether-m", args.tether_m.is_some()),
+    ]
+    .iter()
+    .filter(|o| o.1)
+    .map(|o| o.0)
+    .collect();
+    if !overridden.is_empty() {
+        eprintln!(
+            "replay: {} replace the run's own settings: the result will differ from its tracking.csv",
+            overridden.join(", ")
+        );
+    }
+    Ok(Inputs {
+        video: dir.join(&t.video),
+        timestamps: Some(args.timestamps.clone().unwrap_or_else(|| dir.join(&t.frame_times))),
+        calibration: args.calibration.clone().unwrap_or_else(|| dir.join(&t.calibration)),
+        cutoff_hz: args.cutoff_hz.unwrap_or(t.filter_cutoff_hz),
+        order: args.order.unwrap_or(t.filter_order),
+        tether_m: args.tether_m.unwrap_or(t.tether_m),
+        run: Some(dir.clone()),
+    })
+}
+
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
-    let cal = Calibration::load(&args.calibration)?;
-    let file = VideoFile::open(&args.video, args.timestamps.as_deref())?;
+    let inp = inputs(&args)?;
+    let cal = Calibration::load(&inp.calibration)?;
+    let file = VideoFile::open(&inp.video, inp.timestamps.as_deref())?;
+    let frame_times = file.frame_times().clone();
+    if let FrameTimes::Guessed { fps } = frame_times {
+        eprintln!(
+            "replay: {} has no frame times; they are guessed from {fps} frames/s (pass --timestamps frame,t_s to give them)",
+            inp.video.display()
+        );
+    }
     let fps = file.fps().max(1.0);
     // Decode on a thread of its own beside the tracking; a recording drops nothing.
     let mut source = Pipelined::wrap(file, 4, pipeline::one_per_core(), Backlog::Block)?;
@@ -58,11 +169,11 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let mut writer: Option<VideoWriter> = None;
     let annotated = args.out.join("annotated.avi");
     let opts = ReplayOptions {
-        cutoff_hz: args.cutoff_hz,
-        order: args.order,
-        tether_m: Some(args.tether_m),
+        cutoff_hz: inp.cutoff_hz,
+        order: inp.order,
+        tether_m: Some(inp.tether_m),
     };
-    let video_name = args.video.display().to_string();
+    let video_name = inp.video.display().to_string();
     let result = replay(&mut source as &mut dyn FrameSource, &cal, &opts, |frame, track| {
         bar.inc(1);
         if args.annotate {
@@ -90,7 +201,12 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         &rows,
     )
     .with_context(|| format!("cannot write {}", csv.display()))?;
-    let json = serde_json::to_string_pretty(&summary)?;
+    let json = serde_json::to_string_pretty(&Report {
+        summary: &summary,
+        inputs: &inp,
+        frame_times_guessed: frame_times.guessed(),
+        frame_times: &frame_times,
+    })?;
     std::fs::write(args.out.join("summary.json"), &json).context("cannot write summary.json")?;
     let series = AngleSeries {
         t_s: rows.iter().map(|r| r.track.t_s).collect(),
@@ -103,7 +219,14 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     };
     plot_angles(
         &args.out.join("angles.png"),
-        &format!("replay of {video_name}"),
+        &format!(
+            "replay of {video_name}{}",
+            if frame_times.guessed() {
+                " (frame times guessed)"
+            } else {
+                ""
+            }
+        ),
         &series,
     )?;
     println!(

@@ -115,8 +115,27 @@ struct RunToml<'a> {
     profile: ProfileSection,
     calibration: CalibrationSection<'a>,
     config: ConfigSection<'a>,
+    tracking: TrackingSection,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     simulator: Vec<[String; 2]>,
+}
+
+/// How the run tracked and filtered its camera: what `tetherlab replay
+/// RUN_DIR` needs to reproduce `tracking.csv` exactly.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct TrackingSection {
+    /// The recording (pass-through MJPEG AVI).
+    pub video: String,
+    /// Its frame times `frame,t_s` [s of run time].
+    pub frame_times: String,
+    /// The calibration used.
+    pub calibration: String,
+    /// Total tether length the tracker gates marker pairs with [m].
+    pub tether_m: f64,
+    /// Zero-phase Butterworth cutoff [Hz].
+    pub filter_cutoff_hz: f64,
+    /// Its order.
+    pub filter_order: usize,
 }
 
 #[derive(Serialize)]
@@ -210,6 +229,14 @@ pub fn write_run_toml(
         config: ConfigSection {
             source: &rig.origin,
             resolved: &rig.config,
+        },
+        tracking: TrackingSection {
+            video: "video.avi".into(),
+            frame_times: "frame_times.csv".into(),
+            calibration: "calibration.toml".into(),
+            tether_m: rig.l_m(),
+            filter_cutoff_hz: rig.config.filter.cutoff_hz,
+            filter_order: rig.config.filter.order,
         },
         simulator: meta.simulator,
     };

@@ -153,10 +153,37 @@ pub enum SourceError {
     },
 }
 
+/// Where a recording's frame times come from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum FrameTimes {
+    /// A `frame,t_s` file, written as the frames were taken.
+    File {
+        /// The file.
+        path: String,
+    },
+    /// The container's own timestamps.
+    Container,
+    /// Guessed: frame number over the declared rate (an image sequence, or a
+    /// recording without its times). Angles are right; rates and times may not be.
+    Guessed {
+        /// The rate assumed [frames/s].
+        fps: f64,
+    },
+}
+
+impl FrameTimes {
+    /// Whether the times are a guess.
+    pub fn guessed(&self) -> bool {
+        matches!(self, Self::Guessed { .. })
+    }
+}
+
 /// A video file (MJPG AVI, MP4, an image sequence pattern such as `img_%04d.png`).
 #[derive(Debug)]
 pub struct VideoFile {
     path: Arc<str>,
+    frame_times: FrameTimes,
     reader: Reader,
     /// Decodes the frames of an MJPEG AVI read by [`VideoFile::next_frame`].
     jpeg: JpegDecoder,
@@ -221,8 +248,17 @@ impl VideoFile {
             let p = path.with_file_name("frame_times.csv");
             p.exists().then_some(p)
         });
-        let times = sidecar.map(|p| read_times(&p)).transpose()?;
+        let times = sidecar.as_deref().map(read_times).transpose()?;
+        let frame_times = match (&sidecar, &reader) {
+            (Some(p), _) => FrameTimes::File {
+                path: p.display().to_string(),
+            },
+            // An image sequence, or an AVI (its times are its declared rate).
+            (None, Reader::OpenCv(_)) if !name.contains('%') => FrameTimes::Container,
+            (None, _) => FrameTimes::Guessed { fps },
+        };
         Ok(Self {
+            frame_times,
             path: name.into(),
             reader,
             jpeg,
@@ -236,6 +272,11 @@ impl VideoFile {
     /// Frames per second the container declares (0 if unknown).
     pub fn fps(&self) -> f64 {
         self.fps
+    }
+
+    /// Where the frame times come from.
+    pub fn frame_times(&self) -> &FrameTimes {
+        &self.frame_times
     }
 
     /// The next frame, a JPEG left encoded; `None` at the end.
