@@ -52,6 +52,9 @@ enum Command {
         /// Rig parameter file (TOML, `model = "rig"`); default: the paper's rig.
         #[arg(long)]
         params: Option<PathBuf>,
+        /// Print one JSON object instead.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -69,7 +72,7 @@ impl Cli {
             Command::DryRun(args) => run::dry_run(args),
             Command::Conformance(args) => conformance::run(args),
             Command::Doctor(args) => doctor::run(args),
-            Command::Inclination { params } => inclination(params.as_deref()),
+            Command::Inclination { params, json } => inclination(params.as_deref(), json),
         }
     }
 }
@@ -101,13 +104,30 @@ fn resolve_params(model: Option<ModelKind>, params: Option<&Path>) -> anyhow::Re
     }
 }
 
-fn inclination(params: Option<&Path>) -> anyhow::Result<()> {
-    let p = match resolve_params(Some(ModelKind::Rig), params)? {
+fn inclination(params: Option<&Path>, json: bool) -> anyhow::Result<()> {
+    let p = match params {
+        None => ModelParams::preset("rig-paper").context("preset")?,
+        Some(path) => ModelParams::load(path)?,
+    };
+    let p = match p {
         ModelParams::Rig(p) => p,
-        ModelParams::Orbit(_) => unreachable!("resolve_params checked the model"),
+        ModelParams::Orbit(_) => bail!(
+            "{}: model = \"orbit\": inclination needs a rig parameter file (model = \"rig\")",
+            params.map(|p| p.display().to_string()).unwrap_or_default()
+        ),
     };
     let phi = linear::inclination_eq47_rad(&p);
     let alt = linear::inclination_coriolis_matched_rad(&p);
+    if json {
+        let v = serde_json::json!({
+            "phi_eq47_deg": phi.to_degrees(),
+            "sin_phi": phi.sin(),
+            "phi_coriolis_matched_deg": alt.to_degrees(),
+            "configured_phi_deg": p.phi_deg,
+        });
+        println!("{v}");
+        return Ok(());
+    }
     println!("phi_eq47_deg = {:.4}", phi.to_degrees());
     println!("sin_phi = {:.6}", phi.sin());
     println!("# eq. 47 matches the single-pendulum libration to the orbit's with Omega = omega;");

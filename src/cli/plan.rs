@@ -8,6 +8,7 @@ use anyhow::{bail, Context};
 use clap::Args;
 
 use tetherlab::check::{check_profile, reel_constant_speed, Limits, Violation, CHECK_SAMPLES};
+use tetherlab::daemon::Refused;
 use tetherlab::dynamics::{Model, ModelKind, ModelParams};
 use tetherlab::plan::{plan, write_profile_csv, Guess, Plan, PlanReport, PlanRequest, Terminal, TerminalState};
 use tetherlab::plot::{plot_panels, Series};
@@ -306,5 +307,5 @@ pub fn run_check(args: CheckArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     print_violations(&args.file, &violations);
-    bail!("{}: {} violation(s)", args.file.display(), violations.len());
+    Err(Refused(format!("{}: {} violation(s)", args.file.display(), violations.len())).into())
 }

@@ -37,7 +37,7 @@ use crate::lockstep::Lockstep;
 use crate::vision::live::LiveCamera;
 use crate::vision::socket::SocketCamera;
 
-pub use outcome::{AbortReason, RunStatus};
+pub use outcome::{AbortReason, Refused, RunStatus};
 pub use rig::ResolvedRig;
 pub use rundir::RunDir;
 pub use summary::Summary;

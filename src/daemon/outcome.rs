@@ -129,6 +129,13 @@ impl fmt::Display for AbortReason {
     }
 }
 
+/// A request judged infeasible or off limits before anything moved or ran
+/// (a profile outside the rig's limits, an infeasible plan): the command
+/// line exits with code 3 when an error's chain holds one.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct Refused(pub String);
+
 #[cfg(test)]
 mod tests {
     use super::*;

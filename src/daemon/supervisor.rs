@@ -16,7 +16,7 @@ use super::capture::{self, CaptureReport, CaptureRow, Shared};
 use super::display::{self, Status};
 use super::events::EventsFile;
 use super::experiment::{verify, write_commanded, write_run_toml, RunMeta};
-use super::outcome::{AbortReason, RunStatus};
+use super::outcome::{AbortReason, Refused, RunStatus};
 use super::phases::Phase;
 use super::rundir::{logger, LogMsg, Logged, RunDir};
 use super::summary::{self, Summary};
@@ -243,10 +243,8 @@ async fn before_motion<L: MotionLink>(
         .context("the camera thread ended")??;
     info!(camera = camera_name, "camera streaming");
     phase(status, Phase::Verify, None);
-    verify(&req.rig, &rig.info, &req.profile_path, &req.profile)?;
-    let cfg = req.rig.stream_config();
-    let plan = rig.plan(&req.profile, &cfg, 0)?;
-    let spm = f64::from(rig.info.axes[0].steps_per_unit);
+    // The run is recorded before it is judged: a refused run keeps its
+    // run.toml and its profile beside the summary that says why.
     write_run_toml(
         dir,
         RunMeta {
@@ -261,6 +259,11 @@ async fn before_motion<L: MotionLink>(
         &req.profile_path,
         &req.profile,
     )?;
+    let refused = |e: anyhow::Error| e.context(Refused("refused before any motion".into()));
+    verify(&req.rig, &rig.info, &req.profile_path, &req.profile).map_err(refused)?;
+    let cfg = req.rig.stream_config();
+    let plan = rig.plan(&req.profile, &cfg, 0).map_err(|e| refused(e.into()))?;
+    let spm = f64::from(rig.info.axes[0].steps_per_unit);
     write_commanded(dir, &req.profile, &cfg, spm)?;
     let l0 = req.profile.at(0.0).l1_m;
     info!(

@@ -30,6 +30,14 @@ pub enum LinkError {
         #[source]
         source: Arc<serialport::Error>,
     },
+    /// The path is not a serial device at all.
+    #[error("{device} is not a serial device ({reason}): give the motion controller's port, such as /dev/ttyACM0")]
+    NotSerial {
+        /// Device path.
+        device: String,
+        /// What it is instead.
+        reason: String,
+    },
     /// The device went away or stopped acknowledging; never silently reconnected.
     #[error("rig disconnected: {0}")]
     Disconnected(String),

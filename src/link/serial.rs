@@ -61,12 +61,33 @@ impl SerialLink {
     /// clock: that is the wire's time, and the MCU's watchdog counts it.
     pub fn open_with(path: &Path, baud: u32, clock: Clock) -> Result<Self, LinkError> {
         let name = path.display().to_string();
+        let not_serial = |reason: &str| LinkError::NotSerial {
+            device: name.clone(),
+            reason: reason.to_string(),
+        };
+        if let Ok(meta) = std::fs::metadata(path) {
+            use std::os::unix::fs::FileTypeExt;
+            if !meta.file_type().is_char_device() {
+                return Err(not_serial(if meta.is_dir() {
+                    "a directory"
+                } else {
+                    "not a character device"
+                }));
+            }
+        }
         let port = serialport::new(&name, baud)
             .timeout(Duration::from_millis(1))
             .open()
-            .map_err(|e| LinkError::Open {
-                device: name.clone(),
-                source: Arc::new(e),
+            .map_err(|e| {
+                // ENOTTY: a device that is not a terminal (such as /dev/null).
+                if e.description.contains("typewriter") || e.description.contains("Inappropriate ioctl") {
+                    not_serial("a character device that is not a terminal")
+                } else {
+                    LinkError::Open {
+                        device: name.clone(),
+                        source: Arc::new(e),
+                    }
+                }
             })?;
         let (tx, out_rx) = mpsc::channel(64);
         let thread_clock = clock.clone();
@@ -316,6 +337,27 @@ fn io_thread(
                     source: Arc::new(e),
                 })
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_path_that_is_not_a_serial_device_is_named_as_such() {
+        for (path, what) in [("/dev/null", "not a terminal"), ("/tmp", "a directory")] {
+            let Err(e) = SerialLink::open_at(Path::new(path), 115_200) else {
+                panic!("{path} opened as a serial port")
+            };
+            let msg = e.to_string();
+            assert!(
+                matches!(e, LinkError::NotSerial { .. })
+                    && msg.contains("is not a serial device")
+                    && msg.contains(what),
+                "{path}: {msg}"
+            );
         }
     }
 }
