@@ -93,7 +93,15 @@ fn intrinsics_from_synthetic_chessboards_are_within_half_a_percent() {
     )
     .expect("write");
     paths.push(blank.clone());
-    let r = intrinsics(&paths, (9, 6), 0.025).expect("calibrates");
+    let mut heard = Vec::new();
+    let r = intrinsics(&paths, (9, 6), 0.025, &mut |k, _, found| heard.push((k, found))).expect("calibrates");
+    assert_eq!(heard.len(), paths.len(), "progress for every image");
+    assert_eq!(
+        heard.last(),
+        Some(&(poses.len(), false)),
+        "the blank image, last, has no board"
+    );
+    assert!(r.warnings().is_empty(), "{:?}", r.warnings());
     assert_eq!(r.not_found, vec![blank], "the image without a board is named");
     assert_eq!(r.used.len(), poses.len());
     assert!((r.fx / K[0][0] - 1.0).abs() < 0.005, "fx {} vs {}", r.fx, K[0][0]);
@@ -156,4 +164,42 @@ fn table_homography_residuals_are_below_half_a_millimetre() {
         table_homography(&cal, &points[..3]).is_err(),
         "three points are not enough"
     );
+}
+
+#[test]
+fn a_wrong_board_size_is_reported_per_image_and_quickly() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for (k, (r, t)) in [
+        ([0.15, -0.2, 0.02], [-0.11, -0.07, 0.55]),
+        ([-0.25, 0.1, -0.05], [-0.12, -0.06, 0.6]),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let p = dir.path().join(format!("board_{k}.png"));
+        imgcodecs::imwrite_def(p.display().to_string(), &board_image(*r, *t)).expect("write");
+    }
+    let cal = dir.path().join("cal.toml");
+    // The board has 9x6 inner corners; ask for 10x7.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_tetherlab"))
+        .args([
+            "calibrate",
+            "intrinsics",
+            "--chessboard",
+            "10x7",
+            "--square-mm",
+            "25",
+            "--images",
+        ])
+        .arg(format!("{}/*.png", dir.path().display()))
+        .arg("--calibration")
+        .arg(&cal)
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert_eq!(err.matches("board not found").count(), 2, "one line per image: {err}");
+    assert!(err.contains("image 1/2") && err.contains("image 2/2"), "{err}");
+    assert!(err.contains("found in 0 image(s)"), "{err}");
+    assert!(!cal.exists(), "nothing written");
 }

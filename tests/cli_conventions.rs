@@ -92,3 +92,59 @@ fn inclination_names_only_its_own_flags_and_speaks_json() {
     assert!(phi > 0.0 && phi < 90.0, "{v}");
     assert_eq!(v["configured_phi_deg"], 12.0);
 }
+
+#[test]
+fn check_profile_replay_and_reproduce_speak_json() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let fast = dir.path().join("fast.csv");
+    std::fs::write(&fast, "t_s,L1_m\n0,0.04\n0.5,0.25\n1.0,0.36\n").expect("write");
+    let o = tetherlab(&[
+        "check-profile",
+        fast.to_str().expect("utf8"),
+        "--model",
+        "rig",
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(3));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    assert_eq!(v["feasible"], false);
+    let quantities: Vec<&str> = v["violations"]
+        .as_array()
+        .expect("violations")
+        .iter()
+        .filter_map(|x| x["quantity"].as_str())
+        .collect();
+    assert!(quantities.contains(&"L1dot_mps"), "{v}");
+
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/cv_synthetic");
+    let o = tetherlab(&[
+        "replay",
+        &format!("{data}/video.avi"),
+        "--calibration",
+        &format!("{data}/calibration.toml"),
+        "--out",
+        dir.path().join("replay").to_str().expect("utf8"),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    assert_eq!(v["frames_read"], 35);
+    assert_eq!(v["frame_times_guessed"], false);
+
+    let o = tetherlab(&[
+        "reproduce",
+        "--model",
+        "rig",
+        "--out",
+        dir.path().join("rep").to_str().expect("utf8"),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    let rows = v["rows"].as_array().expect("rows");
+    assert_eq!(rows.len(), 12, "6 cases, constant and optimal");
+    assert!(
+        rows.iter().all(|r| r["theta1_tf_rad"].is_f64() && r["model"] == "rig"),
+        "{v}"
+    );
+}

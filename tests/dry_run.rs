@@ -279,6 +279,13 @@ fn one_percent_corruption_completes_unaffected_and_a_real_time_run_reports_its_t
         stdout.contains("streaming jitter") && stdout.contains("camera-to-estimate"),
         "{stdout}"
     );
+    // stdout is a pipe here: a plain progress line every 3 s of the run.
+    let lines = stdout.lines().filter(|l| l.starts_with("progress: ")).count();
+    let wall = f(&t["wall_time_s"]);
+    assert!(
+        lines as f64 >= (wall / 3.0).floor() - 1.0 && lines >= 2,
+        "{lines} progress lines in {wall} s:\n{stdout}"
+    );
 }
 
 #[test]

@@ -166,9 +166,10 @@ fn calibrate_table_and_colors_write_the_calibration() {
     use opencv::prelude::*;
     let dir = tempfile::tempdir().expect("tempdir");
     let cal = dir.path().join("cal.toml");
+    // As `calibrate intrinsics` leaves it (no [table] yet), with the operator's comment.
     std::fs::write(
         &cal,
-        "[camera]\nmounting = \"co-rotating\"\nwidth_px = 1280\nheight_px = 1024\n[table]\nreel_m = [0.70, 0.0]\n",
+        "# rig B, lens 8 mm, calibrated 2026-12-01\n[camera]\nmounting = \"co-rotating\"\nwidth_px = 1280\nheight_px = 1024\n",
     )
     .expect("write");
     // Correspondences from a known perspective homography.
@@ -191,15 +192,33 @@ fn calibrate_table_and_colors_write_the_calibration() {
     }
     let points = dir.path().join("points.csv");
     std::fs::write(&points, csv).expect("write");
-    let run = tetherlab(&[
-        "calibrate",
-        "table",
-        "--points",
-        points.to_str().expect("utf8"),
-        "--calibration",
-        cal.to_str().expect("utf8"),
-    ]);
+    let table = |extra: &[&str]| {
+        let mut a = vec![
+            "calibrate",
+            "table",
+            "--points",
+            points.to_str().expect("utf8"),
+            "--calibration",
+            cal.to_str().expect("utf8"),
+        ];
+        a.extend_from_slice(extra);
+        tetherlab(&a)
+    };
+    // Without the reel's position it says what to give, and writes nothing.
+    let run = table(&[]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && err.contains("--reel-m") && err.contains("cal.toml"),
+        "{err}"
+    );
+    let run = table(&["--reel-m", "0.70,0.0"]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        std::fs::read_to_string(&cal)
+            .expect("cal")
+            .starts_with("# rig B, lens 8 mm"),
+        "the operator's comment is kept"
+    );
     let out = String::from_utf8_lossy(&run.stdout);
     assert_eq!(out.matches("residual").count(), 6, "{out}");
     let loaded = tetherlab::vision::Calibration::load(&cal).expect("complete calibration now");
@@ -227,8 +246,34 @@ fn calibrate_table_and_colors_write_the_calibration() {
         cal.to_str().expect("utf8"),
     ]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let out = String::from_utf8_lossy(&run.stdout);
+    // This recording has red distractors beside the two markers: the blobs
+    // the ranges came from are listed, and the count is flagged.
+    let blobs = out.matches("red blob").count();
+    assert!(blobs >= 2, "the blobs the ranges came from: {out}");
+    if blobs != 2 {
+        assert!(String::from_utf8_lossy(&run.stderr).contains("the rig has 2 markers"));
+    }
+    assert!(
+        std::fs::read_to_string(&cal).expect("cal").starts_with("# rig B"),
+        "comment kept"
+    );
     let loaded = tetherlab::vision::Calibration::load(&cal).expect("still valid");
     assert_eq!(loaded.markers.hsv_ranges.len(), 2);
+    // A calibration for another image size is not written over with this frame's colours.
+    let other = dir.path().join("other.toml");
+    std::fs::write(&other, "[camera]\nwidth_px = 640\nheight_px = 480\n").expect("write");
+    let run = tetherlab(&[
+        "calibrate",
+        "colors",
+        "--frame",
+        png.to_str().expect("utf8"),
+        "--calibration",
+        other.to_str().expect("utf8"),
+    ]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && err.contains("640x480"), "{err}");
+    assert!(!std::fs::read_to_string(&other).expect("other").contains("hsv_ranges"));
     // The suggested ranges still find both markers of that frame.
     let mut det = tetherlab::vision::detect::Detector::new(&loaded.markers).expect("detector");
     assert!(det.detect(&frame, None).expect("detect").len() >= 2);

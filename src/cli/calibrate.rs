@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
+use toml_edit::{value, Array, DocumentMut, Item, Table};
 
 use tetherlab::vision::calibrate::{expand_images, intrinsics, suggest_colors, table_homography};
 use tetherlab::vision::Calibration;
@@ -39,6 +40,10 @@ enum What {
         /// Calibration file to update (its intrinsics undistort the pixels first).
         #[arg(long)]
         calibration: PathBuf,
+        /// The reel's position on the table `X,Y` [m], in the points' frame
+        /// (required if the file has no `table.reel_m` yet).
+        #[arg(long)]
+        reel_m: Option<String>,
     },
     /// Suggest HSV ranges from the red markers of a frame; with --calibration, write `[markers]`.
     Colors {
@@ -68,50 +73,140 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
                 bail!("--square-mm must be > 0, got {square_mm}");
             }
             let paths = expand_images(&images)?;
-            let r = intrinsics(&paths, (cols, rows), square_mm * 1e-3)?;
-            for p in &r.not_found {
-                eprintln!("{}: chessboard {chessboard} not found; image not used", p.display());
+            let n = paths.len();
+            let r = intrinsics(&paths, (cols, rows), square_mm * 1e-3, &mut |k, p, found| {
+                let what = if found {
+                    "board found"
+                } else {
+                    "board not found; image not used"
+                };
+                eprintln!("image {}/{n} {}: chessboard {chessboard} {what}", k + 1, p.display());
+            })?;
+            for w in r.warnings() {
+                eprintln!("warning: {w}");
             }
             let mut doc = read_doc(&calibration)?;
             let camera = section(&mut doc, "camera");
-            camera.entry("mounting").or_insert_with(|| "co-rotating".into());
-            camera.insert("width_px".into(), i64::from(r.size.0).into());
-            camera.insert("height_px".into(), i64::from(r.size.1).into());
-            for (k, v) in [("fx", r.fx), ("fy", r.fy), ("cx", r.cx), ("cy", r.cy)] {
-                camera.insert(k.into(), v.into());
-            }
-            camera.insert(
-                "dist".into(),
-                toml::Value::Array(r.dist.iter().map(|d| (*d).into()).collect()),
+            let before = (
+                camera.get("width_px").and_then(Item::as_integer),
+                camera.get("height_px").and_then(Item::as_integer),
             );
+            let size = (i64::from(r.size.0), i64::from(r.size.1));
+            if let (Some(w), Some(h)) = before {
+                if (w, h) != size {
+                    eprintln!(
+                        "warning: {} was for {w}x{h} px images and these are {}x{} px: its table homography and colours were made for the other size; calibrate them again",
+                        calibration.display(),
+                        size.0,
+                        size.1
+                    );
+                }
+            }
+            if !camera.contains_key("mounting") {
+                camera.insert("mounting", value("co-rotating"));
+            }
+            camera.insert("width_px", value(size.0));
+            camera.insert("height_px", value(size.1));
+            for (k, v) in [("fx", r.fx), ("fy", r.fy), ("cx", r.cx), ("cy", r.cy)] {
+                camera.insert(k, value(v));
+            }
+            camera.insert("dist", value(Array::from_iter(r.dist)));
             write_doc(&calibration, &doc)?;
             println!("RMS reprojection error {:.4} px from {} images; fx {:.2} fy {:.2} cx {:.2} cy {:.2}; wrote [camera] to {}", r.rms_px, r.used.len(), r.fx, r.fy, r.cx, r.cy, calibration.display());
         }
-        What::Table { points, calibration } => {
+        What::Table {
+            points,
+            calibration,
+            reel_m,
+        } => {
             let mut doc = read_doc(&calibration)?;
             let pts = read_points(&points)?;
+            let table = section(&mut doc, "table");
+            if let Some(text) = &reel_m {
+                let (x, y) = text
+                    .split_once(',')
+                    .and_then(|(a, b)| Some((a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?)))
+                    .filter(|(x, y)| x.is_finite() && y.is_finite())
+                    .with_context(|| {
+                        format!(
+                            "--reel-m: expected the reel's table position X,Y in metres, like 0.70,0.0; got `{text}`"
+                        )
+                    })?;
+                table.insert("reel_m", value(Array::from_iter([x, y])));
+            } else if !table.contains_key("reel_m") {
+                bail!(
+                    "{}: no table.reel_m yet: give the reel's position on the table with --reel-m X,Y (metres, in the frame of the points' x_m,y_m)",
+                    calibration.display()
+                );
+            }
             let mut provisional = doc.clone();
-            section(&mut provisional, "table")
-                .entry("pixel_to_table")
-                .or_insert_with(|| {
-                    toml::Value::try_from([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-                        .unwrap_or(toml::Value::Boolean(false))
-                });
-            let cal = Calibration::from_toml_str(&toml::to_string(&provisional)?, &calibration.display().to_string())?;
+            let t = section(&mut provisional, "table");
+            if !t.contains_key("pixel_to_table") {
+                t.insert(
+                    "pixel_to_table",
+                    matrix([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+                );
+            }
+            let cal = Calibration::from_toml_str(&provisional.to_string(), &calibration.display().to_string())?;
+            let (w, h) = (f64::from(cal.camera.width_px), f64::from(cal.camera.height_px));
+            for (k, p) in pts.iter().enumerate() {
+                if !(0.0..w).contains(&p[0]) || !(0.0..h).contains(&p[1]) {
+                    bail!(
+                        "{}:{}: pixel ({}, {}) is outside the {w}x{h} px image of {}: the points were taken with another camera or size",
+                        points.display(),
+                        k + 2,
+                        p[0],
+                        p[1],
+                        calibration.display()
+                    );
+                }
+            }
             let (h, residuals) = table_homography(&cal, &pts)?;
             for (k, r) in residuals.iter().enumerate() {
                 println!("point {} ({}:{}): residual {r:.3} mm", k + 1, points.display(), k + 2);
             }
-            section(&mut doc, "table").insert("pixel_to_table".into(), toml::Value::try_from(h)?);
+            section(&mut doc, "table").insert("pixel_to_table", matrix(h));
             write_doc(&calibration, &doc)?;
             println!("wrote table.pixel_to_table to {}", calibration.display());
         }
         What::Colors { frame, calibration } => {
-            let ranges = suggest_colors(&frame)?;
-            println!("[markers]\nhsv_ranges = {}", toml::Value::try_from(&ranges)?);
+            let c = suggest_colors(&frame)?;
+            for (k, b) in c.blobs.iter().enumerate() {
+                println!("red blob {}: centroid ({:.1}, {:.1}) px, {} px", k + 1, b.0, b.1, b.2);
+            }
+            if c.blobs.len() != 2 {
+                eprintln!(
+                    "warning: {} red blobs in {} (the rig has 2 markers): check the ranges against the markers only",
+                    c.blobs.len(),
+                    frame.display()
+                );
+            }
+            let ranges =
+                || {
+                    Array::from_iter(c.ranges.iter().map(|r| {
+                        Array::from_iter(r.iter().map(|hsv| Array::from_iter(hsv.iter().map(|&x| i64::from(x)))))
+                    }))
+                };
+            println!("[markers]\nhsv_ranges = {}", ranges());
             if let Some(path) = calibration {
                 let mut doc = read_doc(&path)?;
-                section(&mut doc, "markers").insert("hsv_ranges".into(), toml::Value::try_from(&ranges)?);
+                let camera = section(&mut doc, "camera");
+                let size = (
+                    camera.get("width_px").and_then(Item::as_integer),
+                    camera.get("height_px").and_then(Item::as_integer),
+                );
+                if let (Some(w), Some(h)) = size {
+                    if (w, h) != (i64::from(c.size.0), i64::from(c.size.1)) {
+                        bail!(
+                            "{} is {}x{} px but {} is for {w}x{h} px images: nothing written",
+                            frame.display(),
+                            c.size.0,
+                            c.size.1,
+                            path.display()
+                        );
+                    }
+                }
+                section(&mut doc, "markers").insert("hsv_ranges", value(ranges()));
                 write_doc(&path, &doc)?;
                 println!("wrote markers.hsv_ranges to {}", path.display());
             }
@@ -120,30 +215,36 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn read_doc(path: &Path) -> anyhow::Result<toml::Table> {
+/// The calibration file as an editable document: rewriting it keeps its
+/// comments, order and layout (`toml_edit`).
+fn read_doc(path: &Path) -> anyhow::Result<DocumentMut> {
     if !path.exists() {
-        return Ok(toml::Table::new());
+        return Ok(DocumentMut::new());
     }
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    text.parse::<toml::Table>()
+    text.parse::<DocumentMut>()
         .with_context(|| format!("{} is not valid TOML", path.display()))
 }
 
-fn write_doc(path: &Path, doc: &toml::Table) -> anyhow::Result<()> {
-    std::fs::write(path, toml::to_string(doc)?).with_context(|| format!("cannot write {}", path.display()))
+fn write_doc(path: &Path, doc: &DocumentMut) -> anyhow::Result<()> {
+    std::fs::write(path, doc.to_string()).with_context(|| format!("cannot write {}", path.display()))
 }
 
-fn section<'a>(doc: &'a mut toml::Table, name: &str) -> &'a mut toml::Table {
-    let v = doc
-        .entry(name)
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-    if !v.is_table() {
-        *v = toml::Value::Table(toml::Table::new());
+/// The `[name]` table of `doc`, made if missing (or if `name` was not a table).
+fn section<'a>(doc: &'a mut DocumentMut, name: &str) -> &'a mut Table {
+    if !doc.get(name).is_some_and(Item::is_table) {
+        doc.insert(name, Item::Table(Table::new()));
     }
-    match v {
-        toml::Value::Table(t) => t,
-        _ => unreachable!("just made a table"),
+    match doc.get_mut(name).and_then(Item::as_table_mut) {
+        Some(t) => t,
+        None => unreachable!("just made a table"),
     }
+}
+
+fn matrix(m: [[f64; 3]; 3]) -> Item {
+    value(Array::from_iter(
+        m.iter().map(|row| Array::from_iter(row.iter().copied())),
+    ))
 }
 
 fn read_points(path: &Path) -> anyhow::Result<Vec<[f64; 4]>> {

@@ -83,6 +83,9 @@ pub struct CheckArgs {
     /// Override the minimum reel-string tension [N].
     #[arg(long)]
     min_tension_n: Option<f64>,
+    /// Print the verdict as one JSON object on stdout (the exit code is the same).
+    #[arg(long)]
+    json: bool,
 }
 
 pub fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
@@ -298,12 +301,26 @@ pub fn run_check(args: CheckArgs) -> anyhow::Result<()> {
     let profile = SampledProfile::from_csv_path(&args.file, model.l_m)?;
     let (violations, _) =
         check_profile(&model, &profile, &limits, CHECK_SAMPLES).context("simulating the profile failed")?;
-    if violations.is_empty() {
+    if args.json {
         println!(
-            "{}: feasible ({:.3} s transit)",
-            args.file.display(),
-            profile.duration_s()
+            "{}",
+            serde_json::json!({
+                "file": args.file.display().to_string(),
+                "feasible": violations.is_empty(),
+                "transit_s": profile.duration_s(),
+                "limits": limits,
+                "violations": violations,
+            })
         );
+    }
+    if violations.is_empty() {
+        if !args.json {
+            println!(
+                "{}: feasible ({:.3} s transit)",
+                args.file.display(),
+                profile.duration_s()
+            );
+        }
         return Ok(());
     }
     print_violations(&args.file, &violations);

@@ -48,6 +48,9 @@ pub struct ReplayArgs {
     /// Also write annotated.avi with the detected markers drawn.
     #[arg(long)]
     annotate: bool,
+    /// Print summary.json's object on stdout instead of the one-line report.
+    #[arg(long)]
+    json: bool,
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
@@ -208,6 +211,12 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         frame_times: &frame_times,
     })?;
     std::fs::write(args.out.join("summary.json"), &json).context("cannot write summary.json")?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&serde_json::from_str::<serde_json::Value>(&json)?)?
+        );
+    }
     let series = AngleSeries {
         t_s: rows.iter().map(|r| r.track.t_s).collect(),
         curves: [
@@ -229,6 +238,9 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         ),
         &series,
     )?;
+    if args.json {
+        return Ok(());
+    }
     println!(
         "{} frames ({} missing), climber found {:.1} %, subsatellite {:.1} %; wrote {}/tracking.csv, summary.json, angles.png",
         summary.frames_read,

@@ -28,6 +28,9 @@ pub struct ReproduceArgs {
     /// With --rig sim: run at real time instead of on virtual time.
     #[arg(long)]
     real_time: bool,
+    /// Print the table as one JSON object (`rows`: one object per table row) on stdout.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Where `--rig` runs the cases.
@@ -43,7 +46,8 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
             args.model.is_none_or(|m| m == ModelKind::Rig),
             "--rig sim runs the rig model: drop --model orbit"
         );
-        return super::reproduce_sim::run(&args.out, !args.real_time);
+        super::reproduce_sim::run(&args.out, !args.real_time)?;
+        return print_json(args.json, &args.out.join("table1_rig.csv"));
     }
     let models = match args.model {
         Some(m) => vec![m],
@@ -107,9 +111,43 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     std::fs::write(args.out.join("table1.csv"), csv).context("cannot write table1.csv")?;
     std::fs::write(args.out.join("table1.md"), md).context("cannot write table1.md")?;
+    if !args.json {
+        println!(
+            "wrote {}/table1.md, table1.csv and one figure per case",
+            args.out.display()
+        );
+    }
+    print_json(args.json, &args.out.join("table1.csv"))
+}
+
+/// With `--json`, the table just written as `{"table": path, "rows": [..]}`
+/// (numbers as numbers, empty cells as null).
+fn print_json(json: bool, table: &std::path::Path) -> anyhow::Result<()> {
+    if !json {
+        return Ok(());
+    }
+    let mut rdr = csv::Reader::from_path(table).with_context(|| format!("cannot read {}", table.display()))?;
+    let header = rdr.headers()?.clone();
+    let mut rows = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec?;
+        let row: serde_json::Map<String, serde_json::Value> = header
+            .iter()
+            .zip(rec.iter())
+            .map(|(k, v)| {
+                let value = match v.parse::<f64>() {
+                    Ok(x) if x.is_finite() => serde_json::json!(x),
+                    _ if v.is_empty() => serde_json::Value::Null,
+                    _ => serde_json::json!(v),
+                };
+                (k.to_string(), value)
+            })
+            .collect();
+        rows.push(serde_json::Value::Object(row));
+    }
     println!(
-        "wrote {}/table1.md, table1.csv and one figure per case",
-        args.out.display()
+        "{}",
+        serde_json::json!({ "table": table.display().to_string(), "rows": rows })
     );
     Ok(())
 }

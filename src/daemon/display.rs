@@ -1,8 +1,11 @@
 //! The operator's live view: one status line (phase, run time, L1, live
 //! th1/th2, link health), redrawn ten times a second. It reads the latest
-//! status only, so a slow terminal never holds anything up; hidden when
-//! stderr is not a terminal.
+//! status only, so a slow terminal never holds anything up. When stderr is
+//! not a terminal the redrawn line is hidden; when stdout is not one either
+//! (a log file, CI), the same line is printed to stdout every
+//! [`PLAIN_EVERY_TICKS`] tenths of a second instead, prefixed `progress:`.
 
+use std::io::IsTerminal;
 use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressStyle};
@@ -40,6 +43,9 @@ impl Default for Status {
     }
 }
 
+/// How often the plain progress line is printed [0.1 s ticks].
+pub const PLAIN_EVERY_TICKS: u32 = 30;
+
 /// Draws `status` until it is closed.
 pub async fn show(mut status: watch::Receiver<Status>, enabled: bool) {
     let bar = if enabled {
@@ -49,6 +55,8 @@ pub async fn show(mut status: watch::Receiver<Status>, enabled: bool) {
     };
     bar.set_style(ProgressStyle::with_template("{spinner} {msg}").unwrap_or_else(|_| ProgressStyle::default_spinner()));
     let mut tick = tokio::time::interval(Duration::from_millis(100));
+    let plain = enabled && !std::io::stdout().is_terminal();
+    let mut ticks = 0u32;
     loop {
         tokio::select! {
             r = status.changed() => if r.is_err() { break },
@@ -58,14 +66,19 @@ pub async fn show(mut status: watch::Receiver<Status>, enabled: bool) {
         let theta = s.theta_rad.map_or("th1 --  th2 --".into(), |(a, b)| {
             format!("th1 {:+6.2}°  th2 {:+6.2}°", a.to_degrees(), b.to_degrees())
         });
-        bar.set_message(format!(
+        let line = format!(
             "{:<9} t {:+7.2} s  L1 {:.4} m  {theta}  frames {}  telemetry {:.0} ms ago",
             format!("{:?}", s.phase).to_lowercase(),
             s.t_s,
             s.l1_m,
             s.frames,
             1e3 * s.telemetry_age_s
-        ));
+        );
+        ticks += 1;
+        if plain && ticks % PLAIN_EVERY_TICKS == 0 {
+            println!("progress: {line}");
+        }
+        bar.set_message(line);
         bar.tick();
     }
     bar.finish_and_clear();

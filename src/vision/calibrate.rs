@@ -50,9 +50,45 @@ pub enum CalibrateError {
     OpenCv(#[from] opencv::Error),
 }
 
+impl Intrinsics {
+    /// What looks wrong with the fit, in words (empty if nothing does): a
+    /// distortion coefficient far outside what lenses have, or a large
+    /// reprojection error, usually means too few or too similar views.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for (name, k, limit) in [
+            ("k1", self.dist[0], 1.0),
+            ("k2", self.dist[1], 5.0),
+            ("k3", self.dist[4], 5.0),
+        ] {
+            if k.abs() > limit {
+                out.push(format!(
+                    "{name} = {k:.3} (|{name}| > {limit}): a fit this strong usually means too few or too similar views; \
+                     add boards near the image corners and at other tilts, and check an undistorted image"
+                ));
+            }
+        }
+        if self.rms_px > 1.0 {
+            out.push(format!(
+                "reprojection RMS {:.3} px (> 1 px): the corners do not fit one camera; check focus, motion blur and the board size",
+                self.rms_px
+            ));
+        }
+        out
+    }
+}
+
 /// Calibrates intrinsics from chessboard images with `board` inner corners
-/// (columns, rows) of `square_m` metres.
-pub fn intrinsics(images: &[PathBuf], board: (i32, i32), square_m: f64) -> Result<Intrinsics, CalibrateError> {
+/// (columns, rows) of `square_m` metres. `progress` hears each image as it
+/// is done: its number, path and whether the board was found. A board that
+/// is not in an image is rejected quickly (OpenCV's fast check), not searched
+/// for at length.
+pub fn intrinsics(
+    images: &[PathBuf],
+    board: (i32, i32),
+    square_m: f64,
+    progress: &mut dyn FnMut(usize, &Path, bool),
+) -> Result<Intrinsics, CalibrateError> {
     let mut object: Vector<Vector<Point3f>> = Vector::new();
     let mut image_pts: Vector<Vector<Point2f>> = Vector::new();
     let (mut used, mut not_found) = (Vec::new(), Vec::new());
@@ -63,7 +99,7 @@ pub fn intrinsics(images: &[PathBuf], board: (i32, i32), square_m: f64) -> Resul
                 .map(move |c| Point3f::new((f64::from(c) * square_m) as f32, (f64::from(r) * square_m) as f32, 0.0))
         })
         .collect();
-    for path in images {
+    for (k, path) in images.iter().enumerate() {
         let name = path.display().to_string();
         let gray = imgcodecs::imread(&name, imgcodecs::IMREAD_GRAYSCALE)?;
         if gray.empty() {
@@ -82,8 +118,9 @@ pub fn intrinsics(images: &[PathBuf], board: (i32, i32), square_m: f64) -> Resul
             &gray,
             Size::new(board.0, board.1),
             &mut corners,
-            calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE,
+            calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE | calib3d::CALIB_CB_FAST_CHECK,
         )?;
+        progress(k, path, found);
         if !found {
             not_found.push(path.clone());
             continue;
@@ -179,9 +216,21 @@ pub fn expand_images(pattern: &str) -> Result<Vec<PathBuf>, CalibrateError> {
     Ok(out)
 }
 
-/// Suggests HSV ranges from the reddish blobs of a frame: the 2nd..98th
-/// percentiles of saturation and value of strongly red pixels, with margins.
-pub fn suggest_colors(frame: &Path) -> Result<Vec<[[u8; 3]; 2]>, CalibrateError> {
+/// HSV ranges suggested from a frame's red markers, and what they came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColorSuggestion {
+    /// `[[h, s, v] low, [h, s, v] high]` per band (red wraps around hue 0).
+    pub ranges: Vec<[[u8; 3]; 2]>,
+    /// The frame's size [px].
+    pub size: (u32, u32),
+    /// The red blobs the ranges were taken from: centroid `(u, v)` [px] and area [px].
+    pub blobs: Vec<(f64, f64, u32)>,
+}
+
+/// Suggests HSV ranges from the red markers of `frame`: every saturated red
+/// pixel counts, and the blobs they form are reported so the operator can
+/// see that they are the markers (and not a reflection).
+pub fn suggest_colors(frame: &Path) -> Result<ColorSuggestion, CalibrateError> {
     let name = frame.display().to_string();
     let bgr = imgcodecs::imread(&name, imgcodecs::IMREAD_COLOR)?;
     if bgr.empty() {
@@ -189,12 +238,14 @@ pub fn suggest_colors(frame: &Path) -> Result<Vec<[[u8; 3]; 2]>, CalibrateError>
     }
     let mut hsv = Mat::default();
     imgproc::cvt_color_def(&bgr, &mut hsv, imgproc::COLOR_BGR2HSV)?;
+    let mut mask = Mat::new_rows_cols_with_default(hsv.rows(), hsv.cols(), core::CV_8UC1, core::Scalar::all(0.0))?;
     let (mut s, mut v, mut low_hue, mut high_hue) = (Vec::new(), Vec::new(), 0u8, 180u8);
     for y in 0..hsv.rows() {
         for x in 0..hsv.cols() {
-            let p = hsv.at_2d::<core::Vec3b>(y, x)?;
+            let p = *hsv.at_2d::<core::Vec3b>(y, x)?;
             let red = p[0] <= 15 || p[0] >= 165;
             if red && p[1] >= 80 && p[2] >= 50 {
+                *mask.at_2d_mut::<u8>(y, x)? = 255;
                 s.push(p[1]);
                 v.push(p[2]);
                 if p[0] <= 15 {
@@ -210,12 +261,30 @@ pub fn suggest_colors(frame: &Path) -> Result<Vec<[[u8; 3]; 2]>, CalibrateError>
             "{name}: no red marker found (fewer than 20 red pixels)"
         )));
     }
+    let (mut labels, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
+    let n = imgproc::connected_components_with_stats_def(&mask, &mut labels, &mut stats, &mut centroids)?;
+    let mut blobs = Vec::new();
+    for l in 1..n {
+        let area = *stats.at_2d::<i32>(l, imgproc::CC_STAT_AREA)?;
+        if area >= 20 {
+            blobs.push((
+                *centroids.at_2d::<f64>(l, 0)?,
+                *centroids.at_2d::<f64>(l, 1)?,
+                area as u32,
+            ));
+        }
+    }
+    blobs.sort_by_key(|b| std::cmp::Reverse(b.2));
     s.sort_unstable();
     v.sort_unstable();
     let pct = |x: &[u8], p: f64| x[((x.len() - 1) as f64 * p) as usize];
     let (s_lo, v_lo) = (pct(&s, 0.02).saturating_sub(20), pct(&v, 0.02).saturating_sub(20));
-    Ok(vec![
-        [[0, s_lo, v_lo], [low_hue.saturating_add(3).min(20), 255, 255]],
-        [[high_hue.saturating_sub(3).max(160), s_lo, v_lo], [180, 255, 255]],
-    ])
+    Ok(ColorSuggestion {
+        ranges: vec![
+            [[0, s_lo, v_lo], [low_hue.saturating_add(3).min(20), 255, 255]],
+            [[high_hue.saturating_sub(3).max(160), s_lo, v_lo], [180, 255, 255]],
+        ],
+        size: (bgr.cols() as u32, bgr.rows() as u32),
+        blobs,
+    })
 }
