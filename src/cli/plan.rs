@@ -194,6 +194,14 @@ pub fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
             &traj,
             args.direction,
             &format!("{:?} plan", args.terminal),
+            &format!(
+                "{} model, terminal {:?}, {}{}",
+                target_params.kind().name(),
+                args.terminal,
+                args.min_tension_n
+                    .map_or("no tension bound".to_string(), |t| format!("T >= {t} N")),
+                if scale_to_rig { " (planned on the orbit)" } else { "" }
+            ),
         )?;
     }
     if args.json {
@@ -273,6 +281,7 @@ pub fn draw_with_constant(
     traj: &Trajectory,
     direction: Direction,
     label: &str,
+    about: &str,
 ) -> anyhow::Result<()> {
     let constant = reel_constant_speed(model, direction, traj.tf_s)?;
     let opts = SimOptions {
@@ -286,7 +295,7 @@ pub fn draw_with_constant(
         Series::from_trajectory("constant speed", &reference, model.l_m, period),
         Series::from_trajectory(label, traj, model.l_m, period),
     ];
-    let title = format!("{direction:?}, tf = {:.2} orbits", traj.tf_s / period);
+    let title = format!("{about}: {direction:?}, tf = {:.2} orbits", traj.tf_s / period);
     plot_panels(png, &title, &series)?;
     Ok(())
 }

@@ -67,6 +67,8 @@ struct Inputs {
     tether_m: f64,
     /// The run directory the settings came from, if any.
     run: Option<PathBuf>,
+    /// The run's orbit period (its table rate) [s]: the plot's time axis in orbits.
+    orbit_period_s: Option<f64>,
 }
 
 /// `summary.json` of a replay.
@@ -102,6 +104,7 @@ fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
             order: args.order.unwrap_or(defaults.order),
             tether_m: args.tether_m.unwrap_or(0.40),
             run: None,
+            orbit_period_s: None,
         });
     }
     let dir = &args.video;
@@ -121,6 +124,13 @@ fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
         )
     })?;
     let t = run.tracking;
+    let omega = text.parse::<toml::Table>().ok().and_then(|v| {
+        v.get("config")?
+            .get("resolved")?
+            .get("main_shaft")?
+            .get("omega_radps")?
+            .as_float()
+    });
     let overridden: Vec<&str> = [
         ("--calibration", args.calibration.is_some()),
         ("--timestamps", args.timestamps.is_some()),
@@ -146,6 +156,7 @@ fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
         order: args.order.unwrap_or(t.filter_order),
         tether_m: args.tether_m.unwrap_or(t.tether_m),
         run: Some(dir.clone()),
+        orbit_period_s: omega.filter(|w| *w > 0.0).map(|w| std::f64::consts::TAU / w),
     })
 }
 
@@ -218,6 +229,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         );
     }
     let series = AngleSeries {
+        orbit_period_s: inp.orbit_period_s,
         t_s: rows.iter().map(|r| r.track.t_s).collect(),
         curves: [
             rows.iter().map(|r| r.raw[0]).collect(),

@@ -12,7 +12,7 @@ use anyhow::Context;
 use tetherlab::dynamics::{Model, ModelParams};
 use tetherlab::plan::write_profile_csv;
 use tetherlab::plot::{plot_panels, Series};
-use tetherlab::profile::{Direction, Profile, SampledProfile};
+use tetherlab::profile::Direction;
 use tetherlab::reproduce::{run_case, Metrics, PAPER_TF_ORBITS};
 
 use super::run::{dry_run_once, DryRunArgs, Mcu, SimFaults};
@@ -119,7 +119,7 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                     model.l_m,
                     period,
                 ));
-                series.push(measured(&o.dir, &format!("{label}: experiment"), &path, &model)?);
+                series.push(measured(&o.dir, &format!("{label}: experiment"), &model)?);
                 eprintln!(
                     "{name}: {status} in {:.1} s ({}x real time), clamp release {} ms from its schedule, {}",
                     s.timing.wall_time_s,
@@ -151,9 +151,7 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
 }
 
 /// The camera's zero-phase angles of a run (from its final `tracking.csv`), L1 as commanded.
-fn measured(run: &Path, label: &str, profile_path: &Path, model: &Model) -> anyhow::Result<Series> {
-    let profile = SampledProfile::from_csv_path(profile_path, model.l_m)?;
-    let tf = profile.duration_s();
+fn measured(run: &Path, label: &str, model: &Model) -> anyhow::Result<Series> {
     let period = model.orbit_period_s();
     let path = run.join("tracking.csv");
     let mut rdr = csv::Reader::from_path(&path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -171,13 +169,12 @@ fn measured(run: &Path, label: &str, profile_path: &Path, model: &Model) -> anyh
     for rec in rdr.records() {
         let rec = rec?;
         let num = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok());
-        if let (Some(t), Some(a), Some(b)) = (num(it), num(i1), num(i2)) {
-            if t >= 0.0 {
-                s.t_orbits.push(t / period);
-                s.l1_over_l.push(profile.at(t.min(tf)).l1_m / model.l_m);
-                s.theta1_deg.push(a.to_degrees());
-                s.theta2_deg.push(b.to_degrees());
-            }
+        // The camera measures angles only (its gaps stay gaps); L1 is the model's.
+        if let Some(t) = num(it).filter(|&t| t >= 0.0) {
+            s.t_orbits.push(t / period);
+            s.l1_over_l.push(f64::NAN);
+            s.theta1_deg.push(num(i1).map_or(f64::NAN, f64::to_degrees));
+            s.theta2_deg.push(num(i2).map_or(f64::NAN, f64::to_degrees));
         }
     }
     Ok(s)

@@ -9,7 +9,7 @@ use super::capture::{CaptureReport, CaptureRow};
 use super::outcome::{AbortReason, RunStatus};
 use super::rundir::{Logged, RunDir};
 use crate::dynamics::Model;
-use crate::plot::{plot_panels, Series};
+use crate::plot::{plot_panels, Dash, Series};
 use crate::profile::Profile;
 use crate::reproduce::Metrics;
 use crate::simulate::{simulate, SimOptions};
@@ -315,34 +315,18 @@ fn rms(x: impl Iterator<Item = f64>) -> Option<f64> {
 fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyhow::Result<()> {
     let period = inp.model.orbit_period_s();
     let l = inp.model.l_m;
-    let mut series = vec![Series::from_trajectory("model", traj, l, period)];
-    let l0 = inp.profile.at(0.0).l1_m;
-    let tel = &inp.logged.telemetry;
-    let l1_at = |t: f64| {
-        let k = tel.partition_point(|x| x.0 < t).min(tel.len().saturating_sub(1));
-        tel.get(k)
-            .map_or(l0, |x| l0 + f64::from(x.1.position[0]) / inp.steps_per_m)
-    };
-    let mut cam = Series {
-        label: "camera (zero-phase)".into(),
-        ..Series::default()
-    };
-    for r in rows.iter().filter(|r| r.track.t_s >= 0.0) {
-        if let [Some(a), Some(b)] = r.filtered {
-            cam.t_orbits.push(r.track.t_s / period);
-            cam.l1_over_l.push(l1_at(r.track.t_s) / l);
-            cam.theta1_deg.push(a.to_degrees());
-            cam.theta2_deg.push(b.to_degrees());
-        }
-    }
-    if !cam.t_orbits.is_empty() {
-        series.push(cam);
-    }
+    // Truth first (beneath, dashed), then the model (dash-dot), the reel
+    // from telemetry (L1 only) and the camera on top (solid, angles only,
+    // with its gaps), all over the model's span: the transit and the observation.
+    let end = inp.profile.duration_s() + inp.observe_s;
+    let shown = |t: f64| (0.0..=end).contains(&t);
+    let mut series = Vec::new();
     let mut truth = Series {
         label: "simulator truth".into(),
+        dash: Some(Dash::Dashed),
         ..Series::default()
     };
-    for f in inp.logged.frames.iter().filter(|f| f.track.t_s >= 0.0) {
+    for f in inp.logged.frames.iter().filter(|f| shown(f.track.t_s)) {
         if let Some([l1, a, b]) = f.truth {
             truth.t_orbits.push(f.track.t_s / period);
             truth.l1_over_l.push(l1 / l);
@@ -352,6 +336,38 @@ fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyho
     }
     if !truth.t_orbits.is_empty() {
         series.push(truth);
+    }
+    series.push(Series::from_trajectory("rig model", traj, l, period).with_dash(Dash::DashDot));
+    let l0 = inp.profile.at(0.0).l1_m;
+    let mut reel = Series {
+        label: "reel (telemetry)".into(),
+        dash: Some(Dash::Solid),
+        ..Series::default()
+    };
+    for (t, tel) in inp.logged.telemetry.iter().filter(|x| shown(x.0)) {
+        reel.t_orbits.push(t / period);
+        reel.l1_over_l
+            .push((l0 + f64::from(tel.position[0]) / inp.steps_per_m) / l);
+        reel.theta1_deg.push(f64::NAN);
+        reel.theta2_deg.push(f64::NAN);
+    }
+    if !reel.t_orbits.is_empty() {
+        series.push(reel);
+    }
+    let mut cam = Series {
+        label: "camera (zero-phase)".into(),
+        dash: Some(Dash::Solid),
+        ..Series::default()
+    };
+    for r in rows.iter().filter(|r| shown(r.track.t_s)) {
+        let deg = |v: Option<f64>| v.map_or(f64::NAN, f64::to_degrees);
+        cam.t_orbits.push(r.track.t_s / period);
+        cam.l1_over_l.push(f64::NAN);
+        cam.theta1_deg.push(deg(r.filtered[0]));
+        cam.theta2_deg.push(deg(r.filtered[1]));
+    }
+    if !cam.t_orbits.is_empty() {
+        series.push(cam);
     }
     plot_panels(
         &inp.dir.file("angles.png"),
