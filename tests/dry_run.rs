@@ -231,11 +231,8 @@ fn every_paper_profile_completes_a_dry_run_and_its_recording_replays_exactly() {
         }
         // The simulated rig follows the rig model the plans are made on.
         let fidelity = [0, 1].map(|j| f(&s["truth"]["rms_truth_minus_model_rad"][j]));
-        let bound = if name.to_string().contains("constant") {
-            1.5e-3
-        } else {
-            0.5e-3
-        };
+        // The target, on every paper profile.
+        let bound = 0.5e-3;
         assert!(
             fidelity.iter().all(|&e| e <= bound),
             "{name}: truth departs from the rig model by {fidelity:?} rad RMS (bound {bound})"

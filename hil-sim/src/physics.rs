@@ -2,9 +2,12 @@
 //! the subsatellite, th1 and th2 follow the rig model of `tetherlab::dynamics`
 //! (friction included) with L1(t) reconstructed from the reel's step times.
 //!
-//! L1, L1dot and L1ddot at time t come from a least-squares quadratic through
-//! the reel steps within +-20 ms of t, so the physics runs 20 ms behind the
-//! MCU clock. The table is assumed at its constant rate after release (the
+//! L1, L1dot and L1ddot at time t come from the executed reel steps around
+//! t: a quadratic fit of the step times against position (the MCU's step
+//! timing is such a quadratic within each segment, so the fit is exact up to
+//! the clock's tick), inverted; for slow or reversing motion, a least-squares
+//! quadratic through the positions within +-20 ms. The physics runs 20 ms
+//! behind the MCU clock. The table is assumed at its constant rate after release (the
 //! host releases the clamp only once the spin-up is over). Before release the
 //! clamp holds both angles at zero and truth is still sampled (L1 from the
 //! reel), so the synthetic camera has a state for every frame.
@@ -137,8 +140,65 @@ impl Physics {
         [y[2], y[3], thdd[0], thdd[1]]
     }
 
-    /// L1, L1dot, L1ddot at `t` from a quadratic through the nearby steps.
+    /// L1, L1dot, L1ddot at `t`: from the step times around `t` where the reel
+    /// runs one way ([`Physics::reel_from_step_times`]), else from a quadratic
+    /// through the positions of the steps within +-20 ms.
     fn reel(&self, t: f64) -> (f64, f64, f64) {
+        self.reel_from_step_times(t)
+            .unwrap_or_else(|| self.reel_from_positions(t))
+    }
+
+    /// The MCU times its steps as Klipper's `queue_step` does: within a
+    /// segment, step k comes at `t0 + k interval + k(k-1)/2 add`, a quadratic
+    /// in the step number. So the steps' times, as a function of position,
+    /// are fitted exactly by a quadratic `t(p)`, with no position quantisation
+    /// (the clock's tick is the only rounding). L1 at `t` is its inverse, and
+    /// L1dot, L1ddot are that inverse's derivatives: one curve, consistent
+    /// with itself, through the executed steps. `None` when the nearby steps
+    /// are too few or change direction.
+    fn reel_from_step_times(&self, t: f64) -> Option<(f64, f64, f64)> {
+        const HALF: usize = 12;
+        let k = self.steps.partition_point(|s| s.0 < t);
+        let (lo, hi) = (k.saturating_sub(HALF), (k + HALF).min(self.steps.len()));
+        let window = &self.steps[lo..hi];
+        if window.len() < 6 || window.iter().any(|s| (s.0 - t).abs() > WINDOW_S) {
+            return None;
+        }
+        let dir = window[1].1 - window[0].1;
+        if dir.abs() != 1 || window.windows(2).any(|w| w[1].1 - w[0].1 != dir) {
+            return None;
+        }
+        // t(u) = c0 + c1 u + c2 u^2 with u the position relative to the step nearest t.
+        let p_ref = self.steps[k.min(self.steps.len() - 1)].1;
+        let mut m = nalgebra::Matrix3::<f64>::zeros();
+        let mut r = Vector3::<f64>::zeros();
+        for &(ti, p) in window {
+            let u = f64::from(p - p_ref);
+            let x = Vector3::new(1.0, u, u * u);
+            m += x * x.transpose();
+            r += x * (ti - t);
+        }
+        let c = m.lu().solve(&r)?;
+        // The root u of c0 + c1 u + c2 u^2 = 0 nearest the reference step
+        // (the form without cancellation, also for c2 = 0).
+        let disc = c[1] * c[1] - 4.0 * c[2] * c[0];
+        if disc < 0.0 {
+            return None;
+        }
+        let u = -2.0 * c[0] / (c[1] + c[1].signum() * disc.sqrt());
+        let dtdu = c[1] + 2.0 * c[2] * u;
+        if !(u.is_finite() && dtdu.abs() > 1e-12) {
+            return None;
+        }
+        let v = 1.0 / dtdu;
+        let a = -2.0 * c[2] * v * v * v;
+        let k_m = 1.0 / self.steps_per_m;
+        Some((self.l1_at_zero_m + (f64::from(p_ref) + u) * k_m, v * k_m, a * k_m))
+    }
+
+    /// L1, L1dot, L1ddot at `t` from a least-squares quadratic through the
+    /// positions of the steps within +-20 ms (slow or reversing motion).
+    fn reel_from_positions(&self, t: f64) -> (f64, f64, f64) {
         let lo = self.steps.partition_point(|s| s.0 < t - WINDOW_S);
         let hi = self.steps.partition_point(|s| s.0 <= t + WINDOW_S);
         let window = &self.steps[lo..hi];
@@ -164,4 +224,39 @@ impl Physics {
 
 fn add(y: &[f64; 4], k: &[f64; 4], h: f64) -> [f64; 4] {
     std::array::from_fn(|i| y[i] + h * k[i])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Steps timed as the MCU times one segment: step k at
+    /// `t0 + k interval + k(k-1)/2 add` [s].
+    fn segment(t0: f64, interval: f64, add: f64, n: i32) -> Vec<(f64, i32)> {
+        (1..=n)
+            .map(|k| {
+                let k_f = f64::from(k);
+                (t0 + k_f * interval + k_f * (k_f - 1.0) / 2.0 * add, k)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_reel_follows_the_mcus_step_timing_exactly() {
+        let model = Model::new(&tetherlab::dynamics::ModelParams::preset("rig-paper").expect("preset"));
+        let spm = 40_000.0;
+        let mut ph = Physics::new(model, 0.04, spm);
+        // Accelerating: 400 us between the first steps, 20 ns shorter each step.
+        let (interval, add) = (400e-6, -20e-9);
+        ph.add_steps(segment(1.0, interval, add, 2000));
+        for k in [300.0_f64, 900.0, 1500.0] {
+            let t = 1.0 + k * interval + k * (k - 1.0) / 2.0 * add;
+            let (l1, v, a) = ph.reel(t);
+            let dtdk = interval + (k - 0.5) * add;
+            let (v_want, a_want) = (1.0 / dtdk / spm, -add / dtdk.powi(3) / spm);
+            assert!((l1 - (0.04 + k / spm)).abs() < 1e-9, "L1 {l1} at step {k}");
+            assert!((v / v_want - 1.0).abs() < 1e-6, "L1dot {v} vs {v_want}");
+            assert!((a / a_want - 1.0).abs() < 1e-3, "L1ddot {a} vs {a_want}");
+        }
+    }
 }
