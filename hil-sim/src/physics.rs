@@ -158,10 +158,16 @@ impl Physics {
     /// are too few or change direction.
     fn reel_from_step_times(&self, t: f64) -> Option<(f64, f64, f64)> {
         const HALF: usize = 12;
+        // Only steps within +-20 ms: the physics runs 20 ms behind the MCU,
+        // so every one of them has been executed, whatever the simulator's
+        // passes were (a lockstep dry-run stays deterministic).
         let k = self.steps.partition_point(|s| s.0 < t);
-        let (lo, hi) = (k.saturating_sub(HALF), (k + HALF).min(self.steps.len()));
-        let window = &self.steps[lo..hi];
-        if window.len() < 6 || window.iter().any(|s| (s.0 - t).abs() > WINDOW_S) {
+        let lo = k
+            .saturating_sub(HALF)
+            .max(self.steps.partition_point(|s| s.0 < t - WINDOW_S));
+        let hi = (k + HALF).min(self.steps.partition_point(|s| s.0 <= t + WINDOW_S));
+        let window = &self.steps[lo..hi.max(lo)];
+        if window.len() < 6 || k < lo + 3 || hi < k + 3 {
             return None;
         }
         let dir = window[1].1 - window[0].1;

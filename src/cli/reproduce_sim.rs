@@ -119,7 +119,8 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                     model.l_m,
                     period,
                 ));
-                series.push(measured(&o.dir, &format!("{label}: experiment"), &model)?);
+                let end_s = traj.samples.last().map_or(0.0, |x| x.t_s);
+                series.push(measured(&o.dir, &format!("{label}: experiment"), &model, end_s)?);
                 eprintln!(
                     "{name}: {status} in {:.1} s ({}x real time), clamp release {} ms from its schedule, {}",
                     s.timing.wall_time_s,
@@ -151,7 +152,9 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
 }
 
 /// The camera's zero-phase angles of a run (from its final `tracking.csv`), L1 as commanded.
-fn measured(run: &Path, label: &str, model: &Model) -> anyhow::Result<Series> {
+/// The camera's angles of a run, over the simulation's span (`end_s` after
+/// the transit start), so that both are drawn over the same time.
+fn measured(run: &Path, label: &str, model: &Model, end_s: f64) -> anyhow::Result<Series> {
     let period = model.orbit_period_s();
     let path = run.join("tracking.csv");
     let mut rdr = csv::Reader::from_path(&path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -170,7 +173,7 @@ fn measured(run: &Path, label: &str, model: &Model) -> anyhow::Result<Series> {
         let rec = rec?;
         let num = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok());
         // The camera measures angles only (its gaps stay gaps); L1 is the model's.
-        if let Some(t) = num(it).filter(|&t| t >= 0.0) {
+        if let Some(t) = num(it).filter(|t| (0.0..=end_s).contains(t)) {
             s.t_orbits.push(t / period);
             s.l1_over_l.push(f64::NAN);
             s.theta1_deg.push(num(i1).map_or(f64::NAN, f64::to_degrees));
