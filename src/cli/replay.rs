@@ -215,18 +215,16 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         &rows,
     )
     .with_context(|| format!("cannot write {}", csv.display()))?;
-    let json = serde_json::to_string_pretty(&Report {
+    let report = Report {
         summary: &summary,
         inputs: &inp,
         frame_times_guessed: frame_times.guessed(),
         frame_times: &frame_times,
-    })?;
-    std::fs::write(args.out.join("summary.json"), &json).context("cannot write summary.json")?;
+    };
+    std::fs::write(args.out.join("summary.json"), serde_json::to_string_pretty(&report)?)
+        .context("cannot write summary.json")?;
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string(&serde_json::from_str::<serde_json::Value>(&json)?)?
-        );
+        println!("{}", serde_json::to_string(&report)?);
     }
     let series = AngleSeries {
         orbit_period_s: inp.orbit_period_s,

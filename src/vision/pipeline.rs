@@ -144,22 +144,18 @@ fn read_ahead(
 ) {
     for k in 0.. {
         let to = &decoders[k % decoders.len()];
-        loop {
-            if backlog == Backlog::Shed && queued.load(Ordering::SeqCst) >= depth {
-                match src.skip_frame() {
-                    Ok(true) => {
-                        shed.fetch_add(1, Ordering::SeqCst);
-                        continue;
-                    }
-                    Ok(false) => return,
-                    Err(e) => {
-                        queued.fetch_add(1, Ordering::SeqCst);
-                        let _ = to.send(Err(e));
-                        return;
-                    }
+        while backlog == Backlog::Shed && queued.load(Ordering::SeqCst) >= depth {
+            match src.skip_frame() {
+                Ok(true) => {
+                    shed.fetch_add(1, Ordering::SeqCst);
+                }
+                Ok(false) => return,
+                Err(e) => {
+                    queued.fetch_add(1, Ordering::SeqCst);
+                    let _ = to.send(Err(e));
+                    return;
                 }
             }
-            break;
         }
         let item = match src.fetch() {
             Ok(Some(f)) => Ok(f),
@@ -176,23 +172,17 @@ fn read_ahead(
 
 /// A decoder: decodes what is still encoded, passes the rest on.
 fn decode(rx: &Receiver<Result<Fetched, SourceError>>, tx: &SyncSender<Result<Frame, SourceError>>) {
+    // Made at the first JPEG: a source of decoded frames needs none.
     let mut jpeg: Option<JpegDecoder> = None;
     for item in rx {
-        let out = match item {
-            Ok(Fetched::Frame(f)) => Ok(f),
-            Ok(Fetched::Encoded(e)) => match &mut jpeg {
-                Some(d) => e.decode(d),
-                None => match JpegDecoder::new() {
-                    Ok(d) => e.decode(jpeg.insert(d)),
-                    Err(source) => Err(SourceError::Decode {
-                        path: e.origin.to_string(),
-                        frame: e.index,
-                        source,
-                    }),
-                },
+        let out = item.and_then(|f| match (f, &mut jpeg) {
+            (f, Some(d)) => f.decoded(d),
+            (Fetched::Frame(f), None) => Ok(f),
+            (Fetched::Encoded(e), None) => match JpegDecoder::new() {
+                Ok(d) => e.decode(jpeg.insert(d)),
+                Err(source) => Err(e.error(source)),
             },
-            Err(e) => Err(e),
-        };
+        });
         if tx.send(out).is_err() {
             return;
         }
@@ -237,11 +227,8 @@ mod tests {
 
     impl FrameSource for Jpegs {
         fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-            match self.fetch()? {
-                Some(Fetched::Encoded(e)) => e.decode(&mut JpegDecoder::new().expect("decoder")).map(Some),
-                Some(Fetched::Frame(f)) => Ok(Some(f)),
-                None => Ok(None),
-            }
+            let mut jpeg = JpegDecoder::new().expect("decoder");
+            self.fetch()?.map(|f| f.decoded(&mut jpeg)).transpose()
         }
         fn fetch(&mut self) -> Result<Option<Fetched>, SourceError> {
             if self.next == self.n {

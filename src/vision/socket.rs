@@ -157,11 +157,7 @@ impl FrameSource for SocketCamera {
     }
 
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        match self.fetch()? {
-            Some(Fetched::Encoded(e)) => e.decode(&mut self.jpeg).map(Some),
-            Some(Fetched::Frame(f)) => Ok(Some(f)),
-            None => Ok(None),
-        }
+        self.fetch()?.map(|f| f.decoded(&mut self.jpeg)).transpose()
     }
 
     fn fetch(&mut self) -> Result<Option<Fetched>, SourceError> {

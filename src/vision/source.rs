@@ -49,11 +49,7 @@ pub struct EncodedFrame {
 impl EncodedFrame {
     /// Decodes it with `jpeg`.
     pub fn decode(self, jpeg: &mut JpegDecoder) -> Result<Frame, SourceError> {
-        let image = jpeg.decode(&self.jpeg).map_err(|e| SourceError::Decode {
-            path: self.origin.to_string(),
-            frame: self.index,
-            source: e,
-        })?;
+        let image = jpeg.decode(&self.jpeg).map_err(|e| self.error(e))?;
         Ok(Frame {
             image,
             index: self.index,
@@ -61,6 +57,25 @@ impl EncodedFrame {
             truth: self.truth,
             jpeg: self.keep_jpeg.then_some(self.jpeg),
         })
+    }
+
+    /// `source`, as this frame's decode error.
+    pub fn error(&self, source: JpegError) -> SourceError {
+        SourceError::Decode {
+            path: self.origin.to_string(),
+            frame: self.index,
+            source,
+        }
+    }
+}
+
+impl Fetched {
+    /// The frame, decoded with `jpeg` if it is still encoded.
+    pub fn decoded(self, jpeg: &mut JpegDecoder) -> Result<Frame, SourceError> {
+        match self {
+            Self::Frame(f) => Ok(f),
+            Self::Encoded(e) => e.decode(jpeg),
+        }
     }
 }
 
@@ -345,11 +360,7 @@ impl VideoFile {
 
 impl FrameSource for VideoFile {
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        match self.read_next()? {
-            None => Ok(None),
-            Some(Fetched::Frame(f)) => Ok(Some(f)),
-            Some(Fetched::Encoded(e)) => e.decode(&mut self.jpeg).map(Some),
-        }
+        self.read_next()?.map(|f| f.decoded(&mut self.jpeg)).transpose()
     }
 
     fn fetch(&mut self) -> Result<Option<Fetched>, SourceError> {
