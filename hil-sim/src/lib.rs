@@ -13,6 +13,7 @@ pub mod camera;
 pub mod external;
 pub mod inprocess;
 pub mod inprocess_link;
+pub mod lateness;
 pub mod physics;
 pub mod runtime;
 pub mod stream;

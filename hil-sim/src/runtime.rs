@@ -20,6 +20,7 @@ use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
 use crate::board::{Rng, SimBoard};
+use crate::lateness::PassTimer;
 use crate::physics::{Physics, Truth};
 use tetherlab::lockstep::SimEnd;
 
@@ -94,7 +95,15 @@ pub struct Record {
     /// The simulator loop's longest gap between two passes [µs] (wall time):
     /// how late this thread itself ran.
     pub longest_loop_gap_us: u64,
+    /// Each of [`Record::host_gaps`] less the time the simulator loop itself
+    /// stalled within it (passes over [`STALL_US`]) [ticks]: the silence a
+    /// real MCU, whose receive interrupt never stalls, would have seen.
+    pub host_gaps_awake: Vec<u64>,
 }
+
+/// A pass of the simulator loop longer than this [µs] counts as the
+/// simulator's own stall (its nominal pass is a 100 µs sleep plus the work).
+pub const STALL_US: u64 = 2_000;
 
 impl Record {
     /// Appends what the MCU's pins did since the last call: new truth, the
@@ -115,6 +124,7 @@ impl Record {
         let steps = std::mem::take(&mut pending.steps);
         self.add(std::mem::take(&mut pending.truth), &steps, pending.released_at.take());
         self.host_gaps.append(&mut pending.host_gaps);
+        self.host_gaps_awake.append(&mut pending.host_gaps_awake);
         self.longest_loop_gap_us = self
             .longest_loop_gap_us
             .max(std::mem::take(&mut pending.longest_loop_gap_us));
@@ -129,6 +139,11 @@ impl Record {
             host_gap_ms: [at(0.5), at(0.99), at(1.0)],
             host_gaps: g.len(),
             longest_host_silence_ms: self.stats.longest_host_silence_ticks as f64 / clock_hz * 1e3,
+            longest_host_silence_awake_ms: self
+                .host_gaps_awake
+                .iter()
+                .max()
+                .map_or(0.0, |&t| t as f64 / clock_hz * 1e3),
             longest_loop_gap_ms: self.longest_loop_gap_us as f64 * 1e-3,
             shutdowns: self.shutdowns.iter().map(|(r, c)| (format!("{r:?}"), *c)).collect(),
             rx_overruns: self.stats.rx_overruns,
@@ -264,6 +279,7 @@ impl TruthSource {
 pub(crate) fn link_report_of(record: &Mutex<Record>, clock_hz: f64) -> LinkReport {
     let light = record.lock().map(|r| Record {
         host_gaps: r.host_gaps.clone(),
+        host_gaps_awake: r.host_gaps_awake.clone(),
         longest_loop_gap_us: r.longest_loop_gap_us,
         shutdowns: r.shutdowns.clone(),
         stats: r.stats,
@@ -350,7 +366,11 @@ fn run(
     // With a lockstep, the MCU clock advances at the time scale but never past the horizon.
     let (mut virtual_now, mut prev_free) = (0u64, 0u64);
     let report_ticks = (100e-6 * hz) as u64;
+    let mut pass = PassTimer::start();
+    // The simulator's own stalls since the last host frame [ticks].
+    let mut stalled = 0u64;
     while !stop.load(Ordering::SeqCst) {
+        let last = std::mem::replace(&mut pass, PassTimer::start());
         let elapsed = start.elapsed();
         let free = ticks(elapsed);
         let now = match lockstep.as_mut() {
@@ -365,11 +385,15 @@ fn run(
         let now_us = elapsed.as_micros() as u64;
         let loop_gap_us = now_us - prev_us;
         prev_us = now_us;
+        if loop_gap_us > STALL_US {
+            stalled += ticks(Duration::from_micros(loop_gap_us));
+        }
         if loop_gap_us > 50_000 {
             eprintln!(
-                "tetherlab-sim: the simulator loop ran {:.1} ms late at MCU time {:.3} s",
+                "tetherlab-sim: the simulator loop ran {:.1} ms late at MCU time {:.3} s: {}",
                 loop_gap_us as f64 * 1e-3,
-                now as f64 / hz
+                now as f64 / hz,
+                last.explain()
             );
         }
         let t_s = now as f64 / hz;
@@ -390,6 +414,7 @@ fn run(
             }
         }
         board.estop = faults.estop_at_s.is_some_and(|e| t_s >= e);
+        pass.mark();
         if let Some(m) = master.as_mut() {
             match m.read(&mut buf) {
                 Ok(n) if n > 0 => to_fw.push(&buf[..n], now_us, &faults, &mut rng),
@@ -399,6 +424,7 @@ fn run(
                 Err(_) => {}
             }
         }
+        pass.mark();
         let incoming = to_fw.due(now_us);
         if !incoming.is_empty() {
             fw.receive(&incoming, now, &mut board);
@@ -407,6 +433,7 @@ fn run(
         let out = board.take_output();
         to_host.push(&out, now_us, &faults, &mut rng);
         unsent.extend(to_host.due(now_us));
+        pass.mark();
         if let Some(m) = master.as_mut() {
             // Non-blocking: what the pty cannot take now waits here, never dropped.
             match m.write(&unsent) {
@@ -415,14 +442,20 @@ fn run(
                 Err(_) => unsent.clear(),
             }
         }
+        pass.mark();
         let (steps, release) = board.take_motion();
         let new_truth = physics
             .as_mut()
             .map(|ph| ph.feed(&steps[0], release, now, hz))
             .unwrap_or_default();
+        pass.mark();
         let frame_at = fw.last_host_frame();
         if let Some(p) = prev_frame.filter(|&p| p != frame_at) {
             pending.host_gaps.push(frame_at - p);
+            pending.host_gaps_awake.push((frame_at - p).saturating_sub(stalled));
+        }
+        if frame_at != prev_frame.unwrap_or(u64::MAX) {
+            stalled = 0;
         }
         if prev_frame.is_none_or(|p| p != frame_at) {
             prev_frame = fw.in_session().then_some(frame_at);
@@ -438,6 +471,8 @@ fn run(
             r.shutdowns.clone_from(&board.shutdowns);
             r.stats = fw.stats();
         }
+        pass.mark();
         std::thread::sleep(Duration::from_micros(100));
+        pass.mark();
     }
 }

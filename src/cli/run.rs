@@ -259,9 +259,10 @@ fn report(o: RunOutcome) -> anyhow::Result<()> {
     if let Some(m) = &s.mcu_link {
         let ms = |v: Option<f64>| v.map_or("--".into(), |v| format!("{v:.1}"));
         println!(
-            "link, on the MCU's clock: host silences p50 {} / p99 {} / max {} ms; simulator loop at most {:.1} ms late",
+            "link, on the MCU's clock: host silences p50 {} / p99 {} / max {} ms ({} ms with the simulator's own stalls); simulator loop at most {:.1} ms late",
             ms(m.host_gap_ms[0]),
             ms(m.host_gap_ms[1]),
+            ms(Some(m.longest_host_silence_awake_ms)),
             ms(Some(m.longest_host_silence_ms)),
             m.longest_loop_gap_ms
         );

@@ -61,6 +61,12 @@ pub struct McuLink {
     pub host_gaps: usize,
     /// The firmware core's own longest silence [ms] (every frame, not sampled).
     pub longest_host_silence_ms: f64,
+    /// The longest silence less the simulator's own stalls within it [ms]:
+    /// what a real MCU, whose receive interrupt never stalls, would have
+    /// seen. A late simulator thread inflates `longest_host_silence_ms`
+    /// (the host's frames wait in the pty), not this.
+    #[serde(default)]
+    pub longest_host_silence_awake_ms: f64,
     /// The simulator loop's longest pass [ms] (wall time).
     pub longest_loop_gap_ms: f64,
     /// Shutdowns `(reason, MCU clock)`.
