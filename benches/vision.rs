@@ -29,7 +29,7 @@ fn replay_rate(src: &mut dyn FrameSource, cal: &Calibration) -> anyhow::Result<f
         order: 4,
         tether_m: None,
     };
-    let (rows, _) = replay(src, cal, &opts, |_, _| Ok(()))?;
+    let (rows, _) = replay(src, cal, &opts, None, |_, _| Ok(()))?;
     Ok(rows.len() as f64 / t.elapsed().as_secs_f64())
 }
 

@@ -149,7 +149,7 @@ fn table_homography_residuals_are_below_half_a_millimetre() {
     let worst = residuals.iter().copied().fold(0.0, f64::max);
     assert!(worst < 0.5, "worst residual {worst} mm");
     let mut fitted = cal.clone();
-    fitted.table.pixel_to_table = h;
+    fitted.table.pixel_to_table = Some(h);
     assert!(
         core::determinant(&Mat::from_slice_2d(&h).expect("h"))
             .expect("det")

@@ -153,8 +153,11 @@ fn bad_inputs_name_the_file_or_key_and_write_nothing() {
     };
     refused(&|t| t.replace("reel_m", "#reel_m"), &["bad.toml", "reel_m"]);
     refused(&|t| t.replace("width_px = 1280", "width_px = 640"), &["width_px"]);
-    // A fixed camera is refused rather than mapped with the wrong table angle.
-    refused(&|t| t.replace("co-rotating", "fixed"), &["mounting"]);
+    // A fixed camera's map turns with the table: one homography is refused.
+    refused(
+        &|t| t.replace("co-rotating", "fixed"),
+        &["table.pixel_to_table", "fixed"],
+    );
     assert!(
         !out.join("tracking.csv").exists(),
         "no partial output presented as complete"

@@ -19,6 +19,7 @@ fn main() -> anyhow::Result<()> {
         t_s: k as f64 / 60.0,
         climber_m: [0.45 + 0.05 * (k as f64 / 30.0).sin(), 0.01],
         sub_m: [0.60, 0.02 * (k as f64 / 20.0).cos()],
+        shaft_rad: 0.0,
     };
     let _ = cam.render(&truth(0), 0)?;
     let t = Instant::now();

@@ -6,6 +6,7 @@
 use std::io::Write;
 use std::path::Path;
 
+use nalgebra::Matrix3;
 use opencv::core::{self, Mat, Scalar, Size, CV_8UC3};
 use opencv::imgproc;
 use opencv::prelude::*;
@@ -54,13 +55,15 @@ pub struct MarkerTruth {
     pub climber_m: [f64; 2],
     /// Subsatellite [m].
     pub sub_m: [f64; 2],
+    /// The main shaft's angle [rad]: where a fixed camera sees the table
+    /// (a co-rotating camera ignores it).
+    pub shaft_rad: f64,
 }
 
 /// Renders calibration-consistent frames.
 #[derive(Debug)]
 pub struct Camera {
     cal: Calibration,
-    h_inv: nalgebra::Matrix3<f64>,
     opts: CameraOptions,
     /// Sensor noise frames (CV_16SC3), drawn once and cycled: drawing
     /// Gaussian noise for every pixel of every frame dominated the render time.
@@ -117,7 +120,6 @@ const NOISE_BANK: u64 = 17;
 impl Camera {
     /// A camera for `cal`.
     pub fn new(cal: &Calibration, opts: CameraOptions) -> Self {
-        let h = nalgebra::Matrix3::from_fn(|i, j| cal.table.pixel_to_table[i][j]);
         let (w, hgt) = (cal.camera.width_px as i32, cal.camera.height_px as i32);
         let mut noise = Vec::new();
         if opts.noise > 0.0 {
@@ -146,7 +148,6 @@ impl Camera {
             .collect();
         Self {
             cal: cal.clone(),
-            h_inv: h.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity),
             opts,
             noise,
             background,
@@ -154,9 +155,21 @@ impl Camera {
         }
     }
 
-    /// The recorded (distorted) pixel of a table point.
+    /// The table-to-pixel map (undistorted) with the main shaft at `shaft_rad`.
+    fn map(&self, shaft_rad: f64) -> Matrix3<f64> {
+        let psi = self.cal.fixed.as_ref().map(|f| f.psi_rad(shaft_rad));
+        self.cal.table_to_pixel(psi).unwrap_or_else(Matrix3::identity)
+    }
+
+    /// The recorded (distorted) pixel of a table point (a fixed camera: with
+    /// the main shaft at 0).
     pub fn project(&self, p: [f64; 2]) -> [f64; 2] {
-        let q = self.h_inv * nalgebra::Vector3::new(p[0], p[1], 1.0);
+        self.project_with(&self.map(0.0), p)
+    }
+
+    /// The recorded (distorted) pixel of a table point through map `h`.
+    pub fn project_with(&self, h: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
+        let q = h * nalgebra::Vector3::new(p[0], p[1], 1.0);
         let (u, v) = (q[0] / q[2], q[1] / q[2]);
         let c = &self.cal.camera;
         let (Some(fx), Some(fy), Some(cx), Some(cy)) = (c.fx, c.fy, c.cx, c.cy) else {
@@ -178,6 +191,7 @@ impl Camera {
     /// frame, at a fraction of the cost on a large sensor.
     pub fn render(&self, s: &MarkerTruth, index: u64) -> opencv::Result<Mat> {
         let (w, h) = (self.cal.camera.width_px as i32, self.cal.camera.height_px as i32);
+        let map = self.map(s.shaft_rad);
         let mut discs: Vec<([f64; 2], f64)> = Vec::new();
         for (i, m) in [s.climber_m, s.sub_m].iter().enumerate() {
             let hidden = self
@@ -190,7 +204,13 @@ impl Camera {
             }
         }
         discs.extend(self.opts.distractors.iter().copied());
-        let splats: Vec<Vec<(i32, i32, f32)>> = discs.iter().map(|&(c, r)| self.splat(c, r)).collect();
+        let mut splats: Vec<Vec<(i32, i32, f32)>> = discs.iter().map(|&(c, r)| self.splat(&map, c, r)).collect();
+        // A fixed camera's fiducial, in its own colour: the last splat.
+        let fiducial = self.cal.fixed.as_ref().and_then(|f| f.fiducial.as_ref());
+        if let Some(f) = fiducial {
+            splats.push(self.splat(&map, f.table_m, f.radius_m));
+        }
+        let red_splats = splats.len() - usize::from(fiducial.is_some());
         let k = (index % NOISE_BANK) as usize;
         let (noise, mut out) = match (self.noise.get(k), self.noisy_backgrounds.get(k)) {
             (Some(n), Some(bg)) => (Some(n), bg.try_clone()?),
@@ -201,22 +221,24 @@ impl Camera {
         for roi in patches(&splats, margin, w, h) {
             let (rw, rh) = (roi.width, roi.height);
             let mut coverage = vec![0.0f32; (rw * rh) as usize];
-            for splat in &splats {
+            let mut green = vec![0.0f32; (rw * rh) as usize];
+            for (n, splat) in splats.iter().enumerate() {
+                let cov = if n < red_splats { &mut coverage } else { &mut green };
                 for &(x, y, c) in splat {
                     let (lx, ly) = (x - roi.x, y - roi.y);
                     if lx >= 0 && ly >= 0 && lx < rw && ly < rh {
-                        coverage[(ly * rw + lx) as usize] += c;
+                        cov[(ly * rw + lx) as usize] += c;
                     }
                 }
             }
             let mut patch = Mat::new_rows_cols_with_default(rh, rw, CV_8UC3, Scalar::new(18.0, 18.0, 22.0, 0.0))?;
             let data = patch.data_bytes_mut()?;
-            for (k, cov) in coverage.iter().enumerate() {
-                let a = f64::from(cov.min(1.0));
+            for (k, (cov, g)) in coverage.iter().zip(&green).enumerate() {
+                let (a, b) = (f64::from(cov.min(1.0)), f64::from(g.min(1.0 - cov.min(1.0))));
                 let px = &mut data[3 * k..3 * k + 3];
-                px[0] = (18.0 * (1.0 - a) + 35.0 * a) as u8;
-                px[1] = (18.0 * (1.0 - a) + 30.0 * a) as u8;
-                px[2] = (22.0 * (1.0 - a) + 225.0 * a) as u8;
+                px[0] = (18.0 * (1.0 - a - b) + 35.0 * a + 40.0 * b) as u8;
+                px[1] = (18.0 * (1.0 - a - b) + 30.0 * a + 200.0 * b) as u8;
+                px[2] = (22.0 * (1.0 - a - b) + 225.0 * a + 40.0 * b) as u8;
             }
             let mut blurred = Mat::default();
             if self.opts.blur_px > 0.0 {
@@ -237,8 +259,8 @@ impl Camera {
 
     /// A disc's image as bilinear splats `(x, y, coverage)`: a fine grid of
     /// table points (a quarter pixel apart) projected through the lens, edges included.
-    fn splat(&self, c: [f64; 2], r: f64) -> Vec<(i32, i32, f32)> {
-        let area_px = self.image_area(c, r);
+    fn splat(&self, map: &Matrix3<f64>, c: [f64; 2], r: f64) -> Vec<(i32, i32, f32)> {
+        let area_px = self.image_area(map, c, r);
         let r_px = (area_px / std::f64::consts::PI).sqrt();
         let n = ((4.0 * r_px).ceil() as usize).clamp(8, 120);
         let mut samples = 0usize;
@@ -250,7 +272,7 @@ impl Camera {
                     continue;
                 }
                 samples += 1;
-                let [u, v] = self.project([c[0] + r * dx, c[1] + r * dy]);
+                let [u, v] = self.project_with(map, [c[0] + r * dx, c[1] + r * dy]);
                 let (u0, v0) = (u.floor(), v.floor());
                 let (fu, fv) = ((u - u0) as f32, (v - v0) as f32);
                 for (du, dv, wgt) in [
@@ -272,11 +294,11 @@ impl Camera {
     }
 
     /// Area of a disc's image [px^2] (its boundary polygon, projected).
-    fn image_area(&self, c: [f64; 2], r: f64) -> f64 {
+    fn image_area(&self, map: &Matrix3<f64>, c: [f64; 2], r: f64) -> f64 {
         let pts: Vec<[f64; 2]> = (0..256)
             .map(|k| {
                 let a = std::f64::consts::TAU * f64::from(k) / 256.0;
-                self.project([c[0] + r * a.cos(), c[1] + r * a.sin()])
+                self.project_with(map, [c[0] + r * a.cos(), c[1] + r * a.sin()])
             })
             .collect();
         let mut area = 0.0;

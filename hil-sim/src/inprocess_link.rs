@@ -238,6 +238,8 @@ pub struct InProcessCamera {
     pub model: Model,
     /// The true state.
     pub truth: TruthSource,
+    /// Main-shaft steps per revolution and the MCU clock [Hz]: where a fixed camera sees the table.
+    pub shaft: (f64, f64),
     /// Frames per second on the MCU clock.
     pub fps: f64,
     /// Frame number next.
@@ -257,7 +259,8 @@ impl FrameSource for InProcessCamera {
             }
             std::thread::sleep(Duration::from_micros(200));
         };
-        let m = crate::stream::markers(&self.model, &state, t_s);
+        let shaft_rad = self.truth.shaft_rad_at(t_s, self.shaft.0, self.shaft.1);
+        let m = crate::stream::markers(&self.model, &state, t_s, shaft_rad);
         let fail = |e: opencv::Error| SourceError::Device {
             device: "in-process camera".into(),
             reason: e.to_string(),

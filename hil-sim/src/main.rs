@@ -150,6 +150,7 @@ fn main() -> anyhow::Result<()> {
             jpeg_quality: a.jpeg_quality,
             seed: faults.seed,
             clock_hz: f64::from(cfg.clock_hz),
+            shaft_steps_per_rev: f64::from(a.shaft_steps_per_rev),
             from_zero: a.lockstep.is_some(),
         };
         serve(

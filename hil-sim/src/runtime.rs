@@ -268,6 +268,22 @@ impl TruthSource {
         })
     }
 
+    /// The main shaft's true angle at MCU time `t_s` [rad]: its executed
+    /// steps, linear between two (the rotor moves between them), for a
+    /// motor of `steps_per_rev` on a `clock_hz` MCU clock.
+    pub fn shaft_rad_at(&self, t_s: f64, steps_per_rev: f64, clock_hz: f64) -> f64 {
+        let Ok(r) = self.0.lock() else { return 0.0 };
+        let steps = &r.steps[1];
+        let c = t_s * clock_hz;
+        let k = steps.partition_point(|s| (s.0 as f64) <= c);
+        let position = match (k.checked_sub(1).map(|i| steps[i]), steps.get(k)) {
+            (Some(a), Some(b)) => f64::from(a.1) + (c - a.0 as f64) / (b.0 - a.0).max(1) as f64 * f64::from(b.1 - a.1),
+            (Some(a), None) => f64::from(a.1),
+            (None, _) => 0.0,
+        };
+        position / steps_per_rev * std::f64::consts::TAU
+    }
+
     /// The MCU clock now [ticks].
     pub fn mcu_now(&self) -> u64 {
         self.0.lock().map(|r| r.now).unwrap_or(0)

@@ -32,6 +32,8 @@ pub struct StreamOptions {
     pub seed: u64,
     /// MCU clock rate [Hz].
     pub clock_hz: f64,
+    /// Main-shaft steps per revolution (where a fixed camera sees the table).
+    pub shaft_steps_per_rev: f64,
     /// Frames from MCU time 0 whenever a client connects (a lockstep run:
     /// the same frames in every run), instead of from the clock now.
     pub from_zero: bool,
@@ -81,7 +83,8 @@ pub fn serve(
                 if !opts.from_zero && behind_s > LATE_FRAME_S {
                     continue;
                 }
-                let markers = markers(&model, &state, t_s);
+                let shaft_rad = truth.shaft_rad_at(t_s, opts.shaft_steps_per_rev, opts.clock_hz);
+                let markers = markers(&model, &state, t_s, shaft_rad);
                 let Ok(jpeg) = render_jpeg(&camera, &markers, index, opts.jpeg_quality) else {
                     break;
                 };
@@ -99,13 +102,15 @@ pub fn serve(
     })
 }
 
-/// Where the two markers are on the table [m] in the true state `s` at `t_s`.
-pub(crate) fn markers(model: &Model, s: &crate::physics::Truth, t_s: f64) -> MarkerTruth {
+/// Where the two markers are on the table [m] in the true state `s` at
+/// `t_s`, with the main shaft at `shaft_rad`.
+pub(crate) fn markers(model: &Model, s: &crate::physics::Truth, t_s: f64, shaft_rad: f64) -> MarkerTruth {
     let d = model.displacements(&Vector3::new(s.theta1_rad, s.theta2_rad, s.l1_m));
     MarkerTruth {
         t_s,
         climber_m: [model.r_m + d[0].x, d[0].y],
         sub_m: [model.r_m + d[1].x, d[1].y],
+        shaft_rad,
     }
 }
 

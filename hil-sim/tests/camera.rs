@@ -18,7 +18,9 @@ fn calibration() -> Calibration {
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../calibration/example.toml")).expect("example");
     let mut cal = Calibration::from_toml_str(&text, "example.toml").expect("valid");
     // Tilt the camera: a perspective homography instead of the example's affine one.
-    cal.table.pixel_to_table[2] = [2e-5, -1.5e-5, 1.0];
+    if let Some(m) = cal.table.pixel_to_table.as_mut() {
+        m[2] = [2e-5, -1.5e-5, 1.0];
+    }
     cal
 }
 
@@ -50,6 +52,7 @@ fn truth() -> (Vec<MarkerTruth>, Vec<(f64, f64)>) {
             t_s: s.t_s,
             climber_m: [model.r_m + d[0].x, d[0].y],
             sub_m: [model.r_m + d[1].x, d[1].y],
+            shaft_rad: 0.0,
         });
         angles.push((s.angles[0], s.angles[1]));
     }
@@ -87,7 +90,7 @@ fn replay_recovers_angles_within_3_mrad_and_flags_every_gap() {
         order: 4,
         tether_m: Some(0.40),
     };
-    let (rows, summary) = replay(&mut source, &cal, &ro, |_, _| Ok(())).expect("replays");
+    let (rows, summary) = replay(&mut source, &cal, &ro, None, |_, _| Ok(())).expect("replays");
 
     assert_eq!(summary.frames_read as usize, states.len() - 3);
     assert_eq!(summary.frames_missing, 3);

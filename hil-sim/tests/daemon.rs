@@ -44,6 +44,10 @@ fn a_whole_run_goes_through_the_in_process_rig_on_a_manual_clock() {
     let model = Model::new(&rig.params);
     let sim = InProcessRig::start(FirmwareConfig::paper_rig(), model.clone(), profile.at(0.0).l1_m);
     let (cal, truth, fps) = (rig.calibration.clone(), sim.truth(), rig.config.camera.fps);
+    let shaft = (
+        rig.config.main_shaft.steps_per_rev,
+        f64::from(FirmwareConfig::paper_rig().clock_hz),
+    );
     let endpoints = Endpoints {
         link: sim.link(),
         link_name: "in-process MCU".into(),
@@ -52,6 +56,7 @@ fn a_whole_run_goes_through_the_in_process_rig_on_a_manual_clock() {
                 camera: Camera::new(&cal, CameraOptions::default()),
                 model,
                 truth,
+                shaft,
                 fps,
                 next: 0,
             }) as _)

@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use tetherlab::daemon::experiment::TrackingSection;
 use tetherlab::plot::{plot_angles, AngleSeries};
 use tetherlab::rig_config::FilterConfig;
+use tetherlab::vision::fixed::ShaftAngles;
 use tetherlab::vision::pipeline::{self, Backlog, Pipelined};
 use tetherlab::vision::replay::{annotate, replay, write_tracking_csv, ReplayError, ReplayOptions, ReplaySummary};
 use tetherlab::vision::source::{FrameSource, FrameTimes, VideoFile};
@@ -67,6 +68,8 @@ struct Inputs {
     tether_m: f64,
     /// The run directory the settings came from, if any.
     run: Option<PathBuf>,
+    /// The run's telemetry (a fixed camera's table angle), if any.
+    telemetry: Option<PathBuf>,
     /// The run's orbit period (its table rate) [s]: the plot's time axis in orbits.
     orbit_period_s: Option<f64>,
 }
@@ -79,6 +82,9 @@ struct Report<'a> {
     inputs: &'a Inputs,
     frame_times: &'a FrameTimes,
     frame_times_guessed: bool,
+    /// Where a fixed camera's table angle came from: `telemetry`, `fiducial`
+    /// (`co-rotating` needs none).
+    table_angle: &'static str,
 }
 
 /// The `[tracking]` section of a run's `run.toml`.
@@ -104,6 +110,7 @@ fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
             order: args.order.unwrap_or(defaults.order),
             tether_m: args.tether_m.unwrap_or(0.40),
             run: None,
+            telemetry: None,
             orbit_period_s: None,
         });
     }
@@ -156,6 +163,7 @@ fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
         order: args.order.unwrap_or(t.filter_order),
         tether_m: args.tether_m.unwrap_or(t.tether_m),
         run: Some(dir.clone()),
+        telemetry: Some(dir.join("telemetry.csv")).filter(|p| p.exists()),
         orbit_period_s: omega.filter(|w| *w > 0.0).map(|w| std::f64::consts::TAU / w),
     })
 }
@@ -188,25 +196,40 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         tether_m: Some(inp.tether_m),
     };
     let video_name = inp.video.display().to_string();
-    let result = replay(&mut source as &mut dyn FrameSource, &cal, &opts, |frame, track| {
-        bar.inc(1);
-        if args.annotate {
-            if writer.is_none() {
-                let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G')?;
-                writer = Some(VideoWriter::new(
-                    annotated.display().to_string(),
-                    fourcc,
-                    fps,
-                    Size::new(frame.cols(), frame.rows()),
-                    true,
-                )?);
+    let shaft = match (&cal.fixed, &inp.telemetry) {
+        (Some(_), Some(p)) => Some(ShaftAngles::from_telemetry_csv(p)?),
+        _ => None,
+    };
+    let table_angle = match (&cal.fixed, &shaft) {
+        (None, _) => "co-rotating",
+        (Some(_), Some(_)) => "telemetry",
+        (Some(_), None) => "fiducial",
+    };
+    let result = replay(
+        &mut source as &mut dyn FrameSource,
+        &cal,
+        &opts,
+        shaft.as_ref(),
+        |frame, track| {
+            bar.inc(1);
+            if args.annotate {
+                if writer.is_none() {
+                    let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G')?;
+                    writer = Some(VideoWriter::new(
+                        annotated.display().to_string(),
+                        fourcc,
+                        fps,
+                        Size::new(frame.cols(), frame.rows()),
+                        true,
+                    )?);
+                }
+                if let Some(w) = writer.as_mut() {
+                    w.write(&annotate(frame, track)?)?;
+                }
             }
-            if let Some(w) = writer.as_mut() {
-                w.write(&annotate(frame, track)?)?;
-            }
-        }
-        Ok::<(), ReplayError>(())
-    });
+            Ok::<(), ReplayError>(())
+        },
+    );
     bar.finish_and_clear();
     let (rows, summary) = result.with_context(|| format!("replay of {video_name} failed; no tracking.csv written"))?;
     let csv = args.out.join("tracking.csv");
@@ -220,6 +243,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         inputs: &inp,
         frame_times_guessed: frame_times.guessed(),
         frame_times: &frame_times,
+        table_angle,
     };
     std::fs::write(args.out.join("summary.json"), serde_json::to_string_pretty(&report)?)
         .context("cannot write summary.json")?;

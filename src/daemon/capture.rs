@@ -17,6 +17,7 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::rundir::LogMsg;
 use crate::vision::avi::AviWriter;
+use crate::vision::fixed::ShaftAngles;
 use crate::vision::pipeline::{Backlog, Pipelined};
 use crate::vision::source::{Frame, FrameClock, FrameSource};
 use crate::vision::track::{FrameTrack, Tracker};
@@ -38,6 +39,66 @@ pub struct Shared {
     pub stop: AtomicBool,
     /// A fault the supervisor must act on.
     pub fault: Mutex<Option<AbortReason>>,
+    /// The main shaft's telemetry, for a fixed camera's table angle.
+    pub shaft: ShaftFeed,
+}
+
+/// Main-shaft angles `(run time [s], shaft angle [rad])` from the streamer's
+/// telemetry handler to the capture thread: the handler never waits (an
+/// unbounded channel), the capture thread waits for the sample after a frame.
+#[derive(Debug)]
+pub struct ShaftFeed {
+    tx: std::sync::mpsc::Sender<(f64, f64)>,
+    rx: Mutex<Option<std::sync::mpsc::Receiver<(f64, f64)>>>,
+}
+
+impl Default for ShaftFeed {
+    fn default() -> Self {
+        let (tx, rx) = std::sync::mpsc::channel();
+        Self {
+            tx,
+            rx: Mutex::new(Some(rx)),
+        }
+    }
+}
+
+impl ShaftFeed {
+    /// One telemetry sample (never blocks).
+    pub fn send(&self, t_s: f64, shaft_rad: f64) {
+        let _ = self.tx.send((t_s, shaft_rad));
+    }
+}
+
+/// How long a fixed camera's frame waits for the telemetry after it (wall
+/// time) before its table angle is extrapolated from the two latest samples.
+const SHAFT_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// The capture thread's view of the main shaft.
+struct Shaft {
+    rx: Option<std::sync::mpsc::Receiver<(f64, f64)>>,
+    angles: ShaftAngles,
+    extrapolated: u64,
+}
+
+impl Shaft {
+    /// The shaft angle at run time `t_s`, once telemetry has passed it.
+    fn at(&mut self, t_s: f64) -> Option<f64> {
+        let deadline = std::time::Instant::now() + SHAFT_WAIT;
+        while let Some(rx) = &self.rx {
+            if self.angles.last_s().is_some_and(|l| l >= t_s) {
+                break;
+            }
+            match rx.recv_timeout(deadline.saturating_duration_since(std::time::Instant::now())) {
+                Ok((t, a)) => self.angles.push(t, a),
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                    self.extrapolated += 1;
+                    break;
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => self.rx = None,
+            }
+        }
+        self.angles.at(t_s)
+    }
 }
 
 impl Shared {
@@ -187,6 +248,11 @@ fn capture(
         let _ = r.send(Ok(()));
     }
     let mut tracker = Tracker::new(cal, Some(tether_m))?;
+    let mut shaft = Shaft {
+        rx: shared.shaft.rx.lock().ok().and_then(|mut r| r.take()),
+        angles: ShaftAngles::default(),
+        extrapolated: 0,
+    };
     let mut rec = Recorder::new(dir, fps, Size::new(w, h));
     let mut prev: Option<(u64, f64)> = None;
     let mut next: Option<Frame> = Some(first);
@@ -230,7 +296,11 @@ fn capture(
         }
         prev = Some((frame.index, t_run));
         rec.write(&frame, t_run)?;
-        let track = tracker.track(&frame.image, t_run, frame.index)?;
+        let shaft_rad = match cal.fixed {
+            Some(_) => shaft.at(t_run),
+            None => None,
+        };
+        let track = tracker.track_at(&frame.image, t_run, frame.index, shaft_rad)?;
         let row = CaptureRow {
             track,
             raw: track.angles(cal.table.reel_m),
@@ -250,6 +320,12 @@ fn capture(
         }
     }
     report.shed = source.shed();
+    if shaft.extrapolated > 0 {
+        tracing::warn!(
+            frames = shaft.extrapolated,
+            "a fixed camera's table angle was extrapolated: the main-shaft telemetry came more than 1 s late"
+        );
+    }
     rec.finish()
 }
 

@@ -92,6 +92,7 @@ pub(super) fn event_handler(
             let t_run = r.run_time_s(t.clock as f64);
             let l1 = l0 + f64::from(t.position[0]) / spm;
             let shaft = f64::from(t.position[1]) / spr * std::f64::consts::TAU;
+            shared.shaft.send(t_run, shaft);
             if let Err(mpsc::error::TrySendError::Full(_)) = log.try_send(LogMsg::Telemetry(t, t_run, l1, shaft)) {
                 shared.raise(AbortReason::Logger {
                     detail: "it cannot keep up with telemetry: stopping rather than losing data".into(),

@@ -11,7 +11,7 @@ use opencv::imgproc;
 use opencv::prelude::*;
 
 use super::track::Tracker;
-use super::Calibration;
+use super::{Calibration, Mounting};
 
 /// Result of an intrinsics calibration.
 #[derive(Debug, Clone, PartialEq)]
@@ -170,8 +170,13 @@ pub fn table_homography(cal: &Calibration, points: &[[f64; 4]]) -> Result<([[f64
             points.len()
         )));
     }
+    if cal.camera.mounting == Mounting::Fixed {
+        return Err(CalibrateError::Data(
+            "a fixed camera has no single table homography (it turns with the table): use `calibrate pose`".into(),
+        ));
+    }
     let mut identity = cal.clone();
-    identity.table.pixel_to_table = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    identity.table.pixel_to_table = Some([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
     let undistort = Tracker::new(&identity, None)?;
     let mut src: Vector<Point2f> = Vector::new();
     let mut dst: Vector<Point2f> = Vector::new();
@@ -193,7 +198,7 @@ pub fn table_homography(cal: &Calibration, points: &[[f64; 4]]) -> Result<([[f64
         }
     }
     let mut fitted = cal.clone();
-    fitted.table.pixel_to_table = m;
+    fitted.table.pixel_to_table = Some(m);
     let residuals = points
         .iter()
         .zip(src.iter())

@@ -2,7 +2,10 @@
 
 use std::path::Path;
 
+use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
+
+pub use super::fixed::{camera_matrix, FixedPose};
 
 /// A calibration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -15,6 +18,8 @@ pub struct Calibration {
     /// Marker colours and sizes.
     #[serde(default)]
     pub markers: Markers,
+    /// A fixed camera's pose (`mounting = "fixed"` only).
+    pub fixed: Option<FixedPose>,
 }
 
 /// How the camera is mounted.
@@ -23,7 +28,8 @@ pub struct Calibration {
 pub enum Mounting {
     /// Rides with the table: table coordinates are fixed in the image.
     CoRotating,
-    /// Fixed above the table: each frame's table angle comes from telemetry or a fiducial.
+    /// Fixed above the table: the map depends on each frame's table angle,
+    /// from main-shaft telemetry or a fiducial (section `[fixed]`).
     Fixed,
 }
 
@@ -54,8 +60,10 @@ pub struct Camera {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Table {
-    /// Homography: undistorted pixel `(u, v, 1)` to table `(x, y, 1)` [m], frame of physics.md.
-    pub pixel_to_table: [[f64; 3]; 3],
+    /// Homography: undistorted pixel `(u, v, 1)` to table `(x, y, 1)` [m],
+    /// frame of physics.md (a co-rotating camera only: a fixed one's map
+    /// changes with the table angle, see [`FixedPose`]).
+    pub pixel_to_table: Option<[[f64; 3]; 3]>,
     /// Reel (mother) point in table coordinates [m].
     pub reel_m: [f64; 2],
 }
@@ -148,9 +156,47 @@ impl Calibration {
                 "lens distortion needs the intrinsics fx, fy, cx, cy".into(),
             );
         }
-        let h = nalgebra::Matrix3::from_fn(|i, j| cal.table.pixel_to_table[i][j]);
-        if !h.iter().all(|v| v.is_finite()) || h.determinant().abs() < 1e-30 {
-            return bad("table.pixel_to_table", "a finite, invertible 3x3 matrix".into());
+        match (c.mounting, &cal.table.pixel_to_table, &cal.fixed) {
+            (Mounting::CoRotating, Some(m), None) => {
+                let h = Matrix3::from_fn(|i, j| m[i][j]);
+                if !h.iter().all(|v| v.is_finite()) || h.determinant().abs() < 1e-30 {
+                    return bad("table.pixel_to_table", "a finite, invertible 3x3 matrix".into());
+                }
+            }
+            (Mounting::CoRotating, None, _) => {
+                return bad("table.pixel_to_table", "the homography of a co-rotating camera".into())
+            }
+            (Mounting::CoRotating, Some(_), Some(_)) => {
+                return bad("fixed", "no [fixed] section for mounting = \"co-rotating\"".into())
+            }
+            (Mounting::Fixed, Some(_), _) => {
+                return bad(
+                    "table.pixel_to_table",
+                    "none for mounting = \"fixed\" (its map turns with the table: [fixed] gives it)".into(),
+                )
+            }
+            (Mounting::Fixed, None, None) => {
+                return bad(
+                    "fixed",
+                    "a [fixed] section (rvec, tvec_m, inclination_deg) for mounting = \"fixed\"; `tetherlab calibrate pose` writes it".into(),
+                )
+            }
+            (Mounting::Fixed, None, Some(f)) => {
+                if c.fx.is_none() {
+                    return bad("camera.fx", "a fixed camera needs the intrinsics fx, fy, cx, cy".into());
+                }
+                if !f.rvec.iter().chain(&f.tvec_m).all(|v| v.is_finite()) || f.tvec_m[2] <= 0.0 {
+                    return bad("fixed.tvec_m", "finite, with the shaft point in front of the camera (z > 0)".into());
+                }
+                if !(0.0..45.0).contains(&f.inclination_deg) {
+                    return bad("fixed.inclination_deg", "the table's inclination, 0 to 45 degrees".into());
+                }
+                if let Some(fid) = &f.fiducial {
+                    if fid.hsv_ranges.is_empty() || fid.radius_m.is_nan() || fid.radius_m <= 0.0 {
+                        return bad("fixed.fiducial", "hsv_ranges (at least one) and radius_m > 0".into());
+                    }
+                }
+            }
         }
         if cal.markers.hsv_ranges.is_empty() {
             return bad("markers.hsv_ranges", "at least one [[h, s, v], [h, s, v]] range".into());
@@ -161,15 +207,44 @@ impl Calibration {
         Ok(cal)
     }
 
-    /// Table coordinates [m] of an undistorted pixel.
-    pub fn pixel_to_table(&self, u_px: f64, v_px: f64) -> [f64; 2] {
-        let h = &self.table.pixel_to_table;
-        let w = h[2][0] * u_px + h[2][1] * v_px + h[2][2];
-        [
-            (h[0][0] * u_px + h[0][1] * v_px + h[0][2]) / w,
-            (h[1][0] * u_px + h[1][1] * v_px + h[1][2]) / w,
-        ]
+    /// The intrinsics matrix, if the file has one.
+    pub fn camera_matrix(&self) -> Option<Matrix3<f64>> {
+        let c = &self.camera;
+        Some(camera_matrix(c.fx?, c.fy?, c.cx?, c.cy?))
     }
+
+    /// Table (metres) to undistorted pixel homography, at table angle
+    /// `psi_rad` for a fixed camera (`None` without one).
+    pub fn table_to_pixel(&self, psi_rad: Option<f64>) -> Option<Matrix3<f64>> {
+        match (&self.table.pixel_to_table, &self.fixed) {
+            (Some(m), _) => Matrix3::from_fn(|i, j| m[i][j]).try_inverse(),
+            (None, Some(f)) => Some(f.table_to_pixel(&self.camera_matrix()?, psi_rad?)),
+            (None, None) => None,
+        }
+    }
+
+    /// Undistorted pixel to table homography; see [`Calibration::table_to_pixel`].
+    pub fn pixel_to_table_map(&self, psi_rad: Option<f64>) -> Option<Matrix3<f64>> {
+        match &self.table.pixel_to_table {
+            Some(m) => Some(Matrix3::from_fn(|i, j| m[i][j])),
+            None => self.table_to_pixel(psi_rad)?.try_inverse(),
+        }
+    }
+
+    /// Table coordinates [m] of an undistorted pixel (a co-rotating camera;
+    /// NaN for a fixed one, whose map needs the table angle).
+    pub fn pixel_to_table(&self, u_px: f64, v_px: f64) -> [f64; 2] {
+        apply(self.pixel_to_table_map(None).as_ref(), u_px, v_px)
+    }
+}
+
+/// `h` applied to `(u, v)`: NaN without a map.
+pub fn apply(h: Option<&Matrix3<f64>>, u: f64, v: f64) -> [f64; 2] {
+    let Some(h) = h else {
+        return [f64::NAN; 2];
+    };
+    let q = h * nalgebra::Vector3::new(u, v, 1.0);
+    [q[0] / q[2], q[1] / q[2]]
 }
 
 /// th1, th2 [rad] from the climber and subsatellite table positions (physics.md section 10).

@@ -1,6 +1,7 @@
-//! Red-marker detection with OpenCV: BGR to HSV, both red hue bands,
-//! morphological opening, connected components, then an intensity-weighted
-//! sub-pixel centroid of each blob (weights: the HSV value channel).
+//! Marker detection with OpenCV: BGR to HSV, the hue bands (both red ones
+//! for the red markers), morphological opening, connected components, then
+//! a sub-pixel centroid of each blob weighted by how much its colour's
+//! channel exceeds the other two (zero on the grey background).
 
 use opencv::core::{self, Mat, Point, Rect, Scalar, Size};
 use opencv::imgproc;
@@ -31,12 +32,34 @@ pub struct Detector {
     stats: Mat,
     centroids: Mat,
     kernel: Mat,
+    /// The BGR channel of the markers' colour (2: red).
+    channel: usize,
 }
 
 impl Detector {
-    /// A detector for the calibration's marker settings.
+    /// A detector for the calibration's marker settings (red markers).
     pub fn new(markers: &Markers) -> opencv::Result<Self> {
+        Self::with_channel(markers, 2)
+    }
+
+    /// A detector for markers of the colour of their hue bands (red, green
+    /// or blue: the BGR channel whose excess weights the centroid).
+    pub fn for_hue(markers: &Markers) -> opencv::Result<Self> {
+        let hue = markers
+            .hsv_ranges
+            .first()
+            .map_or(0.0, |r| (f64::from(r[0][0]) + f64::from(r[1][0])) / 2.0);
+        let channel = match hue {
+            h if (30.0..90.0).contains(&h) => 1,
+            h if (90.0..150.0).contains(&h) => 0,
+            _ => 2,
+        };
+        Self::with_channel(markers, channel)
+    }
+
+    fn with_channel(markers: &Markers, channel: usize) -> opencv::Result<Self> {
         Ok(Self {
+            channel,
             markers: markers.clone(),
             hsv: Mat::default(),
             mask: Mat::default(),
@@ -98,8 +121,8 @@ impl Detector {
             let w = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_WIDTH)?;
             let h = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_HEIGHT)?;
             // Intensity-weighted moments over the blob grown by one pixel (the
-            // soft edge the threshold cut off still counts), weighted by redness
-            // R - max(G, B), which is zero on the dark, grey background.
+            // soft edge the threshold cut off still counts), weighted by the
+            // colour's excess (red: R - max(G, B)), zero on the dark, grey background.
             let (mut m0, mut mu, mut mv) = (0.0, 0.0, 0.0);
             for y in (top - 1).max(0)..(top + h + 1).min(r.height) {
                 for x in (left - 1).max(0)..(left + w + 1).min(r.width) {
@@ -107,7 +130,8 @@ impl Detector {
                         continue;
                     }
                     let px = view.at_2d::<core::Vec3b>(y, x)?;
-                    let red = f64::from(px[2]) - f64::from(px[1].max(px[0]));
+                    let (c, o1, o2) = (self.channel, (self.channel + 1) % 3, (self.channel + 2) % 3);
+                    let red = f64::from(px[c]) - f64::from(px[o1].max(px[o2]));
                     if red <= 0.0 {
                         continue;
                     }

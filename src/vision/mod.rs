@@ -6,6 +6,7 @@ pub mod avi;
 pub mod calibrate;
 pub mod calibration;
 pub mod detect;
+pub mod fixed;
 pub mod jpeg;
 pub mod live;
 pub mod pipeline;

@@ -9,6 +9,7 @@ use opencv::prelude::*;
 use serde::Serialize;
 
 use super::calibration::Calibration;
+use super::fixed::ShaftAngles;
 use super::source::{FrameSource, SourceError};
 use super::track::{FrameTrack, Tracker};
 use crate::filter::LowPass;
@@ -91,8 +92,8 @@ pub enum ReplayError {
     /// No frame at all.
     #[error("the recording has no frames")]
     Empty,
-    /// A fixed camera needs each frame's table angle, which replay cannot know yet.
-    #[error("calibration camera.mounting = \"fixed\" needs each frame's table angle (main-shaft telemetry or a fiducial); replay supports only \"co-rotating\" so far")]
+    /// A fixed camera needs each frame's table angle.
+    #[error("calibration camera.mounting = \"fixed\" needs each frame's table angle: replay the run directory (its telemetry.csv gives it), or give the calibration a [fixed.fiducial] marker")]
     FixedMounting,
     /// The filter could not be designed.
     #[error(transparent)]
@@ -100,14 +101,18 @@ pub enum ReplayError {
 }
 
 /// Tracks every frame of `source`, then filters. `on_frame` sees each frame
-/// and its tracking (for progress bars and annotated video).
+/// and its tracking (for progress bars and annotated video). A fixed
+/// camera's table angle comes from `shaft` (a run's telemetry) when given,
+/// else from its fiducial.
 pub fn replay(
     source: &mut dyn FrameSource,
     cal: &Calibration,
     opts: &ReplayOptions,
+    shaft: Option<&ShaftAngles>,
     mut on_frame: impl FnMut(&Mat, &FrameTrack) -> Result<(), ReplayError>,
 ) -> Result<(Vec<Row>, ReplaySummary), ReplayError> {
-    if cal.camera.mounting == super::calibration::Mounting::Fixed {
+    let fixed = cal.fixed.as_ref();
+    if fixed.is_some() && shaft.is_none() && fixed.and_then(|f| f.fiducial.as_ref()).is_none() {
         return Err(ReplayError::FixedMounting);
     }
     let mut tracker = Tracker::new(cal, opts.tether_m)?;
@@ -122,7 +127,8 @@ pub fn replay(
                 ch: cal.camera.height_px,
             });
         }
-        let t = tracker.track(&f.image, f.t_s, f.index)?;
+        let shaft_rad = fixed.and(shaft).and_then(|s| s.at(f.t_s));
+        let t = tracker.track_at(&f.image, f.t_s, f.index, shaft_rad)?;
         on_frame(&f.image, &t)?;
         tracks.push(t);
     }
@@ -218,6 +224,8 @@ pub fn write_tracking_row(mut out: impl Write, r: &Row) -> std::io::Result<()> {
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     let t = &r.track;
     let m = |o: Option<super::track::Observation>| match o {
+        // A fixed camera's marker without a table angle: found, not placed.
+        Some(o) if !o.x_m.is_finite() => format!("1,{},{},,", o.u_px, o.v_px),
         Some(o) => format!("1,{},{},{},{}", o.u_px, o.v_px, o.x_m, o.y_m),
         None => "0,,,,".into(),
     };
@@ -295,6 +303,7 @@ mod tests {
                     frame: u64::from(k),
                     climber: Some(at(c.0, c.1)),
                     sub: (!(100..150).contains(&k)).then(|| at(c.0 - 0.15, c.1)),
+                    psi_rad: None,
                 }
             })
             .collect();

@@ -6,7 +6,9 @@ use opencv::calib3d;
 use opencv::core::{self, Mat, Point2d, Vector};
 use opencv::prelude::*;
 
-use super::calibration::{angles, theta1, Calibration};
+use nalgebra::Matrix3;
+
+use super::calibration::{angles, apply, theta1, Calibration, Markers};
 use super::detect::{roi_around, Blob, Detector};
 
 /// One marker in one frame.
@@ -35,17 +37,20 @@ pub struct FrameTrack {
     pub climber: Option<Observation>,
     /// The subsatellite marker.
     pub sub: Option<Observation>,
+    /// The table angle ψ the frame was mapped at [rad] (a fixed camera; `None`
+    /// for a co-rotating one, or when no telemetry or fiducial gave it).
+    pub psi_rad: Option<f64>,
 }
 
 impl FrameTrack {
     /// Raw th1, th2 [rad]: th1 whenever the climber was found (it needs only
     /// the climber and the reel), th2 when both markers were.
     pub fn angles(&self, reel_m: [f64; 2]) -> [Option<f64>; 2] {
-        let Some(c) = self.climber else {
+        let Some(c) = self.climber.filter(|c| c.x_m.is_finite()) else {
             return [None, None];
         };
         let th2 = self.sub.map(|s| angles(reel_m, [c.x_m, c.y_m], [s.x_m, s.y_m]).1);
-        [Some(theta1(reel_m, [c.x_m, c.y_m])), th2]
+        [Some(theta1(reel_m, [c.x_m, c.y_m])), th2.filter(|t| t.is_finite())]
     }
 }
 
@@ -67,6 +72,10 @@ pub struct Tracker {
     camera: Option<(Mat, Mat)>,
     tether_m: Option<f64>,
     state: [Option<State>; 2],
+    /// Undistorted pixel to table, for the frame being tracked.
+    map: Option<Matrix3<f64>>,
+    /// A fixed camera's fiducial finder and the last table angle it gave.
+    fiducial: Option<(Detector, Option<f64>)>,
     /// Half-size of the search window around a prediction [px].
     pub roi_half_px: i32,
     /// Largest distance from the prediction accepted [px].
@@ -86,20 +95,39 @@ impl Tracker {
             }
             _ => None,
         };
+        let fiducial = match cal.fixed.as_ref().and_then(|f| f.fiducial.as_ref()) {
+            Some(f) => Some((
+                Detector::for_hue(&Markers {
+                    hsv_ranges: f.hsv_ranges.clone(),
+                    area_px: f.area_px,
+                })?,
+                None,
+            )),
+            None => None,
+        };
         Ok(Self {
             cal: cal.clone(),
             detector: Detector::new(&cal.markers)?,
             camera,
             tether_m,
             state: [None, None],
+            map: cal.pixel_to_table_map(None),
+            fiducial,
             roi_half_px: 40,
             gate_px: 25.0,
         })
     }
 
-    /// Table position [m] of a recorded (distorted) pixel.
+    /// Table position [m] of a recorded (distorted) pixel, through the map
+    /// of the frame being tracked (NaN for a fixed camera without a table angle).
     pub fn to_table(&self, u_px: f64, v_px: f64) -> opencv::Result<[f64; 2]> {
-        let (u, v) = match &self.camera {
+        let (u, v) = self.undistort(u_px, v_px)?;
+        Ok(apply(self.map.as_ref(), u, v))
+    }
+
+    /// The undistorted pixel of a recorded one.
+    fn undistort(&self, u_px: f64, v_px: f64) -> opencv::Result<(f64, f64)> {
+        Ok(match &self.camera {
             Some((k, d)) => {
                 let src: Vector<Point2d> = Vector::from_iter([Point2d::new(u_px, v_px)]);
                 let mut dst: Vector<Point2d> = Vector::new();
@@ -108,12 +136,59 @@ impl Tracker {
                 (p.x, p.y)
             }
             None => (u_px, v_px),
-        };
-        Ok(self.cal.pixel_to_table(u, v))
+        })
     }
 
-    /// Tracks one BGR frame.
+    /// Tracks one BGR frame of a co-rotating camera, or of a fixed one whose
+    /// fiducial gives the table angle.
     pub fn track(&mut self, bgr: &Mat, t_s: f64, frame: u64) -> opencv::Result<FrameTrack> {
+        self.track_at(bgr, t_s, frame, None)
+    }
+
+    /// Tracks one BGR frame; `shaft_rad`, the main shaft's angle at the
+    /// frame's time (telemetry), places a fixed camera's table. Without it a
+    /// fixed camera's fiducial does; a co-rotating camera needs neither.
+    pub fn track_at(&mut self, bgr: &Mat, t_s: f64, frame: u64, shaft_rad: Option<f64>) -> opencv::Result<FrameTrack> {
+        let psi = match &self.cal.fixed {
+            None => None,
+            Some(f) => match shaft_rad {
+                Some(a) => Some(f.psi_rad(a)),
+                None => self.psi_from_fiducial(bgr)?,
+            },
+        };
+        if self.cal.fixed.is_some() {
+            self.map = self.cal.pixel_to_table_map(psi);
+        }
+        let mut t = self.track_mapped(bgr, t_s, frame)?;
+        t.psi_rad = psi;
+        Ok(t)
+    }
+
+    /// The table angle from the fiducial's blob (the largest one), near the last.
+    fn psi_from_fiducial(&mut self, bgr: &Mat) -> opencv::Result<Option<f64>> {
+        let (Some(f), Some(k)) = (self.cal.fixed.as_ref(), self.cal.camera_matrix()) else {
+            return Ok(None);
+        };
+        let Some(fid) = &f.fiducial else { return Ok(None) };
+        let Some((det, last)) = &mut self.fiducial else {
+            return Ok(None);
+        };
+        let last = *last;
+        let blobs = det.detect(bgr, None)?;
+        let Some(b) = blobs.iter().max_by(|a, b| a.area_px.total_cmp(&b.area_px)) else {
+            return Ok(None);
+        };
+        let (u, v) = self.undistort(b.u_px, b.v_px)?;
+        let (psi, miss_px) = f.psi_from_point(&k, fid.table_m, u, v, last);
+        // The fiducial sweeps a circle: a blob a few pixels off it is not the fiducial.
+        let psi = (miss_px < 3.0).then_some(psi);
+        if let Some((_, last)) = &mut self.fiducial {
+            *last = psi;
+        }
+        Ok(psi)
+    }
+
+    fn track_mapped(&mut self, bgr: &Mat, t_s: f64, frame: u64) -> opencv::Result<FrameTrack> {
         let mut chosen: [Option<Blob>; 2] = [None, None];
         for (slot, state) in chosen.iter_mut().zip(self.state) {
             if let Some(s) = state {
@@ -194,6 +269,7 @@ impl Tracker {
             frame,
             climber: obs[0],
             sub: obs[1],
+            psi_rad: None,
         })
     }
 
