@@ -32,11 +32,25 @@ enum What {
         #[arg(long)]
         calibration: PathBuf,
     },
-    /// Pixel-to-table homography from `u_px,v_px,x_m,y_m` correspondences; writes `table.pixel_to_table`.
+    /// Pixel-to-table homography (a co-rotating camera) from a chessboard
+    /// laid on the table (`--board`, found automatically) or from hand-picked
+    /// `u_px,v_px,x_m,y_m` correspondences (`--points`); writes `table.pixel_to_table`.
     Table {
-        /// Correspondences CSV.
+        /// Correspondences CSV (the fallback to --board).
+        #[arg(long, conflicts_with = "board", required_unless_present = "board")]
+        points: Option<PathBuf>,
+        /// An image of a chessboard lying on the table; needs --chessboard, --square-mm, --board-at.
+        #[arg(long, requires_all = ["chessboard", "square_mm", "board_at"])]
+        board: Option<PathBuf>,
+        /// Inner corners of --board, columns x rows.
         #[arg(long)]
-        points: PathBuf,
+        chessboard: Option<String>,
+        /// Square size of --board [mm].
+        #[arg(long)]
+        square_mm: Option<f64>,
+        /// Where --board lies: its first inner corner `X,Y` [m] on the table, optionally `X,Y,DEG`.
+        #[arg(long)]
+        board_at: Option<String>,
         /// Calibration file to update (its intrinsics undistort the pixels first).
         #[arg(long)]
         calibration: PathBuf,
@@ -45,6 +59,11 @@ enum What {
         #[arg(long)]
         reel_m: Option<String>,
     },
+    /// A fixed camera's pose from a chessboard lying on the table, seen at
+    /// several table angles; writes `[fixed]` (model: calibration/README.md).
+    Pose(super::calibrate_board::PoseArgs),
+    /// Capture frames from the camera into PNG files (for intrinsics, table and pose).
+    Grab(super::calibrate_board::GrabArgs),
     /// Suggest HSV ranges from the red markers of a frame; with --calibration, write `[markers]`.
     Colors {
         /// A frame (PNG, JPEG).
@@ -64,11 +83,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
             square_mm,
             calibration,
         } => {
-            let (cols, rows) = chessboard
-                .split_once('x')
-                .and_then(|(a, b)| Some((a.parse::<i32>().ok()?, b.parse::<i32>().ok()?)))
-                .filter(|&(a, b)| a >= 2 && b >= 2)
-                .with_context(|| format!("--chessboard: expected inner corners like 9x6, got `{chessboard}`"))?;
+            let (cols, rows) = super::calibrate_board::parse_board(&chessboard)?;
             if !(square_mm > 0.0 && square_mm.is_finite()) {
                 bail!("--square-mm must be > 0, got {square_mm}");
             }
@@ -114,13 +129,30 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
             write_doc(&calibration, &doc)?;
             println!("RMS reprojection error {:.4} px from {} images; fx {:.2} fy {:.2} cx {:.2} cy {:.2}; wrote [camera] to {}", r.rms_px, r.used.len(), r.fx, r.fy, r.cx, r.cy, calibration.display());
         }
+        What::Pose(a) => super::calibrate_board::pose(a)?,
+        What::Grab(a) => super::calibrate_board::grab(a)?,
         What::Table {
             points,
+            board,
+            chessboard,
+            square_mm,
+            board_at,
             calibration,
             reel_m,
         } => {
             let mut doc = read_doc(&calibration)?;
-            let pts = read_points(&points)?;
+            let (pts, points) = match (points, board) {
+                (Some(p), _) => (read_points(&p)?, p),
+                (None, Some(image)) => {
+                    let args = super::calibrate_board::BoardArgs {
+                        chessboard: chessboard.unwrap_or_default(),
+                        square_mm: square_mm.unwrap_or_default(),
+                        board_at: board_at.unwrap_or_default(),
+                    };
+                    (super::calibrate_board::board_points(&image, &args)?, image)
+                }
+                (None, None) => bail!("give --board IMAGE (a chessboard on the table) or --points CSV"),
+            };
             let table = section(&mut doc, "table");
             if let Some(text) = &reel_m {
                 let (x, y) = text
@@ -217,7 +249,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
 
 /// The calibration file as an editable document: rewriting it keeps its
 /// comments, order and layout (`toml_edit`).
-fn read_doc(path: &Path) -> anyhow::Result<DocumentMut> {
+pub(super) fn read_doc(path: &Path) -> anyhow::Result<DocumentMut> {
     if !path.exists() {
         return Ok(DocumentMut::new());
     }
@@ -226,12 +258,12 @@ fn read_doc(path: &Path) -> anyhow::Result<DocumentMut> {
         .with_context(|| format!("{} is not valid TOML", path.display()))
 }
 
-fn write_doc(path: &Path, doc: &DocumentMut) -> anyhow::Result<()> {
+pub(super) fn write_doc(path: &Path, doc: &DocumentMut) -> anyhow::Result<()> {
     std::fs::write(path, doc.to_string()).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// The `[name]` table of `doc`, made if missing (or if `name` was not a table).
-fn section<'a>(doc: &'a mut DocumentMut, name: &str) -> &'a mut Table {
+pub(super) fn section<'a>(doc: &'a mut DocumentMut, name: &str) -> &'a mut Table {
     if !doc.get(name).is_some_and(Item::is_table) {
         doc.insert(name, Item::Table(Table::new()));
     }

@@ -1,6 +1,7 @@
 //! Subcommands and the model/parameter selection they share.
 
 mod calibrate;
+mod calibrate_board;
 mod conformance;
 mod doctor;
 mod plan;

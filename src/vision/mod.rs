@@ -10,6 +10,7 @@ pub mod fixed;
 pub mod jpeg;
 pub mod live;
 pub mod pipeline;
+pub mod pose;
 pub mod replay;
 pub mod socket;
 pub mod source;
