@@ -68,7 +68,7 @@ fn render(table_to_pixel: &Matrix3<f64>, size: (i32, i32), path: &Path) {
         Scalar::all(20.0),
     )
     .expect("warp");
-    imgcodecs::imwrite_def(&path.display().to_string(), &out).map(drop).expect("write");
+    imgcodecs::imwrite_def(path.to_str().expect("utf-8"), &out).expect("write");
 }
 
 fn fixed_calibration(dir: &Path) -> (PathBuf, Calibration) {

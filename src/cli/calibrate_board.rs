@@ -217,7 +217,9 @@ pub fn grab(a: GrabArgs) -> anyhow::Result<()> {
             bail!("camera {} gave no frame {} of {}", a.device, k + 1, a.count);
         }
         let path = a.out.join(format!("grab_{k:03}.png"));
-        imgcodecs::imwrite_def(&path.display().to_string(), &frame).map(drop)?;
+        if !imgcodecs::imwrite_def(path.display().to_string(), &frame)? {
+            bail!("cannot write {}", path.display());
+        }
         let found = match board {
             Some(b) => {
                 let mut gray = Mat::default();
