@@ -115,12 +115,27 @@ pub enum HostMessage {
         /// The action to cancel.
         action: Action,
     },
+    /// Homes an idle axis against its limit switch (section 6.3 of the spec):
+    /// steps toward `dir` every `interval` ticks until the switch closes,
+    /// then back until it opens again, and sets the position there to 0.
+    /// Answered by [`McuMessage::Homed`]; the axis's own switch does not shut
+    /// the MCU down meanwhile. At most `max_steps` steps in all.
+    Home {
+        /// Axis.
+        axis: Axis,
+        /// Toward the switch.
+        dir: Direction,
+        /// Ticks between steps.
+        interval: u32,
+        /// Largest number of steps, both ways together.
+        max_steps: u32,
+    },
 }
 
 impl HostMessage {
     /// The name of wire index `index` (for messages about a [`McuMessage::Refused`]).
     pub fn name_of(index: u8) -> &'static str {
-        const NAMES: [&str; 11] = [
+        const NAMES: [&str; 12] = [
             "Identify",
             "GetClock",
             "Heartbeat",
@@ -132,6 +147,7 @@ impl HostMessage {
             "ConfigureTelemetry",
             "Halt",
             "CancelAction",
+            "Home",
         ];
         NAMES.get(usize::from(index)).copied().unwrap_or("an unparsed message")
     }
@@ -150,6 +166,7 @@ impl HostMessage {
             Self::ConfigureTelemetry { .. } => 8,
             Self::Halt { .. } => 9,
             Self::CancelAction { .. } => 10,
+            Self::Home { .. } => 11,
         }
     }
 }
@@ -244,6 +261,18 @@ pub enum McuMessage {
         /// The clock it was scheduled for (0: at once) [ticks].
         scheduled: u64,
         /// The clock at which the output changed [ticks].
+        clock: u64,
+    },
+    /// A [`HostMessage::Home`] ended.
+    Homed {
+        /// Axis.
+        axis: Axis,
+        /// The switch was found and left: the axis's position is now 0.
+        /// `false`: `max_steps` ran out first, the position is unchanged.
+        found: bool,
+        /// Steps made, both ways.
+        steps: u32,
+        /// MCU clock of the end [ticks].
         clock: u64,
     },
 }

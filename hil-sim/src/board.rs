@@ -58,8 +58,11 @@ pub struct SimBoard {
     pub drivers_on: bool,
     /// The e-stop button is pressed.
     pub estop: bool,
-    /// Closed limit switches, bit i = axis i.
+    /// Limit switches held closed, bit i = axis i (a fault, or a test).
     pub limit_switches: u8,
+    /// Home switches at the low end of the axes: axis i's switch is closed
+    /// while its true position is at or below this [steps].
+    pub home_switch_at: [Option<i32>; AXES],
     /// Probability that a reel step is lost (the motor stalls).
     pub stall_rate: f64,
     /// Reel steps lost to stalls.
@@ -90,6 +93,7 @@ impl Default for SimBoard {
             drivers_on: false,
             estop: false,
             limit_switches: 0,
+            home_switch_at: [None; AXES],
             stall_rate: 0.0,
             stalled: 0,
             rng: Rng(0x9E37_79B9_7F4A_7C15),
@@ -164,7 +168,9 @@ impl Inputs for SimBoard {
     }
 
     fn limit_switches(&mut self) -> u8 {
-        self.limit_switches
+        (0..AXES)
+            .filter(|&i| self.home_switch_at[i].is_some_and(|at| self.position[i] <= at))
+            .fold(self.limit_switches, |m, i| m | 1 << i)
     }
 }
 

@@ -48,6 +48,8 @@ pub struct Physics {
     pub truth: Vec<Truth>,
     every_s: f64,
     next_sample_s: f64,
+    /// The slider: R [m] at its true position 0, and its steps per metre.
+    slider: Option<(f64, f64)>,
 }
 
 impl Physics {
@@ -64,6 +66,27 @@ impl Physics {
             truth: Vec::new(),
             every_s: 0.01,
             next_sample_s: 0.0,
+            slider: None,
+        }
+    }
+
+    /// With a slider that sets R: `r_at_zero_m` at its true position 0.
+    pub fn with_slider(mut self, r_at_zero_m: f64, steps_per_m: f64) -> Self {
+        self.slider = Some((r_at_zero_m, steps_per_m));
+        self.model.r_m = r_at_zero_m;
+        self
+    }
+
+    /// The R [m] the physics uses.
+    pub fn r_m(&self) -> f64 {
+        self.model.r_m
+    }
+
+    /// Executed slider steps `(clock, position after)`: R follows them until
+    /// the clamp releases (the slider is set before a transit, then stays).
+    pub fn move_slider(&mut self, slider_steps: &[(u64, i32)]) {
+        if let (Some((r0, spm)), Some(&(_, p)), None) = (self.slider, slider_steps.last(), self.started_s) {
+            self.model.r_m = r0 + f64::from(p) / spm;
         }
     }
 

@@ -184,6 +184,18 @@ impl Sim {
         physics: Option<Physics>,
         lockstep: Option<&std::path::Path>,
     ) -> std::io::Result<Self> {
+        Self::start_rig(cfg, faults, physics, lockstep, [None; 3])
+    }
+
+    /// As [`Sim::start_lockstep`], with home switches at the low end of the
+    /// axes ([`SimBoard::home_switch_at`], true positions in steps).
+    pub fn start_rig(
+        cfg: FirmwareConfig,
+        faults: Faults,
+        physics: Option<Physics>,
+        lockstep: Option<&std::path::Path>,
+        home_switch_at: [Option<i32>; 3],
+    ) -> std::io::Result<Self> {
         let lockstep = lockstep.map(SimEnd::bind).transpose()?;
         let pty = nix::pty::openpty(None, None).map_err(std::io::Error::from)?;
         let mut t = tcgetattr(&pty.slave).map_err(std::io::Error::from)?;
@@ -197,7 +209,7 @@ impl Sim {
         let (r, s) = (record.clone(), stop.clone());
         let thread = std::thread::Builder::new()
             .name("hil-sim".into())
-            .spawn(move || run(master, cfg, faults, physics, lockstep, &r, &s))?;
+            .spawn(move || run(master, cfg, faults, physics, lockstep, home_switch_at, &r, &s))?;
         // The slave stays open here so the master never sees EIO while the host reconnects.
         Ok(Self {
             device,
@@ -349,12 +361,14 @@ impl Wire {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run(
     master: File,
     mut cfg: FirmwareConfig,
     faults: Faults,
     mut physics: Option<Physics>,
     mut lockstep: Option<SimEnd>,
+    home_switch_at: [Option<i32>; 3],
     record: &Mutex<Record>,
     stop: &AtomicBool,
 ) {
@@ -367,6 +381,7 @@ fn run(
     let mut master = Some(master);
     let mut fw = Firmware::boot(cfg, 0);
     let mut board = SimBoard::default();
+    board.home_switch_at = home_switch_at;
     board.stall_rate = faults.stall_rate;
     board.seed_stalls(faults.seed);
     let mut rng = Rng(faults.seed.max(1));
@@ -462,7 +477,10 @@ fn run(
         let (steps, release) = board.take_motion();
         let new_truth = physics
             .as_mut()
-            .map(|ph| ph.feed(&steps[0], release, now, hz))
+            .map(|ph| {
+                ph.move_slider(&steps[2]);
+                ph.feed(&steps[0], release, now, hz)
+            })
             .unwrap_or_default();
         pass.mark();
         let frame_at = fw.last_host_frame();

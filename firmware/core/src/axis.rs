@@ -22,6 +22,29 @@ struct Active {
     next_interval: i64,
 }
 
+/// A homing in progress (section 6.1 of the spec).
+#[derive(Debug, Clone, Copy)]
+struct Homing {
+    /// Stepping forward now.
+    forward: bool,
+    interval: u32,
+    /// Steps still allowed.
+    left: u32,
+    /// Steps made.
+    made: u32,
+    /// The switch was found: now stepping off it.
+    releasing: bool,
+}
+
+/// What a due homing event did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum HomeEvent {
+    /// One step in this direction.
+    Step(bool),
+    /// The homing ended: switch found and left (position now 0), and the steps made.
+    Done(bool, u32),
+}
+
 /// What executing the next due step did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Stepped {
@@ -43,6 +66,7 @@ pub(crate) struct Axis {
     last_step_clock: u64,
     queue: heapless::Deque<Segment, MAX_QUEUE>,
     active: Option<Active>,
+    homing: Option<Homing>,
 }
 
 impl Axis {
@@ -56,6 +80,7 @@ impl Axis {
             last_step_clock: 0,
             queue: heapless::Deque::new(),
             active: None,
+            homing: None,
         }
     }
 
@@ -69,7 +94,63 @@ impl Axis {
     }
 
     pub fn is_busy(&self) -> bool {
-        self.active.is_some() || !self.queue.is_empty()
+        self.active.is_some() || !self.queue.is_empty() || self.homing.is_some()
+    }
+
+    pub fn is_homing(&self) -> bool {
+        self.homing.is_some()
+    }
+
+    /// Starts homing an idle axis at `now` (the caller checks it is idle).
+    pub fn start_homing(
+        &mut self,
+        dir: Direction,
+        interval: u32,
+        max_steps: u32,
+        now: u64,
+    ) -> Result<(), ShutdownReason> {
+        if !self.caps.present {
+            return Err(ShutdownReason::AxisAbsent);
+        }
+        if u64::from(interval) < self.min_interval {
+            return Err(ShutdownReason::StepRate);
+        }
+        self.last_step_clock = now;
+        self.homing = Some(Homing {
+            forward: dir == Direction::Forward,
+            interval,
+            left: max_steps,
+            made: 0,
+            releasing: false,
+        });
+        Ok(())
+    }
+
+    /// The homing event due at [`Axis::next_due`], given the switch now.
+    pub fn home_event(&mut self, switch_closed: bool, at: u64) -> Option<HomeEvent> {
+        let mut h = self.homing.take()?;
+        if !h.releasing && switch_closed {
+            h.releasing = true;
+            h.forward = !h.forward;
+        }
+        if h.releasing && !switch_closed {
+            self.position = 0;
+            self.end_position = 0;
+            self.last_step_clock = at;
+            return Some(HomeEvent::Done(true, h.made));
+        }
+        if h.left == 0 {
+            self.last_step_clock = at;
+            return Some(HomeEvent::Done(false, h.made));
+        }
+        h.left -= 1;
+        h.made += 1;
+        self.position += if h.forward { 1 } else { -1 };
+        self.end_position = i64::from(self.position);
+        self.last_step_clock = at;
+        let forward = h.forward;
+        self.homing = Some(h);
+        Some(HomeEvent::Step(forward))
     }
 
     /// Sets the time of the last step; the caller checks the axis is idle.
@@ -124,6 +205,9 @@ impl Axis {
 
     /// Clock of the next step, if any is queued.
     pub fn next_due(&self) -> Option<u64> {
+        if let Some(h) = &self.homing {
+            return Some(self.last_step_clock + u64::from(h.interval));
+        }
         match (&self.active, self.queue.front()) {
             (Some(a), _) => Some(self.last_step_clock + a.next_interval as u64),
             (None, Some(s)) => Some(self.last_step_clock + u64::from(s.interval)),
@@ -165,6 +249,7 @@ impl Axis {
     pub fn stop(&mut self) {
         self.queue.clear();
         self.active = None;
+        self.homing = None;
         self.end_position = i64::from(self.position);
     }
 }

@@ -76,6 +76,23 @@ impl Firmware {
                     a.reset_step_clock(clock);
                 }
             }
+            HostMessage::Home {
+                axis,
+                dir,
+                interval,
+                max_steps,
+            } => {
+                let a = &mut self.axes[axis as usize];
+                if a.is_busy() && self.cfg.axes[axis as usize].present {
+                    return Err(RefuseReason::AxisBusy);
+                }
+                if let Err(reason) = a.start_homing(dir, interval, max_steps, now) {
+                    self.shut_down(reason, now, board);
+                }
+            }
+            HostMessage::QueueStep { axis, .. } if self.axes[axis as usize].is_homing() => {
+                return Err(RefuseReason::AxisBusy)
+            }
             HostMessage::QueueStep {
                 axis,
                 dir,

@@ -7,7 +7,7 @@ use firmware_protocol::message::{self, Action, Axis as AxisId, FaultFlags, McuMe
 use firmware_protocol::{HOST_RECEIVE_WINDOW, MAX_FRAME};
 
 use crate::actions::{Actions, Scheduled};
-use crate::axis::Axis;
+use crate::axis::{Axis, HomeEvent};
 use crate::config::{FirmwareConfig, MAX_RECEIVE_WINDOW};
 use crate::hal::Board;
 
@@ -182,7 +182,7 @@ impl Firmware {
         if self.shutdown.is_none() {
             if self.estop {
                 self.shut_down(ShutdownReason::EStopInput, now, board);
-            } else if self.limit_switches & self.present_mask() != 0 {
+            } else if self.limit_switches & self.present_mask() & !self.homing_mask() != 0 {
                 self.shut_down(ShutdownReason::LimitSwitch, now, board);
             }
         }
@@ -337,6 +337,13 @@ impl Firmware {
             .fold(0, |m, i| m | 1 << i)
     }
 
+    /// Axes homing, bit i = axis i: their own switches do not shut down.
+    fn homing_mask(&self) -> u8 {
+        (0..AXES)
+            .filter(|&i| self.axes[i].is_homing())
+            .fold(0, |m, i| m | 1 << i)
+    }
+
     fn watchdog_deadline(&self) -> u64 {
         self.last_host_frame + self.cfg.watchdog()
     }
@@ -391,6 +398,20 @@ impl Firmware {
         if let Some(i) = self.axes.iter().position(|a| a.next_due() == Some(t)) {
             if !self.drivers_on {
                 return self.shut_down(ShutdownReason::DriversOff, t, board);
+            }
+            if self.axes[i].is_homing() {
+                let closed = board.limit_switches() & (1 << i) != 0;
+                match self.axes[i].home_event(closed, t) {
+                    Some(HomeEvent::Step(forward)) => board.step(AXIS_IDS[i], forward, t),
+                    Some(HomeEvent::Done(found, steps)) => self.reply(McuMessage::Homed {
+                        axis: AXIS_IDS[i],
+                        found,
+                        steps,
+                        clock: t,
+                    }),
+                    None => {}
+                }
+                return;
             }
             if let Some(s) = self.axes[i].step() {
                 board.step(AXIS_IDS[i], s.forward, t);

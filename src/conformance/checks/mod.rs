@@ -4,11 +4,13 @@ use firmware_protocol::message::{Action, Axis, Direction, HostMessage, McuMessag
 
 use super::probe::{Identity, Probe};
 
+mod homing;
 mod link;
 mod motion;
 mod safety;
 mod session;
 
+use homing::*;
 use link::*;
 use motion::*;
 use safety::*;
@@ -37,6 +39,7 @@ pub(super) const ALL: &[(&str, Check)] = &[
     ("fail-safes", fail_safes),
     ("host-restart", host_restart),
     ("window", window),
+    ("homing", homing),
 ];
 
 pub(super) fn pass(s: impl Into<String>) -> Result<Done, String> {
