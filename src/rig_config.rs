@@ -63,6 +63,19 @@ pub struct Reel {
     pub max_speed_mps: f64,
     /// Largest acceleration [m/s^2].
     pub max_accel_mps2: f64,
+    /// Home the reel against its switch before each run: L1 [m] where the
+    /// switch at the reel end opens. Reel position 0 is then there, and the
+    /// climber is driven to the profile's start. Without it the operator
+    /// places the climber at the profile's start by hand.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub home_switch_l1_m: Option<f64>,
+    /// Homing speed [m/s].
+    #[serde(default = "home_speed")]
+    pub home_speed_mps: f64,
+}
+
+fn home_speed() -> f64 {
+    0.02
 }
 
 /// `[main_shaft]`.
@@ -87,8 +100,20 @@ pub struct Slider {
     pub enabled: bool,
     /// Steps per metre.
     pub steps_per_m: f64,
-    /// Radius to move to before the run [m].
+    /// Radius to move to before the run [m] (the model's R must be the same).
     pub r_m: f64,
+    /// R [m] where the slider's home switch, at its inner end, opens.
+    pub home_switch_r_m: f64,
+    /// Homing and positioning speed [m/s].
+    #[serde(default = "home_speed")]
+    pub speed_mps: f64,
+    /// Positioning acceleration [m/s^2].
+    #[serde(default = "slider_accel")]
+    pub accel_mps2: f64,
+}
+
+fn slider_accel() -> f64 {
+    0.1
 }
 
 /// `[clamp]`.
@@ -278,12 +303,36 @@ impl RigConfig {
         if !(1..=12).contains(&cfg.filter.order) {
             return bad("filter.order", cfg.filter.order as f64, "an order from 1 to 12");
         }
-        if cfg.slider.enabled && !(cfg.slider.steps_per_m > 0.0 && cfg.slider.r_m > 0.0) {
-            return bad(
-                "slider.steps_per_m",
-                cfg.slider.steps_per_m,
-                "steps_per_m > 0 and r_m > 0 when the slider is enabled",
-            );
+        if cfg.slider.enabled {
+            for (field, v) in [
+                ("slider.steps_per_m", cfg.slider.steps_per_m),
+                ("slider.r_m", cfg.slider.r_m),
+                ("slider.speed_mps", cfg.slider.speed_mps),
+                ("slider.accel_mps2", cfg.slider.accel_mps2),
+            ] {
+                if !(v > 0.0 && v.is_finite()) {
+                    return bad(field, v, "a finite number > 0 when the slider is enabled");
+                }
+            }
+            if !(cfg.slider.home_switch_r_m > 0.0 && cfg.slider.home_switch_r_m < cfg.slider.r_m) {
+                return bad(
+                    "slider.home_switch_r_m",
+                    cfg.slider.home_switch_r_m,
+                    "the R of the slider's home switch, > 0 and below slider.r_m",
+                );
+            }
+        }
+        if let Some(l) = cfg.reel.home_switch_l1_m {
+            if !(l >= 0.0 && l.is_finite()) {
+                return bad("reel.home_switch_l1_m", l, "L1 >= 0 where the reel's home switch opens");
+            }
+            if !(cfg.reel.home_speed_mps > 0.0 && cfg.reel.home_speed_mps <= cfg.reel.max_speed_mps) {
+                return bad(
+                    "reel.home_speed_mps",
+                    cfg.reel.home_speed_mps,
+                    "a speed > 0 and at most reel.max_speed_mps",
+                );
+            }
         }
         if !(1_200..=4_000_000).contains(&cfg.serial.baud) {
             return bad(

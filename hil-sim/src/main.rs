@@ -51,6 +51,18 @@ struct Args {
     /// Main-shaft steps per revolution of the emulated MCU.
     #[arg(long, default_value_t = 32_000.0)]
     shaft_steps_per_rev: f32,
+    /// The reel's home switch: closed at L1 at or below this [m] (needs --l1-start-m).
+    #[arg(long)]
+    reel_home_l1_m: Option<f64>,
+    /// Fit a slider axis of this many steps per metre (it sets the physics' R).
+    #[arg(long)]
+    slider_steps_per_m: Option<f32>,
+    /// R where the slider is when the simulator starts [m] (with --slider-steps-per-m).
+    #[arg(long, requires = "slider_steps_per_m")]
+    slider_start_r_m: Option<f64>,
+    /// The slider's home switch: closed at R at or below this [m].
+    #[arg(long, requires = "slider_steps_per_m")]
+    slider_home_r_m: Option<f64>,
     /// Serve the synthetic camera on this Unix socket (needs --l1-start-m and --calibration).
     #[arg(long)]
     camera_socket: Option<std::path::PathBuf>,
@@ -102,6 +114,25 @@ fn main() -> anyhow::Result<()> {
     );
     cfg.axes[0].steps_per_unit = a.reel_steps_per_m;
     cfg.axes[1].steps_per_unit = a.shaft_steps_per_rev;
+    // The rig's switches, at true motor positions [steps] from where the simulator starts.
+    let mut switches = [None; 3];
+    if let Some(spm) = a.slider_steps_per_m {
+        anyhow::ensure!(spm > 0.0, "--slider-steps-per-m must be > 0, got {spm}");
+        cfg.axes[2] = firmware_protocol::message::AxisCaps {
+            present: true,
+            steps_per_unit: spm,
+            max_step_rate_hz: 20_000,
+            queue_capacity: 128,
+            min_position: -spm as i32,
+            max_position: spm as i32,
+        };
+        if let (Some(home), Some(start)) = (a.slider_home_r_m, a.slider_start_r_m) {
+            switches[2] = Some(((home - start) * f64::from(spm)).round() as i32);
+        }
+    }
+    if let (Some(home), Some(start)) = (a.reel_home_l1_m, a.l1_start_m) {
+        switches[0] = Some(((home - start) * f64::from(a.reel_steps_per_m)).round() as i32);
+    }
     let model = match &a.params {
         Some(p) => ModelParams::load(p)?,
         None => ModelParams::preset("rig-paper").context("preset")?,
@@ -111,9 +142,13 @@ fn main() -> anyhow::Result<()> {
         "--params must describe the rig (model = \"rig\")"
     );
     let model = Model::new(&model);
-    let physics = a
-        .l1_start_m
-        .map(|l1| Physics::new(model.clone(), l1, f64::from(a.reel_steps_per_m)));
+    let physics = a.l1_start_m.map(|l1| {
+        let p = Physics::new(model.clone(), l1, f64::from(a.reel_steps_per_m));
+        match (a.slider_steps_per_m, a.slider_start_r_m) {
+            (Some(spm), Some(r)) => p.with_slider(r, f64::from(spm)),
+            _ => p,
+        }
+    });
     // The MCU: the core here behind a pty, or an external one whose pin events we read.
     let rig = match &a.mcu_events {
         Some(events) => {
@@ -131,7 +166,7 @@ fn main() -> anyhow::Result<()> {
             Rig::External(ext, events.clone())
         }
         None => Rig::Own(
-            Sim::start_lockstep(cfg, faults, physics, a.lockstep.as_deref())
+            Sim::start_rig(cfg, faults, physics, a.lockstep.as_deref(), switches)
                 .context("cannot open a pseudo-terminal or the lockstep socket")?,
         ),
     };

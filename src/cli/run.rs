@@ -157,6 +157,17 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
     if let Some(p) = &rig.config.model_params {
         sim_args.push(["--params".into(), p.display().to_string()]);
     }
+    // The rig's switches and slider as the config describes them; the slider
+    // starts 2 cm off its R (the homing and the move must put it right).
+    if let Some(l) = rig.config.reel.home_switch_l1_m {
+        sim_args.push(["--reel-home-l1-m".into(), l.to_string()]);
+    }
+    let slider = &rig.config.slider;
+    if slider.enabled {
+        sim_args.push(["--slider-steps-per-m".into(), slider.steps_per_m.to_string()]);
+        sim_args.push(["--slider-home-r-m".into(), slider.home_switch_r_m.to_string()]);
+        sim_args.push(["--slider-start-r-m".into(), (slider.r_m + 0.02).to_string()]);
+    }
     if args.fast {
         sim_args.push(["--sim-time-scale".into(), args.time_scale.to_string()]);
     }

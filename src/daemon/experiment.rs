@@ -44,6 +44,32 @@ pub fn verify(rig: &ResolvedRig, info: &McuInfo, profile_path: &Path, profile: &
             m.mcu
         );
     }
+    let slider = &rig.config.slider;
+    if slider.enabled {
+        let caps = info.axes[2];
+        if !caps.present {
+            bail!(
+                "{}: `slider.enabled` = true: the motion controller has no slider axis (its Identify reply)",
+                rig.origin
+            );
+        }
+        if (slider.steps_per_m / f64::from(caps.steps_per_unit) - 1.0).abs() > 1e-6 {
+            bail!(
+                "{}: `slider.steps_per_m` = {}: expected the motion controller's {} (its Identify reply)",
+                rig.origin,
+                slider.steps_per_m,
+                caps.steps_per_unit
+            );
+        }
+        if (slider.r_m - model.r_m).abs() > 1e-4 {
+            bail!(
+                "{}: `slider.r_m` = {} m but the model's R is {} m: the predictions would be for another rig (set r_m in model_params)",
+                rig.origin,
+                slider.r_m,
+                model.r_m
+            );
+        }
+    }
     Ok(())
 }
 
@@ -86,11 +112,12 @@ pub fn write_commanded(
     profile: &dyn Profile,
     cfg: &StreamConfig,
     steps_per_m: f64,
+    reel_zero_l1_m: f64,
 ) -> anyhow::Result<()> {
     let tf = profile.duration_s();
     let shaft = shaft_motion(cfg, tf);
     let t0 = -(shaft.ramp_s + cfg.settle_s);
-    let l0 = profile.at(0.0).l1_m;
+    let l0 = reel_zero_l1_m;
     let mut out = String::from("t_s,L1_m,L1dot_mps,reel_steps,shaft_rad,shaft_radps\n");
     let n = ((shaft.duration_s()) / 0.01).ceil() as usize;
     for k in 0..=n {
@@ -116,8 +143,24 @@ struct RunToml<'a> {
     calibration: CalibrationSection<'a>,
     config: ConfigSection<'a>,
     tracking: TrackingSection,
+    placement: PlacementSection,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     simulator: Vec<[String; 2]>,
+}
+
+/// How the rig was placed before the run: where reel position 0 is, and R.
+#[derive(Debug, Serialize)]
+struct PlacementSection {
+    /// `homed` (against the reel's switch) or `by-hand` (the operator put
+    /// the climber at the profile's start).
+    reel_zero: &'static str,
+    /// L1 at reel position 0 [m].
+    reel_zero_l1_m: f64,
+    /// `homed` (against its switch, then moved to R) or `not-driven`.
+    slider: &'static str,
+    /// The R the run used [m], when the slider set it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    r_m: Option<f64>,
 }
 
 /// How the run tracked and filtered its camera: what `tetherlab replay
@@ -237,6 +280,20 @@ pub fn write_run_toml(
             tether_m: rig.l_m(),
             filter_cutoff_hz: rig.config.filter.cutoff_hz,
             filter_order: rig.config.filter.order,
+        },
+        placement: PlacementSection {
+            reel_zero: if rig.config.reel.home_switch_l1_m.is_some() {
+                "homed"
+            } else {
+                "by-hand"
+            },
+            reel_zero_l1_m: rig.config.reel.home_switch_l1_m.unwrap_or(profile.at(0.0).l1_m),
+            slider: if rig.config.slider.enabled {
+                "homed"
+            } else {
+                "not-driven"
+            },
+            r_m: rig.config.slider.enabled.then_some(rig.config.slider.r_m),
         },
         simulator: meta.simulator,
     };

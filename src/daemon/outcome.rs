@@ -45,6 +45,12 @@ pub enum AbortReason {
         /// What was refused, with its context.
         detail: String,
     },
+    /// Placing the rig failed: homing the slider or the reel, or driving it
+    /// into place (no switch found, a shutdown meanwhile). The table had not turned.
+    Placement {
+        /// What failed, with its context.
+        detail: String,
+    },
     /// The link failed: disconnect, no answer, a protocol error, an MCU reboot.
     Link {
         /// The link's error.
@@ -119,6 +125,7 @@ impl fmt::Display for AbortReason {
             }
             Self::Operator { emergency: true } => f.write_str("emergency stop by the operator (a second Ctrl-C)"),
             Self::BeforeMotion { detail } => write!(f, "refused before any motion: {detail}"),
+            Self::Placement { detail } => write!(f, "placing the rig failed before the table turned: {detail}"),
             Self::Link { detail } => write!(f, "link: {detail}"),
             Self::McuShutdown { reason, clock } => write!(f, "the MCU shut down: {reason} at MCU clock {clock}"),
             Self::Refused { command, reason } => write!(f, "the MCU refused {command}: {reason}"),
@@ -135,6 +142,12 @@ impl fmt::Display for AbortReason {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{0}")]
 pub struct Refused(pub String);
+
+/// Context marking an error of placing the rig (homing, positioning): the
+/// run aborts as [`AbortReason::Placement`], not as refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("placing the rig failed")]
+pub struct PlacementFailed;
 
 #[cfg(test)]
 mod tests {

@@ -178,6 +178,9 @@ pub struct Inputs<'a> {
     pub profile: &'a dyn Profile,
     /// Reel steps per metre (the MCU's).
     pub steps_per_m: f64,
+    /// L1 at reel position 0 [m]: the profile's start (placed by hand) or
+    /// the home switch's (homed).
+    pub reel_zero_l1_m: f64,
     /// Observation [s].
     pub observe_s: f64,
     /// What was logged.
@@ -273,7 +276,7 @@ pub fn finish(inp: &Inputs, s: &mut Summary) -> anyhow::Result<()> {
 
 fn reel_check(inp: &Inputs) -> ReelCheck {
     let tf = inp.profile.duration_s();
-    let l0 = inp.profile.at(0.0).l1_m;
+    let l0 = inp.reel_zero_l1_m;
     let mut out = ReelCheck::default();
     for (t, tel) in &inp.logged.telemetry {
         out.final_l1_m = Some(l0 + f64::from(tel.position[0]) / inp.steps_per_m);
@@ -344,7 +347,7 @@ fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyho
         series.push(truth);
     }
     series.push(Series::from_trajectory("rig model", traj, l, period).with_dash(Dash::DashDot));
-    let l0 = inp.profile.at(0.0).l1_m;
+    let l0 = inp.reel_zero_l1_m;
     let mut reel = Series {
         label: "reel (telemetry)".into(),
         dash: Some(Dash::Solid),

@@ -9,6 +9,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use firmware_protocol::message::{Axis, Direction};
 use tokio::sync::{mpsc, oneshot, watch};
 use tracing::{error, info, warn};
 
@@ -16,7 +17,7 @@ use super::capture::{self, CaptureReport, CaptureRow, Shared};
 use super::display::{self, Status};
 use super::events::EventsFile;
 use super::experiment::{verify, write_commanded, write_run_toml, RunMeta};
-use super::outcome::{AbortReason, Refused, RunStatus};
+use super::outcome::{AbortReason, PlacementFailed, Refused, RunStatus};
 use super::phases::Phase;
 use super::rundir::{logger, LogMsg, Logged, RunDir};
 use super::summary::{self, Summary};
@@ -77,12 +78,20 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     let (mut rig, plan, l0, spm) = match started {
         Ok(v) => v,
         Err(e) => {
-            error!(error = %format!("{e:#}"), "run refused before any motion");
+            let placing = e.chain().any(|c| c.is::<PlacementFailed>());
+            if placing {
+                error!(error = %format!("{e:#}"), "placing the rig failed: the run ends before the table turns");
+            } else {
+                error!(error = %format!("{e:#}"), "run refused before any motion");
+            }
             shared.stop.store(true, Ordering::SeqCst);
             drop(log_tx);
             let _ = close_workers(capture, logger, Duration::from_secs(5)).await;
-            let why = AbortReason::BeforeMotion {
-                detail: format!("{e:#}"),
+            let detail = format!("{e:#}");
+            let why = if placing {
+                AbortReason::Placement { detail }
+            } else {
+                AbortReason::BeforeMotion { detail }
             };
             summary.status = RunStatus::Aborted;
             summary.reason = Some(why.to_string());
@@ -205,6 +214,7 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
         model: &model,
         profile: &req.profile,
         steps_per_m: spm,
+        reel_zero_l1_m: l0,
         observe_s: req.rig.observe_s(),
         logged: &logged,
         capture: &cap_report,
@@ -264,22 +274,61 @@ async fn before_motion<L: MotionLink>(
     let cfg = req.rig.stream_config();
     let plan = rig.plan(&req.profile, &cfg, 0).map_err(|e| refused(e.into()))?;
     let spm = f64::from(rig.info.axes[0].steps_per_unit);
-    write_commanded(dir, &req.profile, &cfg, spm)?;
-    let l0 = req.profile.at(0.0).l1_m;
-    info!(
-        l1_start_m = l0,
-        "reel position 0 is L1 at the profile's start: the climber must be placed there"
-    );
-    if req.rig.config.slider.enabled {
-        anyhow::bail!(
-            "{}: `slider.enabled` = true: expected false (this release does not drive the slider; set R by hand)",
-            req.rig.origin
-        );
-    }
+    let mut rig = rig;
     phase(status, Phase::Slider, None);
-    info!("slider skipped: slider.enabled = false, R stays where it is");
+    let l0 = place(&mut rig, req).await.map_err(|e| e.context(PlacementFailed))?;
+    write_commanded(dir, &req.profile, &cfg, spm, l0)?;
     anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
     Ok((rig, plan, l0, spm))
+}
+
+/// Phase 3, placing the rig: the slider homed and moved to R, the reel
+/// homed and the climber driven to the profile's start (each when
+/// configured). Returns L1 at reel position 0 [m]: the switch's, or the
+/// profile's start where the operator placed the climber by hand.
+async fn place<L: MotionLink>(rig: &mut Rig<L>, req: &RunRequest) -> anyhow::Result<f64> {
+    let c = &req.rig.config;
+    let l_start = req.profile.at(0.0).l1_m;
+    if c.slider.enabled {
+        let s = &c.slider;
+        let spm = f64::from(rig.info.axes[2].steps_per_unit);
+        let h = rig
+            .home(Axis::Slider, Direction::Backward, s.speed_mps * spm, (0.5 * spm) as u32)
+            .await
+            .context("homing the slider")?;
+        info!(steps = h.steps, switch_r_m = s.home_switch_r_m, "slider homed");
+        let steps = ((s.r_m - s.home_switch_r_m) * spm).round() as i64;
+        rig.move_axis(Axis::Slider, steps, s.speed_mps * spm, s.accel_mps2 * spm)
+            .await
+            .context("moving the slider to R")?;
+        info!(r_m = s.r_m, steps, "slider at R");
+    } else {
+        info!("slider skipped: slider.enabled = false, R stays where it is");
+    }
+    let Some(switch_l1) = c.reel.home_switch_l1_m else {
+        info!(
+            l1_start_m = l_start,
+            "reel position 0 is L1 at the profile's start: the climber must be placed there by hand"
+        );
+        return Ok(l_start);
+    };
+    let spm = f64::from(rig.info.axes[0].steps_per_unit);
+    let v = c.reel.home_speed_mps * spm;
+    let h = rig
+        .home(Axis::Reel, Direction::Backward, v, ((req.rig.l_m() + 0.1) * spm) as u32)
+        .await
+        .context("homing the reel")?;
+    info!(
+        steps = h.steps,
+        switch_l1_m = switch_l1,
+        "reel homed: position 0 is L1 at the switch"
+    );
+    let steps = ((l_start - switch_l1) * spm).round() as i64;
+    rig.move_axis(Axis::Reel, steps, v, c.reel.max_accel_mps2 * spm)
+        .await
+        .context("driving the climber to the profile's start")?;
+    info!(l1_m = l_start, steps, "climber at the profile's start");
+    Ok(switch_l1)
 }
 
 type StreamResult = Result<(StreamReport, StreamEnd, StreamStats), AbortReason>;

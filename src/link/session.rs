@@ -17,7 +17,10 @@ use crate::clock::Clock;
 use crate::lockstep::Lockstep;
 use crate::profile::Profile;
 
+mod homing;
 mod stream;
+
+pub use homing::Homed;
 
 /// What the MCU reported in the handshake.
 #[derive(Debug, Clone, Copy, PartialEq)]
