@@ -128,3 +128,47 @@ fn a_slider_r_unlike_the_models_is_refused_and_a_missing_switch_aborts() {
         "{s}"
     );
 }
+
+#[test]
+fn ctrl_c_while_homing_halts_and_ends_the_run_before_the_table_turns() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cfg = config(tmp.path(), 0.70, 0.60);
+    let profile = common::descent(tmp.path(), 3.6);
+    // Real time: the slider's homing takes about 6 s (0.12 m at 2 cm/s).
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_tetherlab"))
+        .args(["dry-run", "--config", cfg.to_str().expect("utf-8")])
+        .args(["--profile", profile.to_str().expect("utf-8")])
+        .args(["--runs-dir", tmp.path().join("runs").to_str().expect("utf-8")])
+        .args(["--name", "interrupted"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    let pid = child.id().to_string();
+    assert!(std::process::Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .expect("kill")
+        .success());
+    let o = child.wait_with_output().expect("wait");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("while placing the rig"), "{err}");
+    let runs = tmp.path().join("runs");
+    let dir = std::fs::read_dir(&runs)
+        .expect("runs")
+        .next()
+        .expect("a run")
+        .expect("entry")
+        .path();
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary")).expect("JSON");
+    assert_eq!(s["status"], "aborted", "{s}");
+    // The table never turned: no main-shaft step in the telemetry.
+    let tel = std::fs::read_to_string(dir.join("telemetry.csv")).unwrap_or_default();
+    assert!(
+        tel.lines().skip(1).all(|l| l.split(',').nth(4) == Some("0")),
+        "the shaft moved"
+    );
+}

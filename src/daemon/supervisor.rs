@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use firmware_protocol::message::{Axis, Direction};
+use firmware_protocol::message::{Axis, Direction, HostMessage};
 use tokio::sync::{mpsc, oneshot, watch};
 use tracing::{error, info, warn};
 
@@ -276,7 +276,23 @@ async fn before_motion<L: MotionLink>(
     let spm = f64::from(rig.info.axes[0].steps_per_unit);
     let mut rig = rig;
     phase(status, Phase::Slider, None);
-    let l0 = place(&mut rig, req).await.map_err(|e| e.context(PlacementFailed))?;
+    // Ctrl-C while placing: the homing or move is dropped and both axes halt.
+    let mut stopped = stop.clone();
+    let placed = tokio::select! {
+        r = place(&mut rig, req) => r,
+        _ = async {
+            // No stop sender any more: never a stop.
+            if stopped.wait_for(|s| *s).await.is_err() {
+                std::future::pending::<()>().await;
+            }
+        } => Err(anyhow::anyhow!("stopped by the operator (Ctrl-C) while placing the rig")),
+    };
+    if placed.is_err() {
+        for axis in [Axis::Slider, Axis::Reel] {
+            let _ = rig.link_mut().send(HostMessage::Halt { axis }).await;
+        }
+    }
+    let l0 = placed.map_err(|e| e.context(PlacementFailed))?;
     write_commanded(dir, &req.profile, &cfg, spm, l0)?;
     anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
     Ok((rig, plan, l0, spm))
