@@ -16,6 +16,7 @@ pub mod conformance;
 pub mod daemon;
 pub mod dynamics;
 pub mod filter;
+pub mod identify;
 pub mod link;
 pub mod lockstep;
 pub mod ode;

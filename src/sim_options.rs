@@ -39,6 +39,16 @@ pub struct SimFaults {
     /// Seed of the simulator's fault generator (default 1).
     #[arg(long)]
     pub sim_seed: Option<u64>,
+    /// A misaligned clamp: th1 held (and released) at this angle [rad].
+    #[arg(long, allow_negative_numbers = true)]
+    pub sim_release_theta1_rad: Option<f64>,
+    /// A misaligned clamp: th2 held (and released) at this angle [rad].
+    #[arg(long, allow_negative_numbers = true)]
+    pub sim_release_theta2_rad: Option<f64>,
+    /// The simulated rig's own physics (a `--params` TOML) when it differs
+    /// from the model the run predicts with: model error, for identification.
+    #[arg(long)]
+    pub sim_params: Option<std::path::PathBuf>,
 }
 
 impl SimFaults {
@@ -50,7 +60,10 @@ impl SimFaults {
         fields
             .into_iter()
             .filter(|(_, v)| !v.is_null())
-            .map(|(k, v)| [format!("--{}", k.replace('_', "-")), v.to_string()])
+            .map(|(k, v)| {
+                let value = v.as_str().map_or_else(|| v.to_string(), str::to_string);
+                [format!("--{}", k.replace('_', "-")), value]
+            })
             .collect()
     }
 
@@ -69,6 +82,14 @@ impl SimFaults {
         ] {
             if let Some(p) = p.filter(|p| !(0.0..=1.0).contains(p)) {
                 return Err(format!("{name} must be a probability in [0, 1], got {p}"));
+            }
+        }
+        for (name, a) in [
+            ("--sim-release-theta1-rad", self.sim_release_theta1_rad),
+            ("--sim-release-theta2-rad", self.sim_release_theta2_rad),
+        ] {
+            if let Some(a) = a.filter(|a| !(a.is_finite() && a.abs() < 0.5)) {
+                return Err(format!("{name} must be an angle under 0.5 rad, got {a}"));
             }
         }
         for (name, x) in [
@@ -110,6 +131,9 @@ mod tests {
             sim_estop_at_s: Some(7.25),
             sim_drop_frame_rate: Some(0.05),
             sim_seed: Some(42),
+            sim_release_theta1_rad: Some(0.03),
+            sim_release_theta2_rad: Some(-0.03),
+            sim_params: Some("/tmp/a b.toml".into()),
         };
         let argv: Vec<String> = std::iter::once("sim".to_string())
             .chain(f.args().into_iter().flatten())

@@ -133,7 +133,8 @@ fn main() -> anyhow::Result<()> {
     if let (Some(home), Some(start)) = (a.reel_home_l1_m, a.l1_start_m) {
         switches[0] = Some(((home - start) * f64::from(a.reel_steps_per_m)).round() as i32);
     }
-    let model = match &a.params {
+    // The simulated rig's own physics: --sim-params (model error on purpose), else the run's --params.
+    let model = match a.faults.sim_params.as_ref().or(a.params.as_ref()) {
         Some(p) => ModelParams::load(p)?,
         None => ModelParams::preset("rig-paper").context("preset")?,
     };
@@ -143,7 +144,10 @@ fn main() -> anyhow::Result<()> {
     );
     let model = Model::new(&model);
     let physics = a.l1_start_m.map(|l1| {
-        let p = Physics::new(model.clone(), l1, f64::from(a.reel_steps_per_m));
+        let p = Physics::new(model.clone(), l1, f64::from(a.reel_steps_per_m)).with_clamp_angles([
+            a.faults.sim_release_theta1_rad.unwrap_or(0.0),
+            a.faults.sim_release_theta2_rad.unwrap_or(0.0),
+        ]);
         match (a.slider_steps_per_m, a.slider_start_r_m) {
             (Some(spm), Some(r)) => p.with_slider(r, f64::from(spm)),
             _ => p,

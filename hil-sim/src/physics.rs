@@ -70,6 +70,13 @@ impl Physics {
         }
     }
 
+    /// A misaligned clamp: it holds, and releases, the tethers at these
+    /// angles `[th1, th2]` [rad] (at rest) instead of 0.
+    pub fn with_clamp_angles(mut self, theta_rad: [f64; 2]) -> Self {
+        self.angles = [theta_rad[0], theta_rad[1], 0.0, 0.0];
+        self
+    }
+
     /// With a slider that sets R: `r_at_zero_m` at its true position 0.
     pub fn with_slider(mut self, r_at_zero_m: f64, steps_per_m: f64) -> Self {
         self.slider = Some((r_at_zero_m, steps_per_m));

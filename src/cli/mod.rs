@@ -4,6 +4,7 @@ mod calibrate;
 mod calibrate_board;
 mod conformance;
 mod doctor;
+mod identify;
 mod plan;
 mod replay;
 mod reproduce;
@@ -43,11 +44,13 @@ enum Command {
     /// Run an experiment on the rig: spin-up, release, transit, observation, stop.
     Run(run::RunArgs),
     /// The same experiment on the simulated rig (tetherlab-sim on a pty, synthetic camera).
-    DryRun(run::DryRunArgs),
+    DryRun(Box<run::DryRunArgs>),
     /// First contact with a motion controller: what it is, its clock, the config against it, clamp, inputs, jog.
     Doctor(doctor::DoctorArgs),
     /// Check a motion controller against the wire protocol, one line per check.
     Conformance(conformance::ConformanceArgs),
+    /// Fit the rig model (drag, inclination, release angles) to recorded runs.
+    Identify(identify::IdentifyArgs),
     /// Print the table inclination that emulates the orbit (eq. 47).
     Inclination {
         /// Rig parameter file (TOML, `model = "rig"`); default: the paper's rig.
@@ -70,9 +73,10 @@ impl Cli {
             Command::Replay(args) => replay::run(args),
             Command::Calibrate(args) => calibrate::run(args),
             Command::Run(args) => run::run(args),
-            Command::DryRun(args) => run::dry_run(args),
+            Command::DryRun(args) => run::dry_run(*args),
             Command::Conformance(args) => conformance::run(args),
             Command::Doctor(args) => doctor::run(args),
+            Command::Identify(args) => identify::run(args),
             Command::Inclination { params, json } => inclination(params.as_deref(), json),
         }
     }

@@ -51,6 +51,7 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                 let args = DryRunArgs {
                     config: None,
                     profile: path.clone(),
+                    params: None,
                     fast,
                     time_scale: 8.0,
                     name: name.clone(),

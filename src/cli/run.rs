@@ -50,6 +50,10 @@ pub struct DryRunArgs {
     /// Climber profile CSV (t_s, L1_m).
     #[arg(long)]
     pub profile: PathBuf,
+    /// Rig model parameters for the prediction (a `--params` TOML, e.g. from
+    /// `tetherlab identify`), instead of the configuration's `model_params`.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
     /// Virtual time: the simulated MCU clock runs faster than the wall clock.
     #[arg(long)]
     pub fast: bool,
@@ -123,6 +127,10 @@ pub fn dry_run(args: DryRunArgs) -> anyhow::Result<()> {
 /// One dry-run; also used by `reproduce --rig sim`.
 pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutcome> {
     let rig = ResolvedRig::load(args.config.as_deref())?;
+    let rig = match &args.params {
+        Some(p) => rig.with_params(p)?,
+        None => rig,
+    };
     let profile = SampledProfile::from_csv_path(&args.profile, rig.l_m())?;
     if args.fast && !(args.time_scale > 1.0 && args.time_scale.is_finite()) {
         bail!("--time-scale {}: expected a number > 1", args.time_scale);

@@ -84,6 +84,16 @@ impl ResolvedRig {
         Ok(rig)
     }
 
+    /// The same rig predicted with the model of parameter file `path` (a
+    /// `--params` TOML, such as `tetherlab identify` writes) instead of its
+    /// `model_params`.
+    pub fn with_params(mut self, path: &Path) -> anyhow::Result<Self> {
+        self.params = ModelParams::load(path)?;
+        self.config.model_params = Some(path.to_path_buf());
+        self.check()?;
+        Ok(self)
+    }
+
     /// Cross-checks: calibration size, model kind and table rate.
     fn check(&self) -> anyhow::Result<()> {
         let (c, cam) = (&self.config.camera, &self.calibration.camera);
