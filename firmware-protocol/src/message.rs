@@ -130,12 +130,22 @@ pub enum HostMessage {
         /// Largest number of steps, both ways together.
         max_steps: u32,
     },
+    /// Drops every queued or running step of `axis` due after `clock`
+    /// (section 6.2 of the spec): the `QueueStep`s that follow continue from
+    /// the last step kept. Answered by [`McuMessage::Replaced`];
+    /// [`RefuseReason::TooLate`] if `clock` is less than 1 ms ahead.
+    ReplaceAfter {
+        /// Axis.
+        axis: Axis,
+        /// MCU clock [ticks]: steps at or before it stay.
+        clock: u64,
+    },
 }
 
 impl HostMessage {
     /// The name of wire index `index` (for messages about a [`McuMessage::Refused`]).
     pub fn name_of(index: u8) -> &'static str {
-        const NAMES: [&str; 12] = [
+        const NAMES: [&str; 13] = [
             "Identify",
             "GetClock",
             "Heartbeat",
@@ -148,6 +158,7 @@ impl HostMessage {
             "Halt",
             "CancelAction",
             "Home",
+            "ReplaceAfter",
         ];
         NAMES.get(usize::from(index)).copied().unwrap_or("an unparsed message")
     }
@@ -167,6 +178,7 @@ impl HostMessage {
             Self::Halt { .. } => 9,
             Self::CancelAction { .. } => 10,
             Self::Home { .. } => 11,
+            Self::ReplaceAfter { .. } => 12,
         }
     }
 }
@@ -275,6 +287,15 @@ pub enum McuMessage {
         /// MCU clock of the end [ticks].
         clock: u64,
     },
+    /// A [`HostMessage::ReplaceAfter`] was applied.
+    Replaced {
+        /// Axis.
+        axis: Axis,
+        /// The clock of the last step kept: the next segment counts from it [ticks].
+        last_step_clock: u64,
+        /// The position after the last step kept [steps].
+        position: i32,
+    },
 }
 
 /// Why the MCU shut down: it stopped all motion, cancelled every queue and
@@ -335,6 +356,9 @@ pub enum RefuseReason {
     NoSuchOutput,
     /// `ClearShutdown` while the hardware e-stop is still pressed.
     EStopActive,
+    /// `ReplaceAfter` for a clock less than 1 ms ahead: the replacement could
+    /// not be seamless (the current motion continues).
+    TooLate,
 }
 
 /// Bits of [`McuMessage::Telemetry::faults`].

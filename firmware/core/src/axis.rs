@@ -245,6 +245,61 @@ impl Axis {
         })
     }
 
+    /// Drops every step due after `clock`: the running segment and the
+    /// queue are cut there. Returns the clock of the last step kept (the
+    /// next segment counts from it) and the position after it.
+    pub fn truncate_after(&mut self, clock: u64) -> (u64, i32) {
+        let mut t = self.last_step_clock;
+        let mut pos = i64::from(self.position);
+        // How many of `count` steps from `t` (first after `interval`, then `add` more each) are at or before `clock`.
+        let keep = |forward: bool, interval: i64, count: u16, add: i32, t: &mut u64, pos: &mut i64| -> u16 {
+            let (mut iv, mut kept) = (interval, 0u16);
+            while kept < count && (*t as i64 + iv) as u64 <= clock {
+                *t = (*t as i64 + iv) as u64;
+                iv += i64::from(add);
+                kept += 1;
+                *pos += if forward { 1 } else { -1 };
+            }
+            kept
+        };
+        let mut cut = false;
+        if let Some(a) = &mut self.active {
+            let kept = keep(a.seg.forward, a.next_interval, a.remaining, a.seg.add, &mut t, &mut pos);
+            if kept < a.remaining {
+                cut = true;
+                if kept == 0 {
+                    self.active = None;
+                } else {
+                    a.remaining = kept;
+                }
+            }
+        }
+        let mut queue = heapless::Deque::new();
+        while let Some(mut seg) = self.queue.pop_front() {
+            if cut {
+                continue;
+            }
+            let kept = keep(
+                seg.forward,
+                i64::from(seg.interval),
+                seg.count,
+                seg.add,
+                &mut t,
+                &mut pos,
+            );
+            if kept < seg.count {
+                cut = true;
+                seg.count = kept;
+            }
+            if seg.count > 0 {
+                let _ = queue.push_back(seg);
+            }
+        }
+        self.queue = queue;
+        self.end_position = pos;
+        (t, pos as i32)
+    }
+
     /// Drops all queued and running motion after the last executed step (Halt, shutdown).
     pub fn stop(&mut self) {
         self.queue.clear();

@@ -90,6 +90,21 @@ impl Firmware {
                     self.shut_down(reason, now, board);
                 }
             }
+            HostMessage::ReplaceAfter { axis, .. } if self.axes[axis as usize].is_homing() => {
+                return Err(RefuseReason::AxisBusy)
+            }
+            HostMessage::ReplaceAfter { axis, clock } => {
+                // 1 ms ahead at least: the cut must not fall before this message is acted on.
+                if clock < now + u64::from(self.cfg.clock_hz / 1000) {
+                    return Err(RefuseReason::TooLate);
+                }
+                let (last_step_clock, position) = self.axes[axis as usize].truncate_after(clock);
+                self.reply(McuMessage::Replaced {
+                    axis,
+                    last_step_clock,
+                    position,
+                });
+            }
             HostMessage::QueueStep { axis, .. } if self.axes[axis as usize].is_homing() => {
                 return Err(RefuseReason::AxisBusy)
             }

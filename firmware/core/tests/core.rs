@@ -610,3 +610,86 @@ fn a_burst_of_host_frames_is_handled_a_few_per_advance_and_the_alarm_says_at_onc
     r.run_to(now);
     assert_eq!(clocks(&r), 10, "all handled, in order, at the same clock");
 }
+
+#[test]
+fn replace_after_keeps_exactly_the_steps_at_or_before_the_cut_and_the_next_segment_follows_on() {
+    // (forward, interval, count, add), from clock 10_000.
+    let segs = [(true, 900u32, 20u16, 5i32), (true, 1000, 30, -3), (false, 1200, 10, 0)];
+    let mut reference = Vec::new();
+    let (mut t, mut pos) = (10_000i64, 0i32);
+    for &(fwd, iv, n, add) in &segs {
+        let mut iv = i64::from(iv);
+        for _ in 0..n {
+            t += iv;
+            iv += i64::from(add);
+            pos += if fwd { 1 } else { -1 };
+            reference.push((t as u64, pos));
+        }
+    }
+    let at = |k: usize| reference[k].0;
+    // A cut before the first step, inside each segment, exactly on a step, after the end.
+    for cut in [10_500, at(7) + 1, at(19), at(35) - 1, at(55), at(59) + 10_000] {
+        let mut r = Rig::ready();
+        r.send(HostMessage::ResetStepClock {
+            axis: Axis::Reel,
+            clock: 10_000,
+        });
+        for (i, &(fwd, iv, n, add)) in segs.iter().enumerate() {
+            let dir = if fwd { Direction::Forward } else { Direction::Backward };
+            r.send(q(Axis::Reel, dir, iv, n, add, i + 1 < segs.len()));
+        }
+        // Sent while the axis still moves (an idle axis needs ResetStepClock instead).
+        r.beat_to(cut.saturating_sub(5_000).min(at(55)).max(r.now));
+        r.send(HostMessage::ReplaceAfter {
+            axis: Axis::Reel,
+            clock: cut,
+        });
+        let kept: Vec<(u64, i32)> = reference.iter().copied().filter(|s| s.0 <= cut).collect();
+        let (last, p) = kept.last().copied().unwrap_or((10_000, 0));
+        assert!(
+            r.inbox.contains(&McuMessage::Replaced {
+                axis: Axis::Reel,
+                last_step_clock: last,
+                position: p,
+            }),
+            "cut {cut}: {:?}",
+            r.inbox
+        );
+        r.send(q(Axis::Reel, Direction::Backward, 500, 5, 0, false));
+        r.beat_to(cut.max(last) + 200_000);
+        let steps: Vec<u64> = r
+            .board
+            .steps
+            .iter()
+            .filter(|s| s.0 == Axis::Reel)
+            .map(|s| s.2)
+            .collect();
+        let want: Vec<u64> = kept
+            .iter()
+            .map(|s| s.0)
+            .chain((1..=5).map(|k| last + 500 * k))
+            .collect();
+        assert_eq!(steps, want, "cut {cut}");
+        assert_eq!(r.fw.position(Axis::Reel), p - 5);
+        assert_eq!(r.fw.shutdown_reason(), None, "cut {cut}");
+    }
+    // Less than 1 ms ahead: refused, the plan runs on.
+    let mut r = Rig::ready();
+    r.send(HostMessage::ResetStepClock {
+        axis: Axis::Reel,
+        clock: 10_000,
+    });
+    r.send(q(Axis::Reel, Direction::Forward, 1000, 50, 0, false));
+    r.beat_to(20_000);
+    let seq = r.send(HostMessage::ReplaceAfter {
+        axis: Axis::Reel,
+        clock: r.now + 999,
+    });
+    assert!(r.inbox.contains(&McuMessage::Refused {
+        seq,
+        command: 12,
+        reason: RefuseReason::TooLate
+    }));
+    r.beat_to(100_000);
+    assert_eq!(r.fw.position(Axis::Reel), 50);
+}

@@ -7,12 +7,14 @@ use super::probe::{Identity, Probe};
 mod homing;
 mod link;
 mod motion;
+mod replace;
 mod safety;
 mod session;
 
 use homing::*;
 use link::*;
 use motion::*;
+use replace::*;
 use safety::*;
 use session::*;
 
@@ -40,6 +42,7 @@ pub(super) const ALL: &[(&str, Check)] = &[
     ("host-restart", host_restart),
     ("window", window),
     ("homing", homing),
+    ("replace", replace),
 ];
 
 pub(super) fn pass(s: impl Into<String>) -> Result<Done, String> {
