@@ -10,11 +10,13 @@
 
 mod output;
 mod problem;
+mod replan;
 mod sqp;
 pub mod transcription;
 
 pub use output::{write_profile_csv, PlanReport, TerminalState, PROFILE_HEADER};
 pub use problem::orbit_equivalent_scales;
+pub use replan::{replan, Spliced};
 
 use std::time::Instant;
 
