@@ -18,6 +18,7 @@ fn main() {
     let model = Model::new(&ModelParams::preset("rig-paper").expect("preset"));
     let mut times_ms = Vec::new();
     let mut failed = 0;
+    let mut per_iteration_ms = Vec::new();
     for direction in [Direction::Descent, Direction::Ascent] {
         for tf in PAPER_TF_ORBITS {
             let tf_s = tf * model.orbit_period_s();
@@ -39,29 +40,28 @@ fn main() {
                 if left < 0.2 {
                     continue;
                 }
-                let x0 = [
-                    s.angles[0],
-                    s.angles[1],
-                    s.angles[2],
-                    s.angles[3],
-                    s.profile.l1_m,
-                    s.profile.l1dot_mps,
-                ];
+                let x0 = s.state();
                 let rest = PlanRequest {
                     tf_s: left,
                     ..req.clone()
                 };
                 let t = Instant::now();
                 let r = replan(&model, &rest, x0, INTERVALS, Some((&profile, s.t_s)));
-                times_ms.push(t.elapsed().as_secs_f64() * 1e3);
-                failed += usize::from(r.is_err());
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                times_ms.push(ms);
+                match r {
+                    Ok(p) => per_iteration_ms.push(ms / (p.iterations + 1) as f64),
+                    Err(_) => failed += 1,
+                }
             }
         }
     }
     times_ms.sort_by(f64::total_cmp);
+    per_iteration_ms.sort_by(f64::total_cmp);
+    let per_it = per_iteration_ms[per_iteration_ms.len() / 2];
     let q = |p: f64| times_ms[((times_ms.len() - 1) as f64 * p).round() as usize];
     println!(
-        "replan ({INTERVALS} intervals, warm start): {} solves, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms (budget 10 ms); {failed} failed",
+        "replan ({INTERVALS} intervals, warm start): {} solves, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms (budget 10 ms); {failed} failed; one SQP iteration (linearisation, QP, line search) p50 {per_it:.2} ms",
         times_ms.len(),
         q(0.5),
         q(0.99),

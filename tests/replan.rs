@@ -66,14 +66,7 @@ fn a_replan_from_a_misaligned_release_meets_the_terminal_conditions_again() {
     let i = 300;
     let s = open.samples[i];
     let t0 = s.t_s;
-    let x0 = [
-        s.angles[0],
-        s.angles[1],
-        s.angles[2],
-        s.angles[3],
-        s.profile.l1_m,
-        s.profile.l1dot_mps,
-    ];
+    let x0 = s.state();
     let rest = PlanRequest {
         tf_s: tf - t0,
         ..req.clone()

@@ -55,6 +55,15 @@ pub struct Sample {
     pub t2_n: f64,
 }
 
+impl Sample {
+    /// The full state `[th1, th2, th1dot, th2dot, L1, L1dot]` (what
+    /// `plan::replan` re-plans from).
+    pub fn state(&self) -> [f64; 6] {
+        let a = self.angles;
+        [a[0], a[1], a[2], a[3], self.profile.l1_m, self.profile.l1dot_mps]
+    }
+}
+
 /// A simulated transit.
 #[derive(Debug, Clone)]
 pub struct Trajectory {
