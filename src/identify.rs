@@ -42,10 +42,6 @@ pub struct RunData {
     pub release_lead_s: f64,
     /// Frames `(run time [s], th1, th2)` with both filtered angles [rad].
     pub frames: Vec<(f64, f64, f64)>,
-    /// The camera's frame rate and the filter's cutoff [Hz].
-    pub fps: f64,
-    /// Cutoff [Hz].
-    pub cutoff_hz: f64,
 }
 
 /// The result of a fit.
@@ -107,9 +103,6 @@ pub fn load_run(dir: &Path, l_m: f64) -> Result<RunData, IdentifyError> {
     };
     let lead = get(&["config", "resolved", "clamp", "release_lead_s"])
         .ok_or_else(|| bad(&run_toml, "no config.resolved.clamp.release_lead_s".into()))?;
-    let fps = get(&["config", "resolved", "camera", "fps"]).ok_or_else(|| bad(&run_toml, "no camera fps".into()))?;
-    let cutoff =
-        get(&["tracking", "filter_cutoff_hz"]).ok_or_else(|| bad(&run_toml, "no tracking.filter_cutoff_hz".into()))?;
     let profile_path = dir.join("profile.csv");
     let profile = SampledProfile::from_csv_path(&profile_path, l_m).map_err(|e| bad(&profile_path, e.to_string()))?;
     let tracking = dir.join("tracking.csv");
@@ -145,8 +138,6 @@ pub fn load_run(dir: &Path, l_m: f64) -> Result<RunData, IdentifyError> {
         profile,
         release_lead_s: lead,
         frames,
-        fps,
-        cutoff_hz: cutoff,
     })
 }
 
@@ -339,8 +330,9 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Fit<'_> {
 
     /// Central differences (each column two simulations).
     fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let r0 = self.residuals()?;
-        let mut j = DMatrix::zeros(r0.len(), self.x.len());
+        // Two residuals (th1, th2) per frame of every run.
+        let rows = 2 * self.runs.iter().map(|r| r.frames.len()).sum::<usize>();
+        let mut j = DMatrix::zeros(rows, self.x.len());
         for i in 0..self.x.len() {
             let h = 1e-4;
             let (mut up, mut down) = (self.x.clone(), self.x.clone());

@@ -249,7 +249,15 @@ fn capture(
     }
     let mut tracker = Tracker::new(cal, Some(tether_m))?;
     let mut shaft = Shaft {
-        rx: shared.shaft.rx.lock().ok().and_then(|mut r| r.take()),
+        // Only a fixed camera reads the shaft; dropping the receiver otherwise
+        // makes the telemetry handler's sends fail instead of piling up.
+        rx: shared
+            .shaft
+            .rx
+            .lock()
+            .ok()
+            .and_then(|mut r| r.take())
+            .filter(|_| cal.fixed.is_some()),
         angles: ShaftAngles::default(),
         extrapolated: 0,
     };

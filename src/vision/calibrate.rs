@@ -10,6 +10,7 @@ use opencv::imgcodecs;
 use opencv::imgproc;
 use opencv::prelude::*;
 
+use super::pose::find_board_in;
 use super::track::Tracker;
 use super::{Calibration, Mounting};
 
@@ -113,20 +114,14 @@ pub fn intrinsics(
             )));
         }
         size = Some(s);
-        let mut corners: Vector<Point2f> = Vector::new();
-        let found = calib3d::find_chessboard_corners(
-            &gray,
-            Size::new(board.0, board.1),
-            &mut corners,
-            calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE | calib3d::CALIB_CB_FAST_CHECK,
-        )?;
-        progress(k, path, found);
-        if !found {
+        // The board's own corner order (corner 0 at its black corner square) is
+        // as good as OpenCV's for the intrinsics: each view has its own pose.
+        let corners = find_board_in(&gray, board)?;
+        progress(k, path, corners.is_some());
+        let Some(corners) = corners else {
             not_found.push(path.clone());
             continue;
-        }
-        let crit = TermCriteria::new(core::TermCriteria_COUNT + core::TermCriteria_EPS, 100, 1e-4)?;
-        imgproc::corner_sub_pix(&gray, &mut corners, Size::new(5, 5), Size::new(-1, -1), crit)?;
+        };
         object.push(grid.clone());
         image_pts.push(corners);
         used.push(path.clone());

@@ -55,12 +55,9 @@ impl<L: MotionLink> Rig<L> {
         let budget = (f64::from(max_steps) + 2.0) * f64::from(interval) + hz;
         let until = self.mcu_now() + budget;
         let m = self
-            .wait_mcu(
-                until,
-                "the end of the homing",
-                |m| matches!(m, McuMessage::Homed { axis: a, .. } if *a == axis),
-            )
-            .await?;
+            .wait_mcu(until, |m| matches!(m, McuMessage::Homed { axis: a, .. } if *a == axis))
+            .await?
+            .ok_or(LinkError::Timeout("the end of the homing"))?;
         match m {
             McuMessage::Homed {
                 found: true,
@@ -116,9 +113,9 @@ impl<L: MotionLink> Rig<L> {
             for msg in stream.due(self.mcu_now(), 0.5 * hz, 0.02 * hz) {
                 self.link.send(msg).await?;
             }
-            self.wait_mcu(self.mcu_now() + 0.02 * hz, "", |_| false).await?;
+            self.wait_mcu(self.mcu_now() + 0.02 * hz, |_| false).await?;
         }
-        self.wait_mcu(end + 0.02 * hz, "", |_| false).await?;
+        self.wait_mcu(end + 0.02 * hz, |_| false).await?;
         Ok(())
     }
 
@@ -134,14 +131,12 @@ impl<L: MotionLink> Rig<L> {
     }
 
     /// Reads messages until one matches `want` (returned) or the MCU clock
-    /// passes `until` (`Ok` with a `Heartbeat` placeholder when `want` never
-    /// matches, a timeout error otherwise). A shutdown or a refusal is an error.
+    /// passes `until` (`None`). A shutdown or a refusal is an error.
     async fn wait_mcu(
         &mut self,
         until: f64,
-        what: &'static str,
         want: impl Fn(&McuMessage) -> bool,
-    ) -> Result<McuMessage, LinkError> {
+    ) -> Result<Option<McuMessage>, LinkError> {
         loop {
             if let Some(p) = &self.pace {
                 if p.paused() {
@@ -150,18 +145,14 @@ impl<L: MotionLink> Rig<L> {
             }
             if let Ok(r) = tokio::time::timeout(Duration::from_millis(5), self.link.recv()).await {
                 match r?.0 {
-                    m if want(&m) => return Ok(m),
+                    m if want(&m) => return Ok(Some(m)),
                     McuMessage::Shutdown { reason, clock } => return Err(shutdown(reason, clock)),
                     McuMessage::Refused { seq, command, reason } => return Err(refused(seq, command, reason)),
                     _ => {}
                 }
             }
             if self.mcu_now() > until {
-                return if what.is_empty() {
-                    Ok(McuMessage::Clock { clock: until as u64 })
-                } else {
-                    Err(LinkError::Timeout(what))
-                };
+                return Ok(None);
             }
         }
     }
