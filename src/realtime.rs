@@ -44,6 +44,16 @@ pub fn raise_current_thread() -> Priority {
     }
 }
 
+/// Puts the calling thread back to normal priority (`SCHED_OTHER`).
+pub fn lower_current_thread() {
+    // Failing leaves it real-time: harmless for a thread that sleeps on its I/O.
+    let _ = set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(ThreadPriorityValue::try_from(0u8).expect("0 is a valid value")),
+        ThreadSchedulePolicy::Normal(thread_priority::NormalThreadSchedulePolicy::Other),
+    );
+}
+
 /// [`raise_current_thread`], logged: `what` names the thread.
 pub fn raise_current_thread_logged(what: &str) -> Priority {
     let p = raise_current_thread();

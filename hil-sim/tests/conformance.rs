@@ -7,7 +7,7 @@ use std::process::{Child, Command, Stdio};
 
 use firmware_core::FirmwareConfig;
 use hil_sim::inprocess::InProcess;
-use tetherlab::conformance::{self, pty::SerialTransport, Outcome};
+use tetherlab::conformance::{self, pty, pty::SerialTransport, Outcome};
 
 /// The targets behind a pty measure host-time intervals: one at a time, with
 /// no CPU-bound in-process run beside them.
@@ -106,12 +106,16 @@ fn the_firmware_in_qemu_conforms_and_a_second_host_connects_without_a_reboot() {
     let tmp = tempfile::tempdir().expect("tmp");
     let qemu = tetherlab::qemu::QemuMcu::start(&qemu_image(), &tmp.path().join("qemu.log")).expect("QEMU boots");
     {
-        let mut t = SerialTransport::open(&qemu.device, 250_000).expect("open UART0's pty");
+        let mut t = SerialTransport::open(&qemu.device, 250_000)
+            .expect("open UART0's pty")
+            .with_jitter_s(pty::QEMU_JITTER_S);
         let results = conformance::run(&mut t, &[]);
         assert_all_pass("QEMU", &results);
     }
     // A new host process's transport on the same, still running, QEMU.
-    let mut t = SerialTransport::open(&qemu.device, 250_000).expect("reopen");
+    let mut t = SerialTransport::open(&qemu.device, 250_000)
+        .expect("reopen")
+        .with_jitter_s(pty::QEMU_JITTER_S);
     let again = conformance::run(&mut t, &["handshake", "stepping", "host-restart"]);
     assert!(
         again.iter().all(|r| matches!(r.outcome, Outcome::Pass(_))),

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use tetherlab::conformance::{self, pty::SerialTransport, Outcome};
+use tetherlab::conformance::{self, pty, pty::SerialTransport, Outcome};
 
 /// Arguments of `tetherlab conformance`.
 #[derive(Debug, Args)]
@@ -17,6 +17,10 @@ pub struct ConformanceArgs {
     /// Baud rate (ignored by USB CDC-ACM and ptys).
     #[arg(long, default_value_t = 250_000)]
     baud: u32,
+    /// Timing tolerance of the target [ms]: 30 for a board or tetherlab-sim;
+    /// an emulator on a shared PC needs more (QEMU: 100).
+    #[arg(long, default_value_t = pty::JITTER_S * 1e3)]
+    jitter_ms: f64,
     /// Run only this check (repeatable); default: all of them.
     #[arg(long = "check", value_name = "NAME")]
     checks: Vec<String>,
@@ -33,8 +37,14 @@ pub fn run(a: ConformanceArgs) -> anyhow::Result<()> {
             names.join(", ")
         );
     }
-    let mut t =
-        SerialTransport::open(&a.device, a.baud).with_context(|| format!("cannot open {}", a.device.display()))?;
+    anyhow::ensure!(
+        a.jitter_ms.is_finite() && (0.0..=1000.0).contains(&a.jitter_ms),
+        "--jitter-ms {}: expected 0 to 1000 ms",
+        a.jitter_ms
+    );
+    let mut t = SerialTransport::open(&a.device, a.baud)
+        .with_context(|| format!("cannot open {}", a.device.display()))?
+        .with_jitter_s(a.jitter_ms * 1e-3);
     let only: Vec<&str> = a.checks.iter().map(String::as_str).collect();
     let results = conformance::run(&mut t, &only);
     let failed: Vec<&str> = results

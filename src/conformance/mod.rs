@@ -11,6 +11,7 @@
 mod checks;
 mod probe;
 pub mod pty;
+mod stalls;
 
 use std::time::Duration;
 
@@ -31,6 +32,11 @@ pub trait Transport {
     }
     /// Timing tolerance of the target [s]: 0 on a manual clock, a few ms over a pty.
     fn jitter_s(&self) -> f64;
+    /// How long the PC itself was frozen within `[from_s, to_s]` (host time) [s]:
+    /// a check widens an interval it measured by this much, and no more.
+    fn frozen_s(&self, _from_s: f64, _to_s: f64) -> f64 {
+        0.0
+    }
 }
 
 /// How one check ended.
@@ -58,17 +64,39 @@ pub fn check_names() -> Vec<&'static str> {
 
 /// Runs the checks named in `only` (all when empty) against `t`, printing
 /// one line per check to stdout, and returns the results.
+///
+/// Against a target in real time (a pty) the calling thread runs at real-time
+/// priority, as the daemon's serial thread does: many checks time the MCU's
+/// answers, and a busy PC must not delay the host's reading or its acks.
 pub fn run(t: &mut dyn Transport, only: &[&str]) -> Vec<CheckResult> {
+    let realtime = t.jitter_s() > 0.0;
+    if realtime {
+        crate::realtime::raise_current_thread_logged("conformance probe");
+    }
+    let results = run_checks(t, only);
+    if realtime {
+        crate::realtime::lower_current_thread();
+    }
+    results
+}
+
+fn run_checks(t: &mut dyn Transport, only: &[&str]) -> Vec<CheckResult> {
     let mut results = Vec::new();
     for &(name, check) in checks::ALL {
         if !only.is_empty() && !only.contains(&name) {
             continue;
         }
-        let mut probe = Probe::new(t);
-        let outcome = match check(&mut probe) {
-            Ok(checks::Done::Pass(d)) => Outcome::Pass(d),
-            Err(e) => Outcome::Fail(e),
-        };
+        let mut outcome = run_one(t, check);
+        if let (Outcome::Fail(d), Some(frozen_s)) = (&outcome.outcome, outcome.frozen_s) {
+            // The PC stopped while the MCU was being timed: the failure says
+            // nothing about the MCU. Once more; a second failure stands.
+            println!(
+                "conformance RETRY {name:<20} the PC froze {:.1} ms during it: {d}",
+                frozen_s * 1e3
+            );
+            outcome = run_one(t, check);
+        }
+        let outcome = outcome.outcome;
         let (tag, text) = match &outcome {
             Outcome::Pass(d) => ("PASS", d),
             Outcome::Fail(d) => ("FAIL", d),
@@ -77,4 +105,28 @@ pub fn run(t: &mut dyn Transport, only: &[&str]) -> Vec<CheckResult> {
         results.push(CheckResult { name, outcome });
     }
     results
+}
+
+/// A freeze of the PC this long during a failed check makes it inconclusive [s].
+const INCONCLUSIVE_FREEZE_S: f64 = 0.01;
+
+struct Tried {
+    outcome: Outcome,
+    /// The PC froze this long during the check, if at least [`INCONCLUSIVE_FREEZE_S`] [s].
+    frozen_s: Option<f64>,
+}
+
+fn run_one(t: &mut dyn Transport, check: checks::Check) -> Tried {
+    let t0 = t.now_s();
+    let mut probe = Probe::new(t);
+    let outcome = match check(&mut probe) {
+        Ok(checks::Done::Pass(d)) => Outcome::Pass(d),
+        Err(e) => Outcome::Fail(e),
+    };
+    drop(probe);
+    let frozen_s = t.frozen_s(t0, t.now_s());
+    Tried {
+        outcome,
+        frozen_s: (frozen_s >= INCONCLUSIVE_FREEZE_S).then_some(frozen_s),
+    }
 }

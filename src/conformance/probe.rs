@@ -82,6 +82,11 @@ impl<'t> Probe<'t> {
         self.t.jitter_s()
     }
 
+    /// How long the PC was frozen within `[from_s, to_s]` [s] (see [`Transport::frozen_s`]).
+    pub fn frozen_s(&self, from_s: f64, to_s: f64) -> f64 {
+        self.t.frozen_s(from_s, to_s)
+    }
+
     /// Presses or releases the e-stop input, if the target can.
     pub fn set_estop(&mut self, pressed: bool) -> bool {
         self.t.set_estop(pressed)

@@ -5,6 +5,7 @@ use std::io::{ErrorKind, Read, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use super::stalls::StallWatch;
 use super::Transport;
 
 /// A serial device opened for the suite.
@@ -12,7 +13,21 @@ use super::Transport;
 pub struct SerialTransport {
     port: Box<dyn serialport::SerialPort>,
     start: Instant,
+    stalls: StallWatch,
+    jitter_s: f64,
 }
+
+/// Timing tolerance of a board on its port, or of `tetherlab-sim` on its pty [s].
+pub const JITTER_S: f64 = 0.03;
+
+/// Timing tolerance of QEMU on its pty [s]. Beside a busy loop a frame
+/// reached the host up to 96 ms after the previous one was due, and idle the
+/// emulated timer once fired 40 ms late, with QEMU and the suite at
+/// SCHED_FIFO and the PC not frozen: Linux moves pty bytes in a kworker at
+/// normal priority, and QEMU's timers follow the host's. An emulator's
+/// timing, not the firmware's: the firmware core's own timing is held to 0
+/// in process, on a manual clock.
+pub const QEMU_JITTER_S: f64 = 0.1;
 
 impl SerialTransport {
     /// Opens `path` at `baud` (ignored by a pty or USB CDC-ACM).
@@ -20,10 +35,19 @@ impl SerialTransport {
         let port = serialport::new(path.display().to_string(), baud)
             .timeout(Duration::from_millis(1))
             .open()?;
+        let start = Instant::now();
         Ok(Self {
             port,
-            start: Instant::now(),
+            start,
+            stalls: StallWatch::start(start),
+            jitter_s: JITTER_S,
         })
+    }
+
+    /// Sets the timing tolerance the checks allow this target [s].
+    pub fn with_jitter_s(mut self, jitter_s: f64) -> Self {
+        self.jitter_s = jitter_s;
+        self
     }
 }
 
@@ -60,6 +84,10 @@ impl Transport for SerialTransport {
     }
 
     fn jitter_s(&self) -> f64 {
-        0.03
+        self.jitter_s
+    }
+
+    fn frozen_s(&self, from_s: f64, to_s: f64) -> f64 {
+        self.stalls.frozen_s(from_s, to_s)
     }
 }

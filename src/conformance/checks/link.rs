@@ -69,7 +69,7 @@ pub(super) fn link_robustness(p: &mut Probe) -> Result<Done, String> {
 pub(super) fn retransmission(p: &mut Probe) -> Result<Done, String> {
     let id = ready(p)?;
     let c = p.mcu_clock()?;
-    p.send(reset_clock(Axis::MainShaft, c + ms(&id, 20.0)))?;
+    p.send(reset_clock(Axis::MainShaft, c + lead(&id)))?;
     p.send(step(Axis::MainShaft, true, ms(&id, 1.0) as u32, 60_000, 0, false))?;
     p.wait(0.05)?;
     // Stop acknowledging the MCU, keep sending heartbeats (data) so the watchdog is fed.
@@ -92,13 +92,22 @@ pub(super) fn retransmission(p: &mut Probe) -> Result<Done, String> {
         .filter(|f| f.1.seq == seq && !f.1.payload.is_empty())
         .map(|f| f.0)
         .collect();
-    let gaps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
     let j = p.jitter_s() + 1e-6;
+    // Each gap, less any freeze of the PC inside it (or just before it, which
+    // delayed the send that opens it): an emulated MCU stops when the PC does.
+    let gaps: Vec<f64> = times
+        .windows(2)
+        .map(|w| w[1] - w[0] - p.frozen_s(w[0] - j, w[1]))
+        .collect();
+    let frozen_s = p.frozen_s(times[0] - j, times[times.len() - 1]);
     ensure(gaps.len() >= 8, || {
         format!("only {} retransmissions in 2.5 s", gaps.len())
     })?;
     ensure(gaps.iter().all(|&g| g >= 0.025 - j && g <= 0.2 + j), || {
-        format!("retransmission intervals outside [25, 200] ms: {gaps:.3?}")
+        format!(
+            "retransmission intervals outside [25, 200] ms: {gaps:.3?} (PC frozen {:.1} ms meanwhile)",
+            frozen_s * 1e3
+        )
     })?;
     // Doubling until the cap; at the cap a late arrival may make one gap long and the next short.
     let cap = 0.2;

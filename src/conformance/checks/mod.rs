@@ -23,7 +23,7 @@ pub(super) enum Done {
     Pass(String),
 }
 
-type Check = fn(&mut Probe) -> Result<Done, String>;
+pub(super) type Check = fn(&mut Probe) -> Result<Done, String>;
 
 /// Every check, in order (the handshake first: it sees a freshly booted MCU).
 pub(super) const ALL: &[(&str, Check)] = &[
@@ -101,6 +101,20 @@ pub(super) fn step(axis: Axis, forward: bool, interval: u32, count: u16, add: i3
         add,
         more,
     }
+}
+
+/// How far ahead of a `GetClock` reading a check starts its first step [s].
+///
+/// It covers the reply's trip back, the next message's trip out and the
+/// MCU's latency in taking it. An emulated MCU on a busy 2-core PC (QEMU's
+/// TCG thread, or the simulator, behind a pty) has taken over 20 ms at
+/// times; a segment that lands in the past is a `SegmentInPast` shutdown,
+/// which would fail a check for a reason it is not testing.
+pub(super) const LEAD_S: f64 = 0.1;
+
+/// [`LEAD_S`] in MCU ticks.
+pub(super) fn lead(id: &Identity) -> u64 {
+    ms(id, LEAD_S * 1e3)
 }
 
 pub(super) fn ms(id: &Identity, ms: f64) -> u64 {

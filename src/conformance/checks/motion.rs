@@ -184,7 +184,7 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
         }),
         ("underrun", ShutdownReason::QueueUnderrun, |id, c, _| {
             vec![
-                reset_clock(Axis::Reel, c + ms(id, 20.0)),
+                reset_clock(Axis::Reel, c + lead(id)),
                 step(Axis::Reel, true, ms(id, 1.0) as u32, 5, 0, true),
             ]
         }),
@@ -200,7 +200,7 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
             ShutdownReason::StepRate,
             |id, c, min_iv| {
                 vec![
-                    reset_clock(Axis::Reel, c + ms(id, 20.0)),
+                    reset_clock(Axis::Reel, c + lead(id)),
                     step(Axis::Reel, true, min_iv, 2, 0, false),
                     step(Axis::Reel, true, min_iv - 1, 2, 0, false),
                 ]
@@ -208,7 +208,7 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
         ),
         ("count 0", ShutdownReason::EmptySegment, |id, c, _| {
             vec![
-                reset_clock(Axis::Reel, c + ms(id, 20.0)),
+                reset_clock(Axis::Reel, c + lead(id)),
                 step(Axis::Reel, true, ms(id, 1.0) as u32, 0, 0, false),
             ]
         }),
@@ -224,7 +224,7 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
                     clock: 0,
                     action: Action::EnableDrivers { on: false },
                 },
-                reset_clock(Axis::Reel, c + ms(id, 20.0)),
+                reset_clock(Axis::Reel, c + lead(id)),
                 step(Axis::Reel, true, ms(id, 1.0) as u32, 5, 0, false),
             ]
         }),
@@ -258,10 +258,16 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
     // Exactly max_step_rate_hz is allowed.
     ready(p)?;
     let c = p.mcu_clock()?;
-    p.send(reset_clock(Axis::Reel, c + ms(&id, 20.0)))?;
+    p.send(reset_clock(Axis::Reel, c + lead(&id)))?;
     p.send(step(Axis::Reel, true, min_iv, 20, 0, false))?;
-    ensure(!p.arrives(0.1, |m| matches!(m, McuMessage::Shutdown { .. }))?, || {
-        format!("a segment at exactly {} steps/s shut down", reel.max_step_rate_hz)
-    })?;
+    if let Ok(McuMessage::Shutdown { reason, clock }) =
+        p.expect("", LEAD_S + 0.1, |m| matches!(m, McuMessage::Shutdown { .. }))
+    {
+        let late_ms = (clock as f64 - (c + lead(&id)) as f64) / f64::from(id.clock_hz) * 1e3;
+        return Err(format!(
+            "a segment at exactly {} steps/s shut down ({reason:?} at {late_ms:+.1} ms from its start)",
+            reel.max_step_rate_hz
+        ));
+    }
     pass(format!("{}; exactly max_step_rate_hz accepted", done.join(", ")))
 }

@@ -10,12 +10,12 @@ use crate::conformance::probe::Probe;
 pub(super) fn watchdog(p: &mut Probe) -> Result<Done, String> {
     let id = ready(p)?;
     let c = p.mcu_clock()?;
-    p.send(reset_clock(Axis::MainShaft, c + ms(&id, 20.0)))?;
+    p.send(reset_clock(Axis::MainShaft, c + lead(&id)))?;
     p.send(step(Axis::MainShaft, true, ms(&id, 1.0) as u32, 5000, 0, true))?;
     p.send(HostMessage::ConfigureTelemetry {
         period_ticks: ms(&id, 20.0) as u32,
     })?;
-    p.wait(0.1)?;
+    p.wait(LEAD_S + 0.05)?;
     // The last host frame is this GetClock: then total silence, not even acks.
     p.send(HostMessage::GetClock)?;
     p.acking = false;
@@ -108,10 +108,10 @@ pub(super) fn estop_and_clear(p: &mut Probe) -> Result<Done, String> {
         hw = "e-stop input shuts down, clear refused while pressed";
     }
     let c = p.mcu_clock()?;
-    p.send(reset_clock(Axis::Reel, c + ms(&id, 20.0)))?;
+    p.send(reset_clock(Axis::Reel, c + lead(&id)))?;
     p.send(schedule(0, Action::EnableDrivers { on: true }))?;
     p.send(step(Axis::Reel, true, ms(&id, 1.0) as u32, 10, 0, false))?;
-    p.wait(0.1)?;
+    p.wait(LEAD_S + 0.1)?;
     ensure(
         !p.inbox
             .iter()
@@ -136,7 +136,7 @@ pub(super) fn refusals(p: &mut Probe) -> Result<Done, String> {
         })?;
     }
     let c = p.mcu_clock()?;
-    p.send(reset_clock(Axis::Reel, c + ms(&id, 20.0)))?;
+    p.send(reset_clock(Axis::Reel, c + lead(&id)))?;
     p.send(step(Axis::Reel, true, ms(&id, 1.0) as u32, 200, 0, false))?;
     let seq = p.send(reset_clock(Axis::Reel, c))?;
     p.expect(

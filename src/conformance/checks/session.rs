@@ -90,7 +90,7 @@ pub(super) fn host_restart(p: &mut Probe) -> Result<Done, String> {
         p.send(HostMessage::Heartbeat)?;
     }
     let c = p.mcu_clock()?;
-    p.send(reset_clock(Axis::MainShaft, c + ms(&id, 20.0)))?;
+    p.send(reset_clock(Axis::MainShaft, c + lead(&id)))?;
     p.send(step(Axis::MainShaft, true, ms(&id, 1.0) as u32, 5000, 0, false))?;
     let old_seq = p.link.next_seq();
     // A new host: its link starts at seq 0 against an MCU that expects `old_seq`.
@@ -106,9 +106,9 @@ pub(super) fn host_restart(p: &mut Probe) -> Result<Done, String> {
     p.send(HostMessage::ConfigureTelemetry {
         period_ticks: ms(&id, 10.0) as u32,
     })?;
-    p.send(reset_clock(Axis::Reel, c + ms(&id, 20.0)))?;
+    p.send(reset_clock(Axis::Reel, c + lead(&id)))?;
     p.send(step(Axis::Reel, true, ms(&id, 1.0) as u32, 50, 0, false))?;
-    p.wait(0.15)?;
+    p.wait(LEAD_S + 0.15)?;
     let moved = p
         .inbox
         .iter()
