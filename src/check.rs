@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use crate::dynamics::{Model, ModelParams};
 use crate::profile::{ConstantSpeed, Direction, Profile, RampError};
-use crate::simulate::{simulate, IntegrationError, SimOptions, Trajectory};
+use crate::simulate::{simulate, simulate_continuation, IntegrationError, SimOptions, Trajectory};
 
 /// How far a value may pass a limit and still meet it: this fraction of the
 /// limit's magnitude, and at least [`LIMIT_ABS_TOL`] in the limit's unit.
@@ -160,14 +160,28 @@ pub fn check_profile(
     limits: &Limits,
     samples: usize,
 ) -> Result<(Vec<Violation>, Trajectory), IntegrationError> {
-    let traj = simulate(
-        model,
-        profile,
-        &SimOptions {
-            samples,
-            ..SimOptions::default()
-        },
-    )?;
+    check_profile_from(model, profile, limits, samples, None)
+}
+
+/// As [`check_profile`]; with `continuing` = the angles at t = 0
+/// `[th1, th2, th1dot, th2dot]`, `profile` is the rest of a motion under way
+/// (a closed-loop re-plan from that state): no start step, so its speed at 0
+/// is not a step; the same limits and tension bound apply from there to tf.
+pub fn check_profile_from(
+    model: &Model,
+    profile: &dyn Profile,
+    limits: &Limits,
+    samples: usize,
+    continuing: Option<crate::simulate::Angles>,
+) -> Result<(Vec<Violation>, Trajectory), IntegrationError> {
+    let opts = SimOptions {
+        samples,
+        ..SimOptions::default()
+    };
+    let traj = match continuing {
+        Some(a) => simulate_continuation(model, profile, &opts, a)?,
+        None => simulate(model, profile, &opts)?,
+    };
     let rows = &traj.samples[..=traj.tf_index];
     let mut out = Vec::new();
     let mut steps = Vec::new();
@@ -228,7 +242,7 @@ pub fn check_profile(
         // Before 0 and after tf the climber is at rest: a speed at either end
         // is a step the reel cannot make (its largest step is zero).
         let ends = [0, rows.len() - 1];
-        for k in ends {
+        for k in ends.into_iter().skip(usize::from(continuing.is_some())) {
             let v = rows[k].profile.l1dot_mps;
             let step_tol = limits.max_speed_mps.map_or(LIMIT_ABS_TOL, tolerance);
             if v.abs() > step_tol {

@@ -10,8 +10,10 @@
 //! - [`check`]: feasibility of a profile against the reel's limits;
 //! - [`plot`]: PNG plots in the paper's layout.
 
+pub mod campaign;
 pub mod check;
 pub mod clock;
+pub mod closed_loop;
 pub mod conformance;
 pub mod daemon;
 pub mod dynamics;

@@ -2,6 +2,7 @@
 
 mod calibrate;
 mod calibrate_board;
+mod campaign;
 mod conformance;
 mod doctor;
 mod identify;
@@ -51,6 +52,8 @@ enum Command {
     Conformance(conformance::ConformanceArgs),
     /// Fit the rig model (drag, inclination, release angles) to recorded runs.
     Identify(identify::IdentifyArgs),
+    /// Monte Carlo over the simulated rig: constant speed, open loop, open loop on the identified model, closed loop.
+    Campaign(campaign::CampaignArgs),
     /// Print the table inclination that emulates the orbit (eq. 47).
     Inclination {
         /// Rig parameter file (TOML, `model = "rig"`); default: the paper's rig.
@@ -77,6 +80,7 @@ impl Cli {
             Command::Conformance(args) => conformance::run(args),
             Command::Doctor(args) => doctor::run(args),
             Command::Identify(args) => identify::run(args),
+            Command::Campaign(args) => campaign::run(args),
             Command::Inclination { params, json } => inclination(params.as_deref(), json),
         }
     }

@@ -16,7 +16,7 @@ pub mod transcription;
 
 pub use output::{write_profile_csv, PlanReport, TerminalState, PROFILE_HEADER};
 pub use problem::orbit_equivalent_scales;
-pub use replan::{replan, Spliced};
+pub use replan::{replan, replan_rti, Spliced};
 
 use std::time::Instant;
 
@@ -63,6 +63,11 @@ pub struct PlanRequest {
     pub weights: [f64; 4],
     /// Optional path constraint T(t) >= this [N].
     pub min_tension_n: Option<f64>,
+    /// Optional path constraints of the reel (L1 range, speed, acceleration),
+    /// at the control nodes. A closed-loop re-plan uses them: its corrections
+    /// near the end would otherwise overshoot the end margin.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reel_bounds: Option<ReelBounds>,
     /// Initial guess.
     pub guess: Guess,
     /// Intervals of the first grid.
@@ -73,6 +78,26 @@ pub struct PlanRequest {
     pub refine_tol: f64,
     /// SQP iteration limit per grid.
     pub max_iterations: usize,
+}
+
+/// The reel's limits as path constraints of a plan.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReelBounds {
+    /// L1 stays in `[l1_min_m, l1_max_m]` [m].
+    pub l1_min_m: f64,
+    /// See `l1_min_m` [m].
+    pub l1_max_m: f64,
+    /// |L1dot| limit [m/s].
+    pub max_speed_mps: f64,
+    /// |L1ddot| limit [m/s^2].
+    pub max_accel_mps2: f64,
+}
+
+impl ReelBounds {
+    /// How far inside its limits a plan keeps at its nodes: the profile
+    /// between nodes (cubic L1, quadratic L1dot) may go a little beyond a
+    /// node's value, and the check samples it densely.
+    pub const BACK_OFF: f64 = 0.02;
 }
 
 impl PlanRequest {
@@ -87,6 +112,7 @@ impl PlanRequest {
             terminal: Terminal::Paper,
             weights: Self::PAPER_WEIGHTS,
             min_tension_n: None,
+            reel_bounds: None,
             guess: Guess::Cubic,
             initial_intervals: 25,
             max_intervals: 400,
@@ -122,7 +148,7 @@ pub enum PlanError {
     #[error("singular KKT system in the QP subproblem (conflicting hard constraints?)")]
     SingularKkt,
     /// The tension bound cannot be met.
-    #[error("the minimum-tension bound is infeasible for this transit: no profile keeps T(t) above it")]
+    #[error("the path constraints are infeasible for this transit: no profile keeps T(t) above the minimum-tension bound (and within the reel bounds, when given)")]
     InfeasibleTension,
     /// The QP solver failed.
     #[error("QP solver failed: {0}")]

@@ -5,7 +5,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::transcription::{chain_rule, evaluate, gradient_xu, reel_force, Evaluation, Grid, X};
-use super::{PlanRequest, Terminal};
+use super::{PlanRequest, ReelBounds, Terminal};
 use crate::dynamics::{Model, ModelKind, ModelParams, OrbitParams};
 use crate::profile::Direction;
 
@@ -126,7 +126,7 @@ impl<'a> Problem<'a> {
     /// `derivatives`, only the values are meaningful (cheaper).
     pub fn linearise(&self, p: &DVector<f64>, derivatives: bool) -> Linearisation {
         let u = self.controls(p);
-        let need_nodes = derivatives && self.req.min_tension_n.is_some();
+        let need_nodes = derivatives && (self.req.min_tension_n.is_some() || self.req.reel_bounds.is_some());
         let eval = evaluate(
             self.model,
             &self.grid,
@@ -165,6 +165,16 @@ impl<'a> Problem<'a> {
             }
         }
         let (t_margin, t_jac) = self.tension(&eval, &u, derivatives);
+        let (t_margin, t_jac) = match self.reel(&eval, &u, derivatives) {
+            None => (t_margin, t_jac),
+            Some((m, jac)) => {
+                let mut all_jac = DMatrix::zeros(t_jac.nrows() + jac.nrows(), nv);
+                all_jac.view_mut((0, 0), t_jac.shape()).copy_from(&t_jac);
+                all_jac.view_mut((t_jac.nrows(), 0), jac.shape()).copy_from(&jac);
+                let all: Vec<f64> = t_margin.iter().chain(m.iter()).copied().collect();
+                (DVector::from_vec(all), all_jac)
+            }
+        };
         let (grad, hess, c_jac) = if derivatives {
             let (grad, hess) = if rows_r.is_empty() {
                 (&q * p * 2.0, &q * 2.0)
@@ -192,6 +202,47 @@ impl<'a> Problem<'a> {
             t_jac,
             eval,
         }
+    }
+
+    /// The reel bounds' margins at the nodes, each normalised by its limit
+    /// (>= 0 holds), and their Jacobian in p; `None` without bounds.
+    fn reel(&self, eval: &Evaluation, u: &DVector<f64>, derivatives: bool) -> Option<(DVector<f64>, DMatrix<f64>)> {
+        let b = self.req.reel_bounds?;
+        let nv = self.n_vars();
+        let keep = 1.0 - ReelBounds::BACK_OFF;
+        let span = b.l1_max_m - b.l1_min_m;
+        // L1 keeps 0.1 % of the range inside (0.3 mm on the paper rig).
+        let (lo, hi) = (b.l1_min_m + 1e-3 * span, b.l1_max_m - 1e-3 * span);
+        let mut m = Vec::with_capacity(6 * nv);
+        let mut jac = DMatrix::zeros(6 * nv, nv);
+        for k in 0..nv {
+            let x = &eval.nodes[k];
+            let rows = [
+                ((hi - x[4]) / span, 4, -1.0 / span),
+                ((x[4] - lo) / span, 4, 1.0 / span),
+                (keep - x[5] / b.max_speed_mps, 5, -1.0 / b.max_speed_mps),
+                (keep + x[5] / b.max_speed_mps, 5, 1.0 / b.max_speed_mps),
+            ];
+            // The first node's L1 and L1dot are the start state and the last
+            // node's the terminal conditions: no bound there (a back-off would
+            // make the end margin itself infeasible).
+            let fixed = k == 0 || k + 1 == nv;
+            for (r, &(margin, state, sign)) in rows.iter().enumerate() {
+                m.push(if fixed { 1.0 } else { margin });
+                if fixed {
+                    continue;
+                }
+                if derivatives {
+                    let row = eval.node_sens[k].row(state) * (sign * self.u_ref);
+                    jac.row_mut(6 * k + r).copy_from(&row);
+                }
+            }
+            m.push(keep - u[k] / b.max_accel_mps2);
+            m.push(keep + u[k] / b.max_accel_mps2);
+            jac[(6 * k + 4, k)] = -self.u_ref / b.max_accel_mps2;
+            jac[(6 * k + 5, k)] = self.u_ref / b.max_accel_mps2;
+        }
+        Some((DVector::from_vec(m), jac))
     }
 
     /// `T(t_k) - T_min` at the nodes and its Jacobian in p.

@@ -29,13 +29,43 @@ pub fn replan(
     intervals: usize,
     warm: Option<(&dyn Profile, f64)>,
 ) -> Result<Plan, PlanError> {
+    let start = std::time::Instant::now();
+    let (problem, p0) = setup(model, req, x0, intervals, warm)?;
+    let sol = sqp::solve(&problem, p0)?;
+    Ok(finish(problem, sol, start))
+}
+
+/// As [`replan`], with one SQP iteration instead of a converged solve: the
+/// closed loop's re-solve ([`sqp::iterate_once`], real-time iteration).
+/// Warm-started from the last re-plan, successive calls converge as a full
+/// solve would while each fits a frame. The result's terminal residual is
+/// not zero until they have; the caller checks limits and tension.
+pub fn replan_rti(
+    model: &Model,
+    req: &PlanRequest,
+    x0: [f64; 6],
+    intervals: usize,
+    warm: Option<(&dyn Profile, f64)>,
+) -> Result<Plan, PlanError> {
+    let start = std::time::Instant::now();
+    let (problem, p0) = setup(model, req, x0, intervals, warm)?;
+    let sol = sqp::iterate_once(&problem, p0)?;
+    Ok(finish(problem, sol, start))
+}
+
+fn setup<'a>(
+    model: &'a Model,
+    req: &'a PlanRequest,
+    x0: [f64; 6],
+    intervals: usize,
+    warm: Option<(&dyn Profile, f64)>,
+) -> Result<(Problem<'a>, DVector<f64>), PlanError> {
     if !(req.tf_s > 0.0 && req.tf_s.is_finite()) || intervals < 2 {
         return Err(PlanError::Invalid(format!(
             "a re-plan needs time left (got {} s) and 2 intervals or more (got {intervals})",
             req.tf_s
         )));
     }
-    let start = std::time::Instant::now();
     let grid = Grid {
         tf_s: req.tf_s,
         intervals,
@@ -55,8 +85,11 @@ pub fn replan(
             None => 0.0,
         }),
     );
-    let sol = sqp::solve(&problem, p0)?;
-    Ok(Plan {
+    Ok((problem, p0))
+}
+
+fn finish(problem: Problem<'_>, sol: sqp::GridSolution, start: std::time::Instant) -> Plan {
+    Plan {
         u_mps2: problem.controls(&sol.p),
         nodes: sol.lin.eval.nodes.clone(),
         j: sol.lin.j,
@@ -66,10 +99,10 @@ pub fn replan(
         kkt_residual: sol.kkt_residual,
         constraint_residual: sol.constraint_residual,
         tension_violation_n: sol.tension_violation_n,
-        refinements: vec![(intervals, sol.lin.j)],
+        refinements: vec![(problem.grid.intervals, sol.lin.j)],
         wall_s: start.elapsed().as_secs_f64(),
         grid: problem.grid,
-    })
+    }
 }
 
 /// One profile until `t0_s`, another after it (its own t = 0 at `t0_s`):

@@ -80,6 +80,30 @@ pub fn solve(problem: &Problem<'_>, p0: DVector<f64>) -> Result<GridSolution, Pl
     })
 }
 
+/// One real-time iteration (the RTI scheme of nonlinear MPC, Diehl, Bock
+/// and Schloeder 2005): linearise at `p0`, solve the QP, take the full step.
+/// Between two re-plans of a closed loop the state moves little, so one
+/// Gauss-Newton step from the last solution tracks the optimum, and the next
+/// re-plan refines it further: the iterations of a full solve are spread
+/// over the re-plans instead of being made all at once. The residuals
+/// reported are those after the step (the caller checks them).
+pub fn iterate_once(problem: &Problem<'_>, p0: DVector<f64>) -> Result<GridSolution, PlanError> {
+    let lin0 = problem.linearise(&p0, true);
+    let (d, lambda, nu) = qp_step(&lin0)?;
+    let stationarity = &lin0.grad + lin0.c_jac.transpose() * &lambda - lin0.t_jac.transpose() * &nu;
+    let kkt_residual = stationarity.amax() / lin0.grad.amax().max(1e-12);
+    let p = p0 + d;
+    let lin = problem.linearise(&p, false);
+    Ok(GridSolution {
+        constraint_residual: lin.c.amax(),
+        tension_violation_n: lin.t_margin.iter().fold(0.0_f64, |a, &m| a.max(-m)),
+        p,
+        lin,
+        iterations: 1,
+        kkt_residual,
+    })
+}
+
 fn violation(c: &DVector<f64>, margin: &DVector<f64>) -> f64 {
     c.abs().sum() + margin.iter().map(|m| (-m).max(0.0)).sum::<f64>()
 }

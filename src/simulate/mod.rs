@@ -84,16 +84,38 @@ pub struct Trajectory {
 
 /// Simulates `profile` on `model` from rest at the profile's start.
 pub fn simulate(model: &Model, profile: &dyn Profile, opts: &SimOptions) -> Result<Trajectory, IntegrationError> {
-    let tf_s = profile.duration_s();
     let p0 = profile.at(0.0);
     let at_rest = state(opts.initial, ProfilePoint { l1dot_mps: 0.0, ..p0 });
     let started = model.velocity_step(&at_rest, p0.l1dot_mps);
+    simulate_from(model, profile, opts, &started)
+}
+
+/// Simulates `profile` as the rest of a motion already under way (a
+/// re-plan): at t = 0 the angles are `start` `[th1, th2, th1dot, th2dot]`
+/// with the climber already at the profile's speed, so there is no start
+/// step (`opts.initial` is not used); the stop step at tf applies.
+pub fn simulate_continuation(
+    model: &Model,
+    profile: &dyn Profile,
+    opts: &SimOptions,
+    start: Angles,
+) -> Result<Trajectory, IntegrationError> {
+    simulate_from(model, profile, opts, &state(start, profile.at(0.0)))
+}
+
+fn simulate_from(
+    model: &Model,
+    profile: &dyn Profile,
+    opts: &SimOptions,
+    started: &State,
+) -> Result<Trajectory, IntegrationError> {
+    let tf_s = profile.duration_s();
     let transit = integrate_segment(
         model,
         |t| profile.at(t),
         0.0,
         tf_s,
-        angles(&started),
+        angles(started),
         opts.samples,
         opts.tol,
     )?;

@@ -1,0 +1,138 @@
+//! `tetherlab campaign`: the Monte Carlo of four strategies over the simulated rig.
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+use anyhow::{bail, Context};
+use clap::Args;
+
+use tetherlab::campaign::{self, Campaign, Case, Mismatch};
+use tetherlab::closed_loop::LoopConfig;
+use tetherlab::dynamics::{ModelParams, RigParams};
+
+#[derive(Debug, Args)]
+pub struct CampaignArgs {
+    /// Draws per case (the acceptance uses 200).
+    #[arg(long, default_value_t = 200)]
+    draws: usize,
+    /// Seed: the same seed gives the same campaign, whatever the thread count.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Only these cases (repeatable), e.g. `descent-0.6`; default: the paper's six.
+    #[arg(long = "case", value_name = "CASE")]
+    cases: Vec<String>,
+    /// The nominal rig model (a `--params` TOML); default: the paper's rig.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Worker threads; default: one per core.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Directory for campaign.csv, campaign.md, campaign.json and campaign.png.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
+    let nominal: RigParams = match &a.params {
+        Some(p) => match ModelParams::load(p)? {
+            ModelParams::Rig(r) => r,
+            ModelParams::Orbit(_) => bail!("{}: expected a rig model (model = \"rig\")", p.display()),
+        },
+        None => RigParams::default(),
+    };
+    if a.draws == 0 {
+        bail!("--draws 0: expected at least 1 draw per case");
+    }
+    let all = Case::paper();
+    let cases = if a.cases.is_empty() {
+        all
+    } else {
+        a.cases
+            .iter()
+            .map(|c| {
+                all.iter().find(|k| &k.label() == c).copied().with_context(|| {
+                    let names: Vec<String> = all.iter().map(Case::label).collect();
+                    format!("--case {c}: no such case; the cases are {}", names.join(", "))
+                })
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?
+    };
+    if let Some(n) = a.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n.max(1))
+            .build_global()
+            .context("--threads")?;
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let c = Campaign {
+        nominal,
+        cases,
+        draws: a.draws,
+        seed: a.seed,
+        mismatch: Mismatch::default(),
+        loop_cfg: LoopConfig::default(),
+    };
+    // Each draw's rows are appended and flushed as it finishes: an interrupted
+    // campaign keeps what it ran (in completion order; campaign.csv is sorted).
+    let partial_path = a.out.join("campaign.partial.csv");
+    let partial =
+        std::fs::File::create(&partial_path).with_context(|| format!("cannot create {}", partial_path.display()))?;
+    let writer = Mutex::new(csv::Writer::from_writer(partial));
+    let total = c.cases.len() * c.draws;
+    let bar = indicatif::ProgressBar::new(total as u64);
+    let started = std::time::Instant::now();
+    let outcomes = campaign::run(&c, &|o| {
+        let mut w = writer.lock().unwrap_or_else(|e| e.into_inner());
+        for row in o {
+            let _ = w.serialize(row);
+        }
+        let _ = w.flush();
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    let wall_s = started.elapsed().as_secs_f64();
+    let mut w = csv::Writer::from_path(a.out.join("campaign.csv"))?;
+    for o in &outcomes {
+        w.serialize(o)?;
+    }
+    w.flush()?;
+    drop(writer);
+    std::fs::remove_file(&partial_path).ok();
+    let summary = campaign::summarise(&outcomes);
+    campaign::write_table(&summary, &a.out.join("campaign.md"))?;
+    campaign::write_figure(&summary, &a.out.join("campaign.png"))?;
+    let json = serde_json::json!({
+        "draws_per_case": c.draws,
+        "seed": c.seed,
+        "mismatch": c.mismatch,
+        "loop": c.loop_cfg,
+        "threads": rayon::current_num_threads(),
+        "wall_s": wall_s,
+        "accepted": summary.accepted(),
+        "summary": summary,
+    });
+    let mut f = std::fs::File::create(a.out.join("campaign.json"))?;
+    f.write_all(serde_json::to_string_pretty(&json)?.as_bytes())?;
+    for (case, r) in &summary.closed_over_open {
+        println!(
+            "{case}: closed-loop median residual {:.0} % (th1) and {:.0} % (th2) of open-loop optimal's",
+            r[0] * 1e2,
+            r[1] * 1e2
+        );
+    }
+    for (s, n) in &summary.violated_or_aborted {
+        println!("{}: {n} runs violated a limit or aborted", s.name());
+    }
+    println!(
+        "{} draws x 4 strategies in {wall_s:.0} s on {} threads; table {}, figure {}",
+        total,
+        rayon::current_num_threads(),
+        a.out.join("campaign.md").display(),
+        a.out.join("campaign.png").display()
+    );
+    if !summary.accepted() {
+        println!("acceptance NOT met: closed loop's medians must be at most 50 % of open loop's, with no closed-loop violation or abort");
+    }
+    Ok(())
+}

@@ -1,0 +1,283 @@
+//! The closed-loop transit (issue 14, section 2): every `replan_period_s`,
+//! the rest of the transit is re-planned from the live estimate of the
+//! angles and replaces the queued plan from a cut a little ahead.
+//!
+//! **Terminal form: both angles hard** ([`Terminal::All`]: th1, th1dot,
+//! th2, th2dot = 0 at tf). The paper's form penalises one angle and fixes
+//! the other, which leaves the penalised one's libration to the weights; a
+//! re-plan from a disturbed state that fixes all four removes the residual
+//! in the model, and on the rig the next re-plan corrects what the model
+//! got wrong. Every offline plan the loop starts from uses the same form.
+//!
+//! **Each re-plan**: the estimate ([`RateEstimator`], at a frame's exposure
+//! time) is propagated on the model under the profile being executed to the
+//! cut (`cut_lead_s` ahead of now: covers the solve and the link); one SQP
+//! iteration from the profile in force re-solves the remaining horizon
+//! ([`crate::plan::replan_rti`]); the result passes the limit and tension
+//! checks of an offline plan ([`check_profile_from`]) from the predicted
+//! state; then the link replaces everything queued after the cut. A re-plan
+//! that fails, breaks a limit, comes late or is refused leaves the current
+//! plan running, and its record says why.
+
+mod estimator;
+mod executed;
+mod observer;
+mod sim;
+
+pub use estimator::{Estimate, RateEstimator};
+pub use executed::Executed;
+pub use observer::fit_window;
+pub use sim::{run_closed_loop, Camera, LinkFaults};
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::check::{check_profile_from, Limits, CHECK_SAMPLES};
+use crate::dynamics::Model;
+use crate::plan::{replan_rti, PlanRequest, ReelBounds, Terminal};
+use crate::profile::{Profile, SampledProfile};
+use crate::simulate::{integrate_segment, Tolerances};
+
+/// How the loop re-plans.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LoopConfig {
+    /// Time between re-plans [s] (0.1 s: every 6 frames at 60 fps).
+    pub replan_period_s: f64,
+    /// Intervals of each re-plan's grid.
+    pub intervals: usize,
+    /// From the re-plan's start (now) to its cut [s]: the solve, the checks
+    /// and the link's trip must fit in it.
+    pub cut_lead_s: f64,
+    /// No re-plan with less than this left after the cut [s].
+    pub min_left_s: f64,
+    /// The observer's window: the model is fitted to this much of the past [s].
+    pub observer_window_s: f64,
+    /// The differentiator's window (the observer's first guess, and the
+    /// estimate before the observer's window has filled) [s].
+    pub diff_window_s: f64,
+    /// What a re-plan that took longer than `cut_lead_s` does.
+    pub deadline: Deadline,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            replan_period_s: 0.1,
+            intervals: 20,
+            cut_lead_s: 0.05,
+            min_left_s: 0.4,
+            observer_window_s: 0.5,
+            diff_window_s: 0.2,
+            deadline: Deadline::Enforce,
+        }
+    }
+}
+
+/// A re-plan that took longer than its lead.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Deadline {
+    /// Is dropped (the live loop: its cut has passed).
+    Enforce,
+    /// Is applied and counted (a simulation on virtual time, whose result
+    /// must not depend on the PC's load).
+    Record,
+}
+
+/// How one re-plan ended.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "outcome", rename_all = "kebab-case")]
+pub enum ReplanOutcome {
+    /// Checked and in force from its cut.
+    Accepted,
+    /// The solver failed; the plan runs on.
+    Failed { reason: String },
+    /// It broke a limit or the tension bound; the plan runs on.
+    Rejected { violations: Vec<String> },
+    /// It took longer than its lead (dropped under [`Deadline::Enforce`]).
+    Late { accepted: bool },
+    /// The link did not take it (refused as too late, or lost); the plan runs on.
+    NotDelivered,
+}
+
+/// One re-plan, as the run directory records it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReplanRecord {
+    /// When it started [s from the transit start].
+    pub at_s: f64,
+    /// The estimate it started from.
+    pub estimate: Estimate,
+    /// Its cut [s].
+    pub cut_s: f64,
+    /// The state predicted at the cut `[th1, th2, th1dot, th2dot, L1, L1dot]`.
+    pub x0: [f64; 6],
+    /// The re-solve's time (one SQP iteration) [ms].
+    pub solve_ms: f64,
+    /// Prediction, re-solve and checks [ms].
+    pub total_ms: f64,
+    /// Largest normalised terminal-condition residual after the iteration.
+    pub terminal_residual: f64,
+    /// How it ended.
+    #[serde(flatten)]
+    pub outcome: ReplanOutcome,
+}
+
+/// The closed loop's planner: the profile in force, and the re-plans.
+#[derive(Debug)]
+pub struct Controller<'a> {
+    model: &'a Model,
+    req: PlanRequest,
+    limits: Limits,
+    cfg: LoopConfig,
+    executed: Executed,
+    next_s: f64,
+    records: Vec<ReplanRecord>,
+}
+
+impl<'a> Controller<'a> {
+    /// A loop that executes `plan` (made for `req` on `model`) until its first re-plan.
+    pub fn new(model: &'a Model, req: &PlanRequest, limits: Limits, cfg: LoopConfig, plan: SampledProfile) -> Self {
+        Self {
+            model,
+            req: PlanRequest {
+                terminal: Terminal::All,
+                reel_bounds: limits
+                    .max_speed_mps
+                    .zip(limits.max_accel_mps2)
+                    .map(|(v, a)| ReelBounds {
+                        l1_min_m: limits.margin_m,
+                        l1_max_m: model.l_m - limits.margin_m,
+                        max_speed_mps: v,
+                        max_accel_mps2: a,
+                    }),
+                ..req.clone()
+            },
+            limits,
+            cfg,
+            executed: Executed::new(plan),
+            next_s: cfg.replan_period_s,
+            records: Vec::new(),
+        }
+    }
+
+    /// The estimate to re-plan from: the model fitted to the frames kept
+    /// ([`fit_window`], under the profile executed), or the
+    /// differentiator's while too few frames are in.
+    pub fn estimate(&self, frames: &RateEstimator) -> Option<Estimate> {
+        fit_window(self.model, &self.executed, &frames.frames()).or_else(|| frames.estimate())
+    }
+
+    /// Whether a re-plan is due at `now_s`.
+    pub fn due(&self, now_s: f64) -> bool {
+        now_s >= self.next_s && self.executed.duration_s() - (now_s + self.cfg.cut_lead_s) >= self.cfg.min_left_s
+    }
+
+    /// Re-plans from `est` at `now_s`; `deliver(cut_s, profile)` hands an
+    /// accepted re-plan to the link and says whether the MCU took it.
+    pub fn replan(
+        &mut self,
+        now_s: f64,
+        est: Estimate,
+        deliver: impl FnOnce(f64, &SampledProfile) -> bool,
+    ) -> &ReplanRecord {
+        self.next_s = now_s + self.cfg.replan_period_s;
+        let started = Instant::now();
+        let cut_s = now_s + self.cfg.cut_lead_s;
+        let mut record = ReplanRecord {
+            at_s: now_s,
+            estimate: est,
+            cut_s,
+            x0: [f64::NAN; 6],
+            solve_ms: 0.0,
+            total_ms: 0.0,
+            terminal_residual: f64::NAN,
+            outcome: ReplanOutcome::Accepted,
+        };
+        record.outcome = match self.try_replan(&mut record) {
+            Err(outcome) => outcome,
+            Ok(rest) => {
+                record.total_ms = started.elapsed().as_secs_f64() * 1e3;
+                let late = record.total_ms > self.cfg.cut_lead_s * 1e3;
+                if late && self.cfg.deadline == Deadline::Enforce {
+                    ReplanOutcome::Late { accepted: false }
+                } else if !deliver(cut_s, &rest) {
+                    ReplanOutcome::NotDelivered
+                } else {
+                    self.executed
+                        .replace_after(cut_s, rest)
+                        .expect("cuts increase: each is now + lead, and now increases");
+                    if late {
+                        ReplanOutcome::Late { accepted: true }
+                    } else {
+                        ReplanOutcome::Accepted
+                    }
+                }
+            }
+        };
+        record.total_ms = started.elapsed().as_secs_f64() * 1e3;
+        self.records.push(record);
+        self.records.last().expect("just pushed")
+    }
+
+    /// The profile executed so far (and planned to tf).
+    pub fn executed(&self) -> &Executed {
+        &self.executed
+    }
+
+    /// Every re-plan, in order.
+    pub fn records(&self) -> &[ReplanRecord] {
+        &self.records
+    }
+
+    /// The executed profile and the records.
+    pub fn into_parts(self) -> (Executed, Vec<ReplanRecord>) {
+        (self.executed, self.records)
+    }
+
+    /// Predicts, re-solves and checks; the profile from the cut on.
+    fn try_replan(&self, record: &mut ReplanRecord) -> Result<SampledProfile, ReplanOutcome> {
+        let (est, cut_s) = (record.estimate, record.cut_s);
+        let tf = self.executed.duration_s();
+        let failed = |reason: String| ReplanOutcome::Failed { reason };
+        let from_s = est.t_s.clamp(0.0, cut_s);
+        let seg = integrate_segment(
+            self.model,
+            |t| self.executed.at(t),
+            from_s,
+            cut_s,
+            est.angles,
+            2,
+            Tolerances::default(),
+        )
+        .map_err(|e| failed(e.to_string()))?;
+        let a = seg.angles[seg.angles.len() - 1];
+        let p = self.executed.at(cut_s);
+        record.x0 = [a[0], a[1], a[2], a[3], p.l1_m, p.l1dot_mps];
+        let rest = PlanRequest {
+            tf_s: tf - cut_s,
+            ..self.req.clone()
+        };
+        let (piece_cut, piece) = self.executed.piece_at(cut_s);
+        let t = Instant::now();
+        let warm = Some((piece as &dyn Profile, cut_s - piece_cut));
+        // Late in a transit the four angles may not be reachable within the
+        // reel's limits (the QP is infeasible): the plan in force runs on. (A
+        // fallback that penalises the angles instead was tried: with the
+        // paper's weights it gave th2 up, and left 3 to 6 times the residual.)
+        let plan =
+            replan_rti(self.model, &rest, record.x0, self.cfg.intervals, warm).map_err(|e| failed(e.to_string()))?;
+        record.solve_ms = t.elapsed().as_secs_f64() * 1e3;
+        record.terminal_residual = plan.constraint_residual;
+        let profile = plan.profile();
+        let samples = ((CHECK_SAMPLES as f64 * rest.tf_s / tf).ceil() as usize).max(201);
+        let (violations, _) = check_profile_from(self.model, &profile, &self.limits, samples, Some(a))
+            .map_err(|e| failed(e.to_string()))?;
+        if !violations.is_empty() {
+            return Err(ReplanOutcome::Rejected {
+                violations: violations.iter().map(ToString::to_string).collect(),
+            });
+        }
+        Ok(profile)
+    }
+}

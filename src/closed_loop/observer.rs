@@ -1,0 +1,92 @@
+//! A moving-horizon fit of the model to the last window of camera angles:
+//! the state whose model trajectory, under the profile executed, best
+//! explains every frame of the window (least squares, Gauss-Newton).
+//!
+//! Why not the differentiator alone: the re-plans near the end of a
+//! transit have little time left, so their gain on the estimate's error is
+//! high, and a rate differentiated from 0.2 s of 1-3 mrad frames is off by
+//! 5-15 mrad/s. Fitting the model's four states to 0.8 s of frames (48 at
+//! 60 fps) averages the noise over the whole window without a lag: the
+//! model carries the estimate across it. The error it adds is the model's
+//! over the window (friction and inclination off by the mismatch), which
+//! the next re-plan sees again. Under small angles the angles are nearly
+//! linear in the state, so two Gauss-Newton steps from the differentiator's
+//! guess converge.
+
+use nalgebra::{Matrix4, Vector4};
+
+use super::estimator::quadratic;
+use super::Estimate;
+use crate::dynamics::Model;
+use crate::profile::Profile;
+use crate::simulate::{integrate_segment, Angles, Tolerances};
+
+/// Output points per second of each propagation (linear interpolation between).
+const OUTPUT_HZ: f64 = 240.0;
+/// Finite-difference step on each state [rad, rad/s].
+const FD_STEP: f64 = 1e-5;
+const TOL: Tolerances = Tolerances {
+    rtol: 1e-8,
+    atol: 1e-10,
+};
+
+/// Fits `model` under `law` to `frames` `(t_s, [th1, th2])` (in time
+/// order, at least 8 over at least 0.2 s): the fitted state at the newest
+/// frame, or `None` if a propagation fails.
+pub fn fit_window(model: &Model, law: &dyn Profile, frames: &[(f64, [f64; 2])]) -> Option<Estimate> {
+    let (t0, t1) = (frames.first()?.0, frames.last()?.0);
+    if frames.len() < 8 || t1 - t0 < 0.2 {
+        return None;
+    }
+    let n_out = ((t1 - t0) * OUTPUT_HZ).ceil() as usize + 1;
+    let tf = law.duration_s();
+    let at = |t: f64| law.at(t.clamp(0.0, tf));
+    let run = |z0: &Angles| integrate_segment(model, at, t0, t1, *z0, n_out, TOL).ok();
+    // The first guess: the differentiator over the window's first 0.2 s, at its start.
+    let head: Vec<_> = frames.iter().copied().take_while(|f| f.0 <= t0 + 0.2).collect();
+    let mut z0: Angles = quadratic(&head, t0)?;
+    for _ in 0..2 {
+        let base = run(&z0)?;
+        let r = residuals(&base.angles, t0, t1, frames);
+        let mut jac = Vec::with_capacity(4);
+        for k in 0..4 {
+            let mut z = z0;
+            z[k] += FD_STEP;
+            let p = run(&z)?;
+            let rp = residuals(&p.angles, t0, t1, frames);
+            jac.push(rp.iter().zip(&r).map(|(a, b)| (a - b) / FD_STEP).collect::<Vec<f64>>());
+        }
+        let mut jtj = Matrix4::zeros();
+        let mut jtr = Vector4::zeros();
+        for i in 0..r.len() {
+            let row = Vector4::new(jac[0][i], jac[1][i], jac[2][i], jac[3][i]);
+            jtj += row * row.transpose();
+            jtr += row * r[i];
+        }
+        let step = jtj.try_inverse()? * jtr;
+        for k in 0..4 {
+            z0[k] -= step[k];
+        }
+    }
+    let fitted = run(&z0)?;
+    Some(Estimate {
+        t_s: t1,
+        angles: fitted.angles[fitted.angles.len() - 1],
+    })
+}
+
+/// Model minus measured, both angles of every frame.
+fn residuals(out: &[Angles], t0: f64, t1: f64, frames: &[(f64, [f64; 2])]) -> Vec<f64> {
+    let n = out.len() - 1;
+    let mut r = Vec::with_capacity(2 * frames.len());
+    for &(t, th) in frames {
+        let x = (t - t0) / (t1 - t0) * n as f64;
+        let k = (x.floor() as usize).min(n.saturating_sub(1));
+        let w = x - k as f64;
+        for j in 0..2 {
+            let m = out[k][j] * (1.0 - w) + out[k + 1][j] * w;
+            r.push(m - th[j]);
+        }
+    }
+    r
+}
