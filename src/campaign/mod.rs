@@ -151,6 +151,8 @@ pub struct Outcome {
     pub residual2_rad: f64,
     /// Limit or tension violations of the executed profile on the true rig.
     pub violations: usize,
+    /// The quantities violated, `+`-separated (`T_N`, `L1ddot_mps2`, ...).
+    pub violated: String,
     /// Why it could not run, if it could not (a plan or a simulation failed).
     pub aborted: Option<String>,
     /// Re-plans in force (closed loop).
@@ -276,7 +278,9 @@ fn run_draw(
     nominal: &Model,
     limits: &Limits,
 ) -> Vec<Outcome> {
-    let k = c.cases.iter().position(|x| x == case).unwrap_or(0);
+    // Seeded by the case's place among the paper's six, so that a campaign
+    // of one case draws the same rigs as the full one.
+    let k = Case::paper().iter().position(|x| x == case).unwrap_or(usize::MAX);
     let mut dr = draw(c, k, d);
     let truth = Model::new(&ModelParams::Rig(dr.truth.clone()));
     let blank = |strategy| Outcome {
@@ -288,6 +292,7 @@ fn run_draw(
         residual1_rad: f64::NAN,
         residual2_rad: f64::NAN,
         violations: 0,
+        violated: String::new(),
         aborted: None,
         replans_accepted: 0,
         replans_dropped: 0,
@@ -359,5 +364,8 @@ fn evaluate(
     o.residual2_rad = after.iter().map(|s| s.angles[1].abs()).fold(0.0, f64::max);
     let (v, _) = check_profile_from(truth, profile, limits, CHECK_SAMPLES, Some(release)).map_err(|e| e.to_string())?;
     o.violations = v.len();
+    let mut names: Vec<&str> = v.iter().map(|x| x.quantity).collect();
+    names.dedup();
+    o.violated = names.join("+");
     Ok(())
 }

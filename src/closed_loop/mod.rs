@@ -58,6 +58,10 @@ pub struct LoopConfig {
     pub diff_window_s: f64,
     /// What a re-plan that took longer than `cut_lead_s` does.
     pub deadline: Deadline,
+    /// Each re-plan keeps the reel force this far above the limit's
+    /// minimum tension, as a path constraint [N]: the re-plan is checked on
+    /// the model, and the rig's masses and friction are not the model's.
+    pub tension_margin_n: f64,
 }
 
 impl Default for LoopConfig {
@@ -70,6 +74,7 @@ impl Default for LoopConfig {
             observer_window_s: 0.5,
             diff_window_s: 0.2,
             deadline: Deadline::Enforce,
+            tension_margin_n: 0.02,
         }
     }
 }
@@ -142,6 +147,7 @@ impl<'a> Controller<'a> {
             model,
             req: PlanRequest {
                 terminal: Terminal::All,
+                min_tension_n: limits.min_tension_n.map(|t| t + cfg.tension_margin_n),
                 reel_bounds: limits
                     .max_speed_mps
                     .zip(limits.max_accel_mps2)
