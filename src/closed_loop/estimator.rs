@@ -8,9 +8,14 @@
 //! paper rig's tether swings at about 2.3 rad/s, a period near 2.8 s; the
 //! default window is 0.2 s), so the fit adds no lag at the newest sample; its
 //! error is the next Taylor term, about `omega^2 W^2 / 60` of the peak rate
-//! (0.4 % at 0.2 s). Its noise
-//! on a rate, for camera noise `sigma` and `N` samples spread over `W`, is
-//! about `sigma * sqrt(12 / N) / W` (about 10 mrad/s at 1 mrad, 60 fps).
+//! (0.4 % at 0.2 s). Its noise is large: the slope of a quadratic at the
+//! end of its window has a standard deviation of about
+//! `sigma * sqrt(192 / N) / W` for camera noise `sigma` and `N` frames over
+//! `W` (40 mrad/s at 2 mrad, 60 fps, 0.2 s; 41 measured in
+//! `tests/closed_loop.rs`). So it is only the first guess of the observer
+//! ([`super::fit_window`]), which fits the model to the whole window
+//! instead (2.6 mrad/s measured in the same test), and the estimate before
+//! that window has filled.
 //!
 //! **Lag.** The estimate is for the newest frame's exposure time, which is
 //! the camera's latency behind now. The controller does not treat it as

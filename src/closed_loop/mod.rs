@@ -226,6 +226,11 @@ impl<'a> Controller<'a> {
         self.records.last().expect("just pushed")
     }
 
+    /// The request each re-plan solves (with its time left).
+    pub fn request(&self) -> &PlanRequest {
+        &self.req
+    }
+
     /// The profile executed so far (and planned to tf).
     pub fn executed(&self) -> &Executed {
         &self.executed

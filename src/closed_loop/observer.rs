@@ -4,9 +4,9 @@
 //!
 //! Why not the differentiator alone: the re-plans near the end of a
 //! transit have little time left, so their gain on the estimate's error is
-//! high, and a rate differentiated from 0.2 s of 1-3 mrad frames is off by
-//! 5-15 mrad/s. Fitting the model's four states to 0.8 s of frames (48 at
-//! 60 fps) averages the noise over the whole window without a lag: the
+//! high, and a rate differentiated from 0.2 s of 2 mrad frames is off by
+//! about 40 mrad/s. Fitting the model's four states to 0.5 s of frames (30
+//! at 60 fps) averages the noise over the whole window without a lag: the
 //! model carries the estimate across it. The error it adds is the model's
 //! over the window (friction and inclination off by the mismatch), which
 //! the next re-plan sees again. Under small angles the angles are nearly
