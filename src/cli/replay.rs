@@ -272,8 +272,31 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         ),
         &series,
     )?;
+    // A closed-loop run: the reel as it moved against the plan it started from.
+    let realised = match (args.video.is_dir(), inp.orbit_period_s) {
+        (true, Some(period)) => {
+            let deg = |v: Option<f64>| v.map_or(f64::NAN, f64::to_degrees);
+            let angles = tetherlab::plot::Series {
+                label: "camera (zero-phase)".into(),
+                t_orbits: rows.iter().map(|r| r.track.t_s / period).collect(),
+                l1_over_l: vec![f64::NAN; rows.len()],
+                theta1_deg: rows.iter().map(|r| deg(r.filtered[0])).collect(),
+                theta2_deg: rows.iter().map(|r| deg(r.filtered[1])).collect(),
+                ..Default::default()
+            };
+            let png = args.out.join("profile.png");
+            tetherlab::closed_loop::draw_realised(&args.video, inp.tether_m, period, angles, &png)?
+        }
+        _ => None,
+    };
     if args.json {
         return Ok(());
+    }
+    if let Some(n) = realised {
+        println!(
+            "closed loop: {n} re-plans in force; wrote {}/profile.png (realised reel profile against the original)",
+            args.out.display()
+        );
     }
     println!(
         "{} frames ({} missing), climber found {:.1} %, subsatellite {:.1} %; wrote {}/tracking.csv, summary.json, angles.png",

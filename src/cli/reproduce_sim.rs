@@ -59,6 +59,7 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
                     mcu: Mcu::Sim,
                     qemu_firmware: PathBuf::new(),
                     faults: SimFaults::default(),
+                    closed_loop: false,
                 };
                 let o = dry_run_once(&args, false).with_context(|| format!("dry-run of {}", path.display()))?;
                 let s = &o.summary;

@@ -11,6 +11,7 @@ use anyhow::{bail, Context};
 use clap::Args;
 
 use tetherlab::clock::WallClock;
+use tetherlab::closed_loop::LoopConfig;
 use tetherlab::daemon::summary::McuLink;
 use tetherlab::daemon::{execute, Backlog, CameraEndpoint, Endpoints, ResolvedRig, RunDir, RunOutcome, RunRequest};
 use tetherlab::link::serial::SerialLink;
@@ -40,6 +41,11 @@ pub struct RunArgs {
     /// Where run directories go.
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
+    /// Re-plan the rest of the transit from the live angles every 0.1 s
+    /// (both angles hard at tf; each re-plan checked against the limits
+    /// before it replaces the queued reel motion). Records in replans.jsonl.
+    #[arg(long)]
+    closed_loop: bool,
 }
 
 #[derive(Debug, Args)]
@@ -66,6 +72,10 @@ pub struct DryRunArgs {
     /// Where run directories go.
     #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
+    /// Re-plan the rest of the transit from the live angles every 0.1 s
+    /// (real time only: see `run --help`).
+    #[arg(long)]
+    pub closed_loop: bool,
     /// The simulated rig's MCU: `sim`, the firmware core inside tetherlab-sim;
     /// `qemu`, the firmware image booted in qemu-system-arm (real time only).
     #[arg(long, value_enum, default_value_t = Mcu::Sim)]
@@ -114,6 +124,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         simulator: Vec::new(),
         progress: true,
         pace: None,
+        closed_loop: args.closed_loop.then(LoopConfig::default),
     };
     let dir = RunDir::create(&args.runs_dir, &args.name)?;
     report(execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()))?)
@@ -136,6 +147,12 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         bail!("--time-scale {}: expected a number > 1", args.time_scale);
     }
     args.faults.validate().map_err(anyhow::Error::msg)?;
+    if args.closed_loop && args.fast {
+        bail!(
+            "--closed-loop runs in real time: a re-plan takes milliseconds of wall clock that a lockstepped \
+             MCU on virtual time would not wait for; drop --fast"
+        );
+    }
     if args.mcu == Mcu::Qemu && (args.fast || !args.faults.is_empty()) {
         bail!("--mcu qemu runs in real time on the firmware image: --fast and the --sim-* faults need --mcu sim");
     }
@@ -227,6 +244,7 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         simulator: sim_args,
         progress,
         pace,
+        closed_loop: args.closed_loop.then(LoopConfig::default),
     };
     let mut outcome = execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()));
     if !outcome.as_ref().is_ok_and(RunOutcome::completed) {

@@ -21,11 +21,13 @@
 
 mod estimator;
 mod executed;
+mod figure;
 mod observer;
 mod sim;
 
 pub use estimator::{Estimate, RateEstimator};
 pub use executed::Executed;
+pub use figure::draw_realised;
 pub use observer::fit_window;
 pub use sim::{run_closed_loop, Camera, LinkFaults};
 

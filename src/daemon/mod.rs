@@ -13,6 +13,7 @@
 //! keep up is a fault that stops the run.
 
 pub mod capture;
+pub mod closed_loop;
 pub mod display;
 pub mod events;
 pub mod experiment;
@@ -84,6 +85,8 @@ pub struct RunRequest {
     pub progress: bool,
     /// A lockstepped simulated MCU (`dry-run --fast`); the link's clock is its virtual time.
     pub pace: Option<Arc<Lockstep>>,
+    /// Re-plan the transit from the live angles (`--closed-loop`).
+    pub closed_loop: Option<crate::closed_loop::LoopConfig>,
 }
 
 /// What a run talks to, chosen by its caller: `run` passes the rig's serial

@@ -47,6 +47,9 @@ pub struct Summary {
     pub timing: Timing,
     /// The link as the simulated MCU saw it (dry-run on the built-in MCU).
     pub mcu_link: Option<McuLink>,
+    /// The closed loop's re-plans (`--closed-loop`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closed_loop: Option<super::closed_loop::ClosedLoopSummary>,
 }
 
 /// The link as the simulated MCU saw it, (`mcu_link` in `summary.json` of a
@@ -174,8 +177,11 @@ pub struct Inputs<'a> {
     pub filter: ReplayOptions,
     /// The rig model.
     pub model: &'a Model,
-    /// The profile.
+    /// The profile the reel was commanded (with the closed loop: the plan,
+    /// then each re-plan from its cut).
     pub profile: &'a dyn Profile,
+    /// With the closed loop: the plan it started from (drawn beside the realised one).
+    pub original: Option<&'a dyn Profile>,
     /// Reel steps per metre (the MCU's).
     pub steps_per_m: f64,
     /// L1 at reel position 0 [m]: the profile's start (placed by hand) or
@@ -362,6 +368,20 @@ fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyho
     }
     if !reel.t_orbits.is_empty() {
         series.push(reel);
+    }
+    if let Some(p) = inp.original {
+        let tf = p.duration_s();
+        let n = 400;
+        let t: Vec<f64> = (0..=n).map(|k| tf * f64::from(k) / f64::from(n)).collect();
+        series.push(Series {
+            label: "plan before the re-plans".into(),
+            dash: Some(Dash::Dotted),
+            t_orbits: t.iter().map(|t| t / period).collect(),
+            l1_over_l: t.iter().map(|&t| p.at(t).l1_m / l).collect(),
+            theta1_deg: vec![f64::NAN; t.len()],
+            theta2_deg: vec![f64::NAN; t.len()],
+            ..Series::default()
+        });
     }
     let mut cam = Series {
         label: "camera (zero-phase)".into(),

@@ -14,6 +14,7 @@ use tokio::sync::{mpsc, oneshot, watch};
 use tracing::{error, info, warn};
 
 use super::capture::{self, CaptureReport, CaptureRow, Shared};
+use super::closed_loop::ClosedLoop;
 use super::display::{self, Status};
 use super::events::EventsFile;
 use super::experiment::{verify, write_commanded, write_run_toml, RunMeta};
@@ -75,7 +76,7 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
 
     let names = (ep.link_name.as_str(), ep.camera_name.as_str());
     let started = before_motion(req, dir, ep.link, names, ready_rx, &stop_rx, &status_tx).await;
-    let (mut rig, plan, l0, spm) = match started {
+    let (mut rig, plan, l0, spm, closed) = match started {
         Ok(v) => v,
         Err(e) => {
             let placing = e.chain().any(|c| c.is::<PlacementFailed>());
@@ -105,7 +106,8 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
 
     // 4..8: spin-up, release, transit, observe, stop, in the streamer task.
     let clock = rig.clock();
-    let estimator = tokio::spawn(estimate(live_rx, status_tx.clone(), clock.clone()));
+    let tap = closed.as_ref().map(ClosedLoop::frames);
+    let estimator = tokio::spawn(estimate(live_rx, status_tx.clone(), clock.clone(), tap));
     let cfg = req.rig.stream_config();
     // The experiment on the rig's clock, spin-up to rest (even if it ends early).
     let rig_s = plan.motion.duration_s();
@@ -196,6 +198,18 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     // Spin-up to the last frame recorded and logged.
     let wall_s = wall_start.elapsed().as_secs_f64();
     let latency = estimator.await.unwrap_or_default();
+    // The loop's thread ends once the estimator (its frames' source) has.
+    let executed = match closed.map(ClosedLoop::finish) {
+        Some(Ok((executed, figures))) => {
+            summary.closed_loop = Some(figures);
+            Some(executed)
+        }
+        Some(Err(e)) => {
+            warn!(error = %format!("{e:#}"), "the closed loop's records are incomplete");
+            None
+        }
+        None => None,
+    };
     let clock_hz = f64::from(rig.info.clock_hz);
     drop(rig);
     drop(status_tx);
@@ -212,7 +226,11 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
             tether_m: Some(req.rig.l_m()),
         },
         model: &model,
-        profile: &req.profile,
+        // What the reel was commanded: with the closed loop, the re-plans from their cuts.
+        profile: executed
+            .as_ref()
+            .map_or(&req.profile as &dyn Profile, |e| e as &dyn Profile),
+        original: executed.as_ref().map(|_| &req.profile as &dyn Profile),
         steps_per_m: spm,
         reel_zero_l1_m: l0,
         observe_s: req.rig.observe_s(),
@@ -229,7 +247,8 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
 }
 
 /// States 1-3: connect, verify, slider. Nothing moves here. Returns the
-/// checked step plan (streamed as it is), L1 at reel position 0 and the reel's steps per metre.
+/// checked step plan (streamed as it is), L1 at reel position 0, the reel's
+/// steps per metre, and the closed loop when asked for (its re-plans wired to the stream).
 async fn before_motion<L: MotionLink>(
     req: &RunRequest,
     dir: &RunDir,
@@ -238,7 +257,7 @@ async fn before_motion<L: MotionLink>(
     camera_ready: oneshot::Receiver<anyhow::Result<()>>,
     stop: &watch::Receiver<bool>,
     status: &watch::Sender<Status>,
-) -> anyhow::Result<(Rig<L>, StreamReport, f64, f64)> {
+) -> anyhow::Result<(Rig<L>, StreamReport, f64, f64, Option<ClosedLoop>)> {
     let rig = Rig::connect_with(link, req.pace.clone())
         .await
         .with_context(|| format!("no handshake with the motion controller on {link_name}"))?;
@@ -275,6 +294,20 @@ async fn before_motion<L: MotionLink>(
     let plan = rig.plan(&req.profile, &cfg, 0).map_err(|e| refused(e.into()))?;
     let spm = f64::from(rig.info.axes[0].steps_per_unit);
     let mut rig = rig;
+    let closed = match req.closed_loop {
+        Some(loop_cfg) => {
+            let (closed, replacements) =
+                ClosedLoop::start(&req.rig, &req.profile, loop_cfg, rig.clock(), dir).map_err(refused)?;
+            rig.accept_replacements(replacements);
+            info!(
+                period_s = loop_cfg.replan_period_s,
+                lead_s = loop_cfg.cut_lead_s,
+                "closed loop: re-planning from the live angles"
+            );
+            Some(closed)
+        }
+        None => None,
+    };
     phase(status, Phase::Slider, None);
     // Ctrl-C while placing: the homing or move is dropped and both axes halt.
     let mut stopped = stop.clone();
@@ -295,7 +328,7 @@ async fn before_motion<L: MotionLink>(
     let l0 = placed.map_err(|e| e.context(PlacementFailed))?;
     write_commanded(dir, &req.profile, &cfg, spm, l0)?;
     anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
-    Ok((rig, plan, l0, spm))
+    Ok((rig, plan, l0, spm, closed))
 }
 
 /// Phase 3, placing the rig: the slider homed and moved to R, the reel

@@ -4,9 +4,10 @@
 use std::sync::Arc;
 
 use tokio::sync::{mpsc, watch};
-use tracing::info;
+use tracing::{info, warn};
 
 use super::capture::{CaptureRow, RunClock, Shared};
+use super::closed_loop::LoopFrame;
 use super::display::Status;
 use super::outcome::{AbortReason, RunStatus};
 use super::phases::{self, Event, Phase, Schedule};
@@ -77,6 +78,25 @@ pub(super) fn event_handler(
             on_phase(&status, &report, &mut plan, Event::OperatorStop);
         }
         StreamEvent::Steady { measured_radps } => info!(measured_radps, "table at a steady rate"),
+        StreamEvent::Replaced {
+            cut_clock,
+            last_step_clock,
+            position,
+            segments,
+        } => {
+            let at = |c: u64| report.as_ref().map_or(f64::NAN, |r| r.run_time_s(c as f64));
+            info!(
+                cut_s = at(cut_clock),
+                last_kept_step_s = at(last_step_clock),
+                position,
+                segments,
+                "a closed-loop re-plan took over the reel"
+            );
+        }
+        StreamEvent::ReplaceRefused { cut_clock } => {
+            let cut_s = report.as_ref().map_or(f64::NAN, |r| r.run_time_s(cut_clock as f64));
+            warn!(cut_s, "the MCU refused a re-plan as too late: the plan runs on");
+        }
         StreamEvent::ActionRan {
             action,
             scheduled,
@@ -134,11 +154,20 @@ pub(super) async fn estimate(
     mut rx: mpsc::Receiver<CaptureRow>,
     status: watch::Sender<Status>,
     clock: Clock,
+    closed_loop: Option<std::sync::mpsc::Sender<LoopFrame>>,
 ) -> Vec<f64> {
     let (mut e1, mut e2) = (LiveEstimator::new(0.5, 1e-6), LiveEstimator::new(0.5, 1e-6));
     let mut latency = Vec::new();
     while let Some(r) = rx.recv().await {
         let t = r.track.t_s;
+        if let Some(tx) = &closed_loop {
+            // Never blocks; a loop that has ended just stops listening.
+            let _ = tx.send(LoopFrame {
+                t_s: t,
+                theta_rad: r.raw,
+                exposure_host_s: r.exposure_host_s,
+            });
+        }
         let a = e1.update(t, r.raw[0]);
         let b = e2.update(t, r.raw[1]);
         latency.push(clock.now_s() - r.exposure_host_s);

@@ -132,6 +132,21 @@ impl AxisStream {
         }
     }
 
+    /// After the MCU replaced everything after a cut (`Replaced`): nothing
+    /// pending is sent, the MCU holds only the segments up to its last kept
+    /// step at `last_step_clock`, and `plan` (counting from that step) follows.
+    pub fn replace_after(&mut self, last_step_clock: u64, plan: &StepPlan) {
+        self.pending.clear();
+        let before = self.in_mcu.len();
+        self.in_mcu.retain(|&end| end <= last_step_clock);
+        if self.in_mcu.len() < before {
+            // The segment the cut went through: kept up to its last step.
+            self.in_mcu.push_back(last_step_clock);
+        }
+        self.last_sent_end = last_step_clock;
+        self.append(plan);
+    }
+
     /// The least time a full MCU queue covers anywhere in what is pending
     /// [ticks]: the longest host stall the queue can bridge on this plan
     /// (infinite when the whole rest fits in the queue).

@@ -35,6 +35,22 @@ pub enum StreamEvent {
         /// Rate [rad/s].
         measured_radps: f64,
     },
+    /// A closed-loop re-plan took over the reel from its cut.
+    Replaced {
+        /// The cut [ticks].
+        cut_clock: u64,
+        /// The last step kept [ticks].
+        last_step_clock: u64,
+        /// The reel's position after it [steps].
+        position: i32,
+        /// Segments of the re-plan.
+        segments: usize,
+    },
+    /// The MCU refused a re-plan as too late: the plan runs on.
+    ReplaceRefused {
+        /// The cut [ticks].
+        cut_clock: u64,
+    },
 }
 
 /// One telemetry message and when it arrived.

@@ -18,9 +18,11 @@ use crate::lockstep::Lockstep;
 use crate::profile::Profile;
 
 mod homing;
+mod replace;
 mod stream;
 
 pub use homing::Homed;
+pub use replace::{Replacement, Replacements};
 
 /// What the MCU reported in the handshake.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,6 +94,8 @@ pub struct StreamReport {
     pub clock_hz: u32,
     /// The table's planned rotation (times from `shaft.start_clock`).
     pub motion: ShaftMotion,
+    /// L1 at the reel plan's start (its position 0) [m].
+    pub reel_origin_l1_m: f64,
 }
 
 impl StreamReport {
@@ -121,6 +125,8 @@ pub struct Rig<L> {
     clock: Clock,
     /// In a lockstep dry-run: the simulated MCU's virtual clock and horizon.
     pace: Option<Arc<Lockstep>>,
+    /// Closed-loop re-plans of the reel for the next stream.
+    replacements: Option<Replacements>,
 }
 
 impl<L: MotionLink> Rig<L> {
@@ -192,6 +198,7 @@ impl<L: MotionLink> Rig<L> {
             sync: ClockSync::new(f64::from(info.clock_hz), 32),
             clock,
             pace,
+            replacements: None,
         };
         // Spread the first samples over 0.2 s: a slope fitted over a few
         // milliseconds would put the MCU clock estimate off by many ms a second later.
@@ -271,6 +278,7 @@ impl<L: MotionLink> Rig<L> {
             reel: segments(&step_times(reel_n, tf, STEP_DT_S), reel_start, hz),
             clock_hz: self.info.clock_hz,
             motion: shaft,
+            reel_origin_l1_m: l0,
         };
         check_limits("reel", &report.reel, &reel_caps, hz)?;
         check_limits("main shaft", &report.shaft, &shaft_caps, hz)?;

@@ -43,9 +43,15 @@ pub struct StepPlan {
 /// Step times of `n(t)` over `[0, duration_s]`, sampled every `dt_s`:
 /// `(t [s], +1 | -1)` at each half-integer crossing, in order.
 pub fn step_times(n: impl Fn(f64) -> f64, duration_s: f64, dt_s: f64) -> Vec<(f64, i8)> {
+    let pos = n(0.0).round() as i64;
+    step_times_from(n, duration_s, dt_s, pos)
+}
+
+/// As [`step_times`], from an axis at position `pos` at t = 0 (a re-plan
+/// taking over from where the kept steps left the axis).
+pub fn step_times_from(n: impl Fn(f64) -> f64, duration_s: f64, dt_s: f64, mut pos: i64) -> Vec<(f64, i8)> {
     let steps = (duration_s / dt_s).ceil().max(1.0) as usize;
     let mut out = Vec::new();
-    let mut pos = n(0.0).round() as i64;
     let mut prev = (0.0, n(0.0));
     for k in 1..=steps {
         let t = (k as f64 * dt_s).min(duration_s);

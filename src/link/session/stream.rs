@@ -3,10 +3,12 @@
 
 use std::time::Duration;
 
-use firmware_protocol::message::{Action, Axis, HostMessage, McuMessage};
+use firmware_protocol::message::{Action, Axis, HostMessage, McuMessage, RefuseReason};
 
+use super::replace::{replaced_plan, InFlight};
 use super::{
-    refused, shutdown, Release, Rig, StreamConfig, StreamEnd, StreamEvent, StreamReport, StreamStats, Telemetry,
+    refused, shutdown, Release, Replacement, Replacements, Rig, StreamConfig, StreamEnd, StreamEvent, StreamReport,
+    StreamStats, Telemetry,
 };
 use crate::link::axes::{spin_down_plan, AxisStream};
 use crate::link::{LinkError, MotionLink};
@@ -105,6 +107,11 @@ impl<L: MotionLink> Rig<L> {
         };
         let mut release_pending = true;
         let mut steady = false;
+        // Closed loop: the re-plans' source, the one in flight, and the reel's
+        // origin (L1 and MCU position at its plan's start, from the first telemetry).
+        let mut replacements = self.replacements.take();
+        let mut in_flight: Option<InFlight> = None;
+        let mut reel_origin: Option<(f64, i32)> = None;
         let mut tick = tokio::time::interval(Duration::from_millis(if self.pace.is_some() { 1 } else { 2 }));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
@@ -163,14 +170,20 @@ impl<L: MotionLink> Rig<L> {
                 }
                 // The lookahead is host time: on a faster-than-real-time MCU clock it covers more ticks.
                 let (ahead, margin) = (cfg.lookahead_s * rate, 0.05 * rate);
-                for a in [&mut shaft, &mut reel] {
+                // While a replacement is in flight the reel waits for the MCU's answer.
+                let streams: &mut [&mut AxisStream] = if in_flight.is_some() {
+                    &mut [&mut shaft]
+                } else {
+                    &mut [&mut shaft, &mut reel]
+                };
+                for a in streams.iter_mut() {
                     for msg in a.due(now, ahead, margin) {
                         self.link.send(msg).await?;
                         stats.segments_sent += 1;
                     }
                 }
                 let end = shaft.end_clock().max(reel.end_clock());
-                if shaft.done() && reel.done() && now > end as f64 + 0.05 * hz {
+                if shaft.done() && reel.done() && in_flight.is_none() && now > end as f64 + 0.05 * hz {
                     if self.pace.is_none() {
                         break;
                     }
@@ -190,9 +203,29 @@ impl<L: MotionLink> Rig<L> {
             }
             tokio::select! {
                 at = tick.tick() => stats.lateness_s.push(at.elapsed().as_secs_f64()),
+                Some(r) = next_replacement(&mut replacements) => {
+                    let busy = in_flight.is_some() || reel_origin.is_none() || end_kind != StreamEnd::Completed;
+                    in_flight = self.start_replacement(r, &report, busy).await?;
+                }
                 r = self.link.recv() => match r? {
                     (McuMessage::Shutdown { reason, clock }, _) => return Err(shutdown(reason, clock)),
+                    (McuMessage::Refused { command: REPLACE_AFTER, reason: RefuseReason::TooLate, .. }, _)
+                        if in_flight.is_some() =>
+                    {
+                        let f = in_flight.take().expect("checked");
+                        let _ = f.reply.send(false);
+                        on_event(StreamEvent::ReplaceRefused { cut_clock: f.cut_clock });
+                    }
                     (McuMessage::Refused { seq, command, reason }, _) => return Err(refused(seq, command, reason)),
+                    (McuMessage::Replaced { axis: Axis::Reel, last_step_clock, position }, _) => {
+                        let (Some(f), Some(origin)) = (in_flight.take(), reel_origin) else {
+                            return Err(LinkError::Protocol("a Replaced the host did not ask for".into()));
+                        };
+                        let caps = self.info.axes[0];
+                        let segments = replaced_plan(&f, last_step_clock, position, origin, &report, &mut reel, &caps)?;
+                        let _ = f.reply.send(true);
+                        on_event(StreamEvent::Replaced { cut_clock: f.cut_clock, last_step_clock, position, segments });
+                    }
                     (McuMessage::ActionRan { action, scheduled, clock }, _) => {
                         on_event(StreamEvent::ActionRan { action, scheduled, clock });
                         if action == RELEASE && scheduled > 0 {
@@ -219,6 +252,9 @@ impl<L: MotionLink> Rig<L> {
                         }
                     }
                     (McuMessage::Telemetry { clock, position, queue_depth, faults, clamp_hold, .. }, at) => {
+                        if clock < report.reel.start_clock {
+                            reel_origin.get_or_insert((report.reel_origin_l1_m, position[0]));
+                        }
                         shaft_log.push_back((clock, position[1]));
                         while shaft_log.len() > 256 {
                             shaft_log.pop_front();
@@ -237,6 +273,9 @@ impl<L: MotionLink> Rig<L> {
                 _ = stop.changed() => {}
             }
         }
+        if let Some(f) = in_flight.take() {
+            let _ = f.reply.send(false);
+        }
         if !finishing {
             self.finish().await?;
         }
@@ -251,6 +290,17 @@ impl<L: MotionLink> Rig<L> {
             .send(HostMessage::ConfigureTelemetry { period_ticks: 0 })
             .await?;
         self.link.send(schedule(0, Action::EnableDrivers { on: false })).await
+    }
+}
+
+/// `ReplaceAfter`'s command index (spec section 4.1).
+const REPLACE_AFTER: u8 = 12;
+
+/// The next re-plan, or never without a source.
+async fn next_replacement(r: &mut Option<Replacements>) -> Option<Replacement> {
+    match r {
+        Some(rx) => rx.recv().await,
+        None => std::future::pending().await,
     }
 }
 
