@@ -1,0 +1,135 @@
+//! A closed-loop re-plan through the stream, against the simulated firmware
+//! over its pty: the reel follows the new profile from the cut on, and a
+//! re-plan whose cut has passed is refused by the MCU and leaves the plan running.
+
+use firmware_core::FirmwareConfig;
+use hil_sim::runtime::{Faults, Record, Sim};
+use tetherlab::link::serial::SerialLink;
+use tetherlab::link::session::{Replacement, Rig, StreamConfig, StreamEnd, StreamEvent, StreamReport};
+use tetherlab::plan::Spliced;
+use tetherlab::profile::{Profile, SampledProfile};
+
+const HZ: f64 = 1e6;
+const SPM: f64 = 40_000.0;
+
+/// Hermite cubic from (l0, v0) to (l1, 0) over `tf_s`.
+fn cubic(l0: f64, v0: f64, l1: f64, tf_s: f64) -> SampledProfile {
+    let t: Vec<f64> = (0..=80).map(|i| tf_s * f64::from(i) / 80.0).collect();
+    let (a, b) = (
+        3.0 * (l1 - l0) / (tf_s * tf_s) - 2.0 * v0 / tf_s,
+        -2.0 * (l1 - l0) / (tf_s * tf_s * tf_s) + v0 / (tf_s * tf_s),
+    );
+    let l = t.iter().map(|&t| l0 + v0 * t + a * t * t + b * t * t * t).collect();
+    let v = t.iter().map(|&t| v0 + 2.0 * a * t + 3.0 * b * t * t).collect();
+    let acc = t.iter().map(|&t| 2.0 * a + 6.0 * b * t).collect();
+    SampledProfile::from_knots(t, l, Some(v), Some(acc))
+}
+
+fn cfg() -> StreamConfig {
+    StreamConfig {
+        spin_up_s: 1.0,
+        settle_s: 0.5,
+        observe_s: 0.3,
+        ..StreamConfig::default()
+    }
+}
+
+/// Largest |executed - commanded| reel error [steps] over the transit.
+fn reel_error(rec: &Record, report: &StreamReport, p: &dyn Profile) -> f64 {
+    let l0 = p.at(0.0).l1_m;
+    let mut worst: f64 = 0.0;
+    let mut before = 0;
+    for &(clock, pos) in &rec.steps[0] {
+        let t = (clock as f64 - report.reel.start_clock as f64) / HZ;
+        let c = (p.at(t.clamp(0.0, p.duration_s())).l1_m - l0) * SPM;
+        worst = worst.max((f64::from(before) - c).abs()).max((f64::from(pos) - c).abs());
+        before = pos;
+    }
+    worst
+}
+
+/// Streams `plan`, handing over a re-plan from `cut_s` on once telemetry
+/// reaches `send_at_s` (run time); returns the record, the report and the MCU's answer.
+async fn stream_with_replacement(
+    plan: &SampledProfile,
+    rest: SampledProfile,
+    cut_s: f64,
+    send_at_s: f64,
+) -> (Record, StreamReport, bool, Vec<String>) {
+    let sim = Sim::start(FirmwareConfig::paper_rig(), Faults::default()).expect("pty");
+    let link = SerialLink::open(&sim.device).expect("open");
+    let mut rig = Rig::connect(link).await.expect("handshake");
+    let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+    rig.accept_replacements(rx);
+    let (reply, answer) = std::sync::mpsc::channel();
+    let mut pending = Some(Replacement {
+        cut_s,
+        profile: rest,
+        reply,
+    });
+    let mut start_clock = None;
+    let mut seen = Vec::new();
+    let (_keep, stop) = tokio::sync::watch::channel(false);
+    let (report, end, _) = rig
+        .stream_with(plan, &cfg(), stop, &mut |e| match e {
+            StreamEvent::Planned(r) => start_clock = Some(r.reel.start_clock),
+            StreamEvent::Telemetry(t) => {
+                let run_s = start_clock.map_or(f64::NEG_INFINITY, |c| (t.clock as f64 - c as f64) / HZ);
+                if run_s >= send_at_s {
+                    if let Some(r) = pending.take() {
+                        tx.send(r).expect("the stream listens");
+                    }
+                }
+            }
+            StreamEvent::Replaced { .. } => seen.push("replaced".to_string()),
+            StreamEvent::ReplaceRefused { .. } => seen.push("refused".to_string()),
+            _ => {}
+        })
+        .await
+        .expect("streams");
+    assert_eq!(end, StreamEnd::Completed);
+    let took = answer.recv().expect("an answer");
+    (sim.stop(), report, took, seen)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_reel_follows_a_re_plan_from_its_cut() {
+    let plan = cubic(0.04, 0.0, 0.36, 2.0);
+    let cut = 1.2;
+    let at = plan.at(cut);
+    // A different rest: it stops at 0.30 m instead of 0.36 m.
+    let rest = cubic(at.l1_m, at.l1dot_mps, 0.30, 2.0 - cut);
+    let (rec, report, took, seen) = stream_with_replacement(&plan, rest.clone(), cut, 0.5).await;
+    assert!(took, "the MCU took the re-plan: {seen:?}");
+    assert_eq!(seen, ["replaced"]);
+    assert!(rec.shutdowns.is_empty(), "{:?}", rec.shutdowns);
+    let spliced = Spliced {
+        before: &plan,
+        after: &rest,
+        t0_s: cut,
+    };
+    let worst = reel_error(&rec, &report, &spliced);
+    let final_pos = rec.steps[0].last().map(|s| s.1).expect("moved");
+    eprintln!("re-plan at {cut} s: executed within {worst:.2} steps of plan-then-re-plan, final position {final_pos}");
+    assert!(worst <= 1.5, "{worst} steps off the spliced profile");
+    assert_eq!(final_pos, ((0.30 - 0.04) * SPM).round() as i32);
+    assert!(
+        reel_error(&rec, &report, &plan) > 1000.0,
+        "it did not follow the old plan"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_re_plan_whose_cut_has_passed_is_refused_and_the_plan_runs_on() {
+    let plan = cubic(0.04, 0.0, 0.36, 2.0);
+    let at = plan.at(0.2);
+    let rest = cubic(at.l1_m, at.l1dot_mps, 0.30, 1.8);
+    // Sent at 0.8 s of the transit for a cut at 0.2 s.
+    let (rec, report, took, seen) = stream_with_replacement(&plan, rest, 0.2, 0.8).await;
+    assert!(!took);
+    assert_eq!(seen, ["refused"]);
+    assert!(rec.shutdowns.is_empty(), "{:?}", rec.shutdowns);
+    let worst = reel_error(&rec, &report, &plan);
+    assert!(worst <= 1.0, "{worst} steps off the plan");
+    assert_eq!(rec.steps[0].last().map(|s| s.1), Some(12_800));
+}

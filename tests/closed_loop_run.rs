@@ -1,0 +1,204 @@
+//! `tetherlab dry-run --closed-loop` end to end, in real time on the
+//! simulated rig (tetherlab-sim on a pty, its camera on a socket): a rig
+//! that is not the model (friction x2, inclination +0.5 deg, masses +-10 %)
+//! released misaligned, against the same run open loop; the records; the
+//! replay's figure; and the refusals. Needs `cargo test --workspace`.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use common::{short_config, tetherlab};
+
+fn run_dir(out: &Output) -> PathBuf {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("run directory: "))
+        .unwrap_or_else(|| {
+            panic!(
+                "no run directory in\n{stdout}\n{}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    PathBuf::from(line)
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).expect("JSON")
+}
+
+fn dry_run(tmp: &Path, config: &Path, profile: &Path, name: &str, extra: &[&str]) -> PathBuf {
+    let truth = tmp.join("truth.toml");
+    std::fs::write(
+        &truth,
+        "model = \"rig\"\ndamping_ratio = 0.0394\nphi_deg = 12.5\nm1_kg = 0.099\nm2_kg = 0.081\n",
+    )
+    .expect("write");
+    let runs = tmp.join("runs");
+    let mut args = vec![
+        "dry-run",
+        "--config",
+        config.to_str().expect("utf-8"),
+        "--profile",
+        profile.to_str().expect("utf-8"),
+        "--sim-params",
+        truth.to_str().expect("utf-8"),
+        "--sim-release-theta1-rad",
+        "0.03",
+        "--sim-release-theta2-rad",
+        "-0.03",
+        "--runs-dir",
+        runs.to_str().expect("utf-8"),
+        "--name",
+        name,
+    ];
+    args.extend_from_slice(extra);
+    let out = tetherlab(&args);
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    run_dir(&out)
+}
+
+#[test]
+fn a_closed_loop_dry_run_re_plans_from_the_camera_and_leaves_less_libration_than_open_loop() {
+    let sim = Path::new(env!("CARGO_BIN_EXE_tetherlab")).with_file_name("tetherlab-sim");
+    assert!(
+        sim.is_file(),
+        "{} is missing: run `cargo test --workspace`",
+        sim.display()
+    );
+    let tmp = tempfile::tempdir().expect("tmp");
+    let config = short_config(tmp.path(), 1.0);
+    let plan = tmp.path().join("descent.csv");
+    let out = tetherlab(&[
+        "plan",
+        "--model",
+        "rig",
+        "--direction",
+        "descent",
+        "--tf-orbits",
+        "0.6",
+        "--terminal",
+        "all",
+        "--out",
+        plan.to_str().expect("utf-8"),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    let open = dry_run(tmp.path(), &config, &plan, "open", &[]);
+    let closed = dry_run(tmp.path(), &config, &plan, "closed", &["--closed-loop"]);
+    let (so, sc) = (summary(&open), summary(&closed));
+    assert_eq!(sc["status"], "completed");
+    assert!(so.get("closed_loop").is_none());
+    let cl = &sc["closed_loop"];
+    let n = |k: &str| cl[k].as_u64().unwrap_or_else(|| panic!("closed_loop.{k} in {cl}"));
+    let accepted = n("accepted");
+    assert!(accepted >= 10, "{cl}");
+    assert_eq!(
+        n("replans"),
+        accepted + n("late") + n("failed") + n("rejected") + n("not_delivered")
+    );
+    let p99 = cl["solve_ms"][1].as_f64().expect("solve p99");
+    assert!(p99 > 0.0 && p99.is_finite(), "{cl}");
+    // Every re-plan is a line of replans.jsonl; those in force carry their profile.
+    let text = std::fs::read_to_string(closed.join("replans.jsonl")).expect("replans.jsonl");
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    assert_eq!(lines.len() as u64, n("replans"));
+    for l in &lines {
+        assert!(
+            l["at_s"].is_number() && l["cut_s"].is_number() && l["solve_ms"].is_number(),
+            "{l}"
+        );
+        assert_eq!(l["estimate"]["angles"].as_array().map(Vec::len), Some(4), "{l}");
+        if l["outcome"] == "accepted" {
+            let t = l["profile"]["t_s"].as_array().expect("profile");
+            assert_eq!(t[0].as_f64(), l["cut_s"].as_f64());
+        }
+    }
+    // The reel followed what it was commanded, re-plans included.
+    let reel_err = sc["reel"]["max_error_steps"].as_f64().expect("reel");
+    assert!(reel_err <= 1.5, "{reel_err}");
+    // Against the same rig open loop, both residual amplitudes (camera, zero-phase) are smaller.
+    let amp = |s: &serde_json::Value, j: usize| s["residual_amplitude_rad"][j].as_f64().expect("amplitude");
+    eprintln!(
+        "residual amplitude open [{:.1}, {:.1}] mrad, closed [{:.1}, {:.1}] mrad; {accepted} re-plans in force, solve p99 {p99:.1} ms",
+        amp(&so, 0) * 1e3,
+        amp(&so, 1) * 1e3,
+        amp(&sc, 0) * 1e3,
+        amp(&sc, 1) * 1e3
+    );
+    for j in 0..2 {
+        assert!(
+            amp(&sc, j) < 0.8 * amp(&so, j),
+            "th{}: {} vs {}",
+            j + 1,
+            amp(&sc, j),
+            amp(&so, j)
+        );
+    }
+    // The replay of the run draws the realised profile against the original.
+    let replay = tmp.path().join("replay");
+    let out = tetherlab(&[
+        "replay",
+        closed.to_str().expect("utf-8"),
+        "--out",
+        replay.to_str().expect("utf-8"),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains(&format!("closed loop: {accepted} re-plans in force")));
+    let png = std::fs::read(replay.join("profile.png")).expect("profile.png");
+    assert!(png.starts_with(b"\x89PNG") && png.len() > 20_000);
+}
+
+#[test]
+fn the_closed_loop_refuses_virtual_time_and_a_profile_that_does_not_end_where_the_model_does() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let plan = tmp.path().join("short.csv");
+    // Rest to rest within the reel's limits, but it stops at 0.30 m.
+    let mut csv = String::from("t_s,L1_m,L1dot_mps,L1ddot_mps2\n");
+    for k in 0..=60 {
+        let (t, tf, d) = (f64::from(k) * 0.05, 3.0, 0.26);
+        let s = t / tf;
+        let l = 0.04 + d * (3.0 * s * s - 2.0 * s * s * s);
+        let v = d * (6.0 * s - 6.0 * s * s) / tf;
+        let a = d * (6.0 - 12.0 * s) / (tf * tf);
+        csv.push_str(&format!("{t},{l},{v},{a}\n"));
+    }
+    std::fs::write(&plan, csv).expect("write");
+    let fast = tetherlab(&[
+        "dry-run",
+        "--profile",
+        plan.to_str().expect("utf-8"),
+        "--closed-loop",
+        "--fast",
+    ]);
+    let err = String::from_utf8_lossy(&fast.stderr);
+    assert!(
+        !fast.status.success() && err.contains("--closed-loop runs in real time"),
+        "{err}"
+    );
+    let runs = tmp.path().join("runs");
+    let out = tetherlab(&[
+        "dry-run",
+        "--profile",
+        plan.to_str().expect("utf-8"),
+        "--closed-loop",
+        "--runs-dir",
+        runs.to_str().expect("utf-8"),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("--closed-loop: the profile runs from L1 = 0.0400 m to 0.3000 m") && err.contains("0.3600 m"),
+        "{err}"
+    );
+}
