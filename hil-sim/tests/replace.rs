@@ -120,16 +120,20 @@ async fn the_reel_follows_a_re_plan_from_its_cut() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_re_plan_whose_cut_has_passed_is_refused_and_the_plan_runs_on() {
+async fn a_re_plan_too_close_to_its_cut_is_not_sent_and_the_plan_runs_on() {
     let plan = cubic(0.04, 0.0, 0.36, 2.0);
-    let at = plan.at(0.2);
-    let rest = cubic(at.l1_m, at.l1dot_mps, 0.30, 1.8);
-    // Sent at 0.8 s of the transit for a cut at 0.2 s.
-    let (rec, report, took, seen) = stream_with_replacement(&plan, rest, 0.2, 0.8).await;
-    assert!(!took);
-    assert_eq!(seen, ["refused"]);
-    assert!(rec.shutdowns.is_empty(), "{:?}", rec.shutdowns);
-    let worst = reel_error(&rec, &report, &plan);
-    assert!(worst <= 1.0, "{worst} steps off the plan");
-    assert_eq!(rec.steps[0].last().map(|s| s.1), Some(12_800));
+    // Sent at 0.8 s of the transit for a cut at 0.2 s (passed), and for one
+    // at 0.85 s (under MIN_CUT_AHEAD_S ahead: the kept steps would run out
+    // before the new ones arrived).
+    for cut in [0.2, 0.85] {
+        let at = plan.at(cut);
+        let rest = cubic(at.l1_m, at.l1dot_mps, 0.30, 2.0 - cut);
+        let (rec, report, took, seen) = stream_with_replacement(&plan, rest, cut, 0.8).await;
+        assert!(!took);
+        assert!(seen.is_empty(), "{seen:?}");
+        assert!(rec.shutdowns.is_empty(), "{:?}", rec.shutdowns);
+        let worst = reel_error(&rec, &report, &plan);
+        assert!(worst <= 1.0, "{worst} steps off the plan");
+        assert_eq!(rec.steps[0].last().map(|s| s.1), Some(12_800));
+    }
 }

@@ -71,7 +71,7 @@ impl Default for LoopConfig {
         Self {
             replan_period_s: 0.1,
             intervals: 20,
-            cut_lead_s: 0.05,
+            cut_lead_s: 0.15,
             min_left_s: 0.4,
             observer_window_s: 0.5,
             diff_window_s: 0.2,

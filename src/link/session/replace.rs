@@ -25,6 +25,17 @@ pub struct Replacement {
     pub reply: std::sync::mpsc::Sender<bool>,
 }
 
+/// The least time from sending `ReplaceAfter` to its cut [s of MCU time].
+///
+/// The MCU keeps the steps up to the cut, with their `more` flags, and the
+/// new segments go out only when its `Replaced` is back: if that round trip
+/// takes longer than the kept steps last, the reel underruns and the run
+/// aborts. The MCU refuses a cut under 1 ms ahead; the host wants much more:
+/// a re-plan cut closer than this is not sent (its plan runs on). Measured
+/// here beside two busy loops: a cut 2 ms ahead underran; the stream's own
+/// lateness stays under 10 ms, and a stall of the whole VM reached 100 ms.
+pub const MIN_CUT_AHEAD_S: f64 = 0.1;
+
 /// Where re-plans come from; set before streaming with [`Rig::accept_replacements`].
 pub type Replacements = mpsc::UnboundedReceiver<Replacement>;
 
@@ -50,12 +61,20 @@ impl<L: MotionLink> Rig<L> {
         report: &StreamReport,
         busy: bool,
     ) -> Result<Option<InFlight>, LinkError> {
-        if busy || r.cut_s <= 0.0 {
+        let hz = f64::from(self.info.clock_hz);
+        let cut_clock = report.reel.start_clock + (r.cut_s.max(0.0) * hz) as u64;
+        let rate = self.fit().map_or(hz, |f| f.1);
+        let too_close = (cut_clock as f64) < self.mcu_now() + MIN_CUT_AHEAD_S * rate;
+        if busy || r.cut_s <= 0.0 || too_close {
+            if too_close && !busy {
+                tracing::warn!(
+                    cut_s = r.cut_s,
+                    "a re-plan came too close to its cut to be handed over safely: the plan runs on"
+                );
+            }
             let _ = r.reply.send(false);
             return Ok(None);
         }
-        let hz = f64::from(self.info.clock_hz);
-        let cut_clock = report.reel.start_clock + (r.cut_s * hz) as u64;
         self.link
             .send(HostMessage::ReplaceAfter {
                 axis: Axis::Reel,
