@@ -95,6 +95,27 @@ impl Series {
         }
     }
 
+    /// A profile's L1 / L alone (no angles), at 401 instants of its transit.
+    pub fn l1_of(
+        label: &str,
+        profile: &dyn crate::profile::Profile,
+        l_m: f64,
+        orbit_period_s: f64,
+        dash: Dash,
+    ) -> Self {
+        let tf = profile.duration_s();
+        let t: Vec<f64> = (0..=400).map(|k| tf * f64::from(k) / 400.0).collect();
+        Self {
+            label: label.to_owned(),
+            t_orbits: t.iter().map(|t| t / orbit_period_s).collect(),
+            l1_over_l: t.iter().map(|&t| profile.at(t).l1_m / l_m).collect(),
+            theta1_deg: vec![f64::NAN; t.len()],
+            theta2_deg: vec![f64::NAN; t.len()],
+            tension_n: Vec::new(),
+            dash: Some(dash),
+        }
+    }
+
     /// The same with its line style fixed.
     pub fn with_dash(mut self, dash: Dash) -> Self {
         self.dash = Some(dash);

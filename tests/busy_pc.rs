@@ -10,8 +10,10 @@
 
 mod common;
 
+use common::{run_dir, summary};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -44,17 +46,6 @@ fn dry_run(dir: &Path, name: &str, extra: &[&str]) -> Command {
     c
 }
 
-fn run_dir(out: &Output) -> PathBuf {
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let line = stdout.lines().find_map(|l| l.strip_prefix("run directory: "));
-    PathBuf::from(line.unwrap_or_else(|| {
-        panic!(
-            "no run directory in\n{stdout}\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        )
-    }))
-}
-
 /// What a failed run leaves to explain it: the simulator's log (its late
 /// passes), the daemon's warnings and errors, and the MCU's view of the link.
 fn diagnosis(dir: &Path) -> String {
@@ -69,10 +60,6 @@ fn diagnosis(dir: &Path) -> String {
         warnings.join("\n"),
         std::fs::read_to_string(dir.join("mcu_link.json")).unwrap_or_default()
     )
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary")).expect("JSON")
 }
 
 /// Two CPU-bound threads at normal priority (one per core) until dropped.

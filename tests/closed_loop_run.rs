@@ -7,27 +7,8 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Output;
 
-use common::{short_config, tetherlab};
-
-fn run_dir(out: &Output) -> PathBuf {
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let line = stdout
-        .lines()
-        .find_map(|l| l.strip_prefix("run directory: "))
-        .unwrap_or_else(|| {
-            panic!(
-                "no run directory in\n{stdout}\n{}",
-                String::from_utf8_lossy(&out.stderr)
-            )
-        });
-    PathBuf::from(line)
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).expect("JSON")
-}
+use common::{run_dir, short_config, summary, tetherlab};
 
 fn dry_run(tmp: &Path, config: &Path, profile: &Path, name: &str, extra: &[&str]) -> PathBuf {
     let truth = tmp.join("truth.toml");

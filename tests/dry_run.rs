@@ -11,7 +11,7 @@ use std::process::{Command, Output};
 use std::sync::Mutex;
 use std::time::Duration;
 
-use common::{descent, short_config, tetherlab};
+use common::{descent, run_dir, short_config, summary, tetherlab};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -27,26 +27,6 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
-
-/// The run directory a run printed.
-fn run_dir(out: &Output) -> PathBuf {
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let line = stdout
-        .lines()
-        .find_map(|l| l.strip_prefix("run directory: "))
-        .unwrap_or_else(|| {
-            panic!(
-                "no run directory in\n{stdout}\n{}",
-                String::from_utf8_lossy(&out.stderr)
-            )
-        });
-    PathBuf::from(line)
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).expect("valid JSON")
 }
 
 /// Every file a completed dry-run leaves in its run directory.

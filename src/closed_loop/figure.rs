@@ -74,17 +74,7 @@ pub fn draw_realised(
             realised.theta2_deg.push(f64::NAN);
         }
     }
-    let n = 400;
-    let ts: Vec<f64> = (0..=n).map(|k| tf * f64::from(k) / f64::from(n)).collect();
-    let original = Series {
-        label: "original plan".into(),
-        dash: Some(Dash::Dashed),
-        t_orbits: ts.iter().map(|t| t / orbit_period_s).collect(),
-        l1_over_l: ts.iter().map(|&t| plan.at(t).l1_m / l_m).collect(),
-        theta1_deg: vec![f64::NAN; ts.len()],
-        theta2_deg: vec![f64::NAN; ts.len()],
-        ..Series::default()
-    };
+    let original = Series::l1_of("original plan", &plan, l_m, orbit_period_s, Dash::Dashed);
     let title = format!(
         "closed loop: realised reel profile against the original plan ({} re-plans in force)",
         cuts.len()

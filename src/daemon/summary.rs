@@ -370,18 +370,7 @@ fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyho
         series.push(reel);
     }
     if let Some(p) = inp.original {
-        let tf = p.duration_s();
-        let n = 400;
-        let t: Vec<f64> = (0..=n).map(|k| tf * f64::from(k) / f64::from(n)).collect();
-        series.push(Series {
-            label: "plan before the re-plans".into(),
-            dash: Some(Dash::Dotted),
-            t_orbits: t.iter().map(|t| t / period).collect(),
-            l1_over_l: t.iter().map(|&t| p.at(t).l1_m / l).collect(),
-            theta1_deg: vec![f64::NAN; t.len()],
-            theta2_deg: vec![f64::NAN; t.len()],
-            ..Series::default()
-        });
+        series.push(Series::l1_of("plan before the re-plans", p, l, period, Dash::Dotted));
     }
     let mut cam = Series {
         label: "camera (zero-phase)".into(),

@@ -29,10 +29,7 @@ pub fn replan(
     intervals: usize,
     warm: Option<(&dyn Profile, f64)>,
 ) -> Result<Plan, PlanError> {
-    let start = std::time::Instant::now();
-    let (problem, p0) = setup(model, req, x0, intervals, warm)?;
-    let sol = sqp::solve(&problem, p0)?;
-    Ok(finish(problem, sol, start))
+    replan_with(model, req, x0, intervals, warm, sqp::solve)
 }
 
 /// As [`replan`], with one SQP iteration instead of a converged solve: the
@@ -47,9 +44,23 @@ pub fn replan_rti(
     intervals: usize,
     warm: Option<(&dyn Profile, f64)>,
 ) -> Result<Plan, PlanError> {
+    replan_with(model, req, x0, intervals, warm, sqp::iterate_once)
+}
+
+/// A solver of one grid from starting controls.
+type GridSolve = fn(&Problem<'_>, DVector<f64>) -> Result<sqp::GridSolution, PlanError>;
+
+fn replan_with(
+    model: &Model,
+    req: &PlanRequest,
+    x0: [f64; 6],
+    intervals: usize,
+    warm: Option<(&dyn Profile, f64)>,
+    solve: GridSolve,
+) -> Result<Plan, PlanError> {
     let start = std::time::Instant::now();
     let (problem, p0) = setup(model, req, x0, intervals, warm)?;
-    let sol = sqp::iterate_once(&problem, p0)?;
+    let sol = solve(&problem, p0)?;
     Ok(finish(problem, sol, start))
 }
 

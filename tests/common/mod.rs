@@ -105,3 +105,21 @@ pub fn descent(dir: &std::path::Path, tf_s: f64) -> std::path::PathBuf {
     tetherlab::profile::write_csv(std::io::BufWriter::new(file), &profile, 201).expect("write");
     p
 }
+
+/// The run directory a `run` or `dry-run` printed (`run directory: ...`).
+pub fn run_dir(out: &Output) -> std::path::PathBuf {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout.lines().find_map(|l| l.strip_prefix("run directory: "));
+    std::path::PathBuf::from(line.unwrap_or_else(|| {
+        panic!(
+            "no run directory in\n{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    }))
+}
+
+/// A run directory's `summary.json`.
+pub fn summary(dir: &std::path::Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("valid JSON")
+}
