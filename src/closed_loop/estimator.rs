@@ -7,8 +7,8 @@
 //! exact for the libration over a window much shorter than its period (the
 //! paper rig's tether swings at about 2.3 rad/s, a period near 2.8 s; the
 //! default window is 0.2 s), so the fit adds no lag at the newest sample; its
-//! error is the next Taylor term, about `omega^2 W^2 / 60` of the peak rate
-//! (0.4 % at 0.2 s). Its noise is large: the slope of a quadratic at the
+//! error is the next Taylor term, about `omega^2 W^2 / 11` of the peak rate
+//! at the window's end (2 % at 0.2 s). Its noise is large: the slope of a quadratic at the
 //! end of its window has a standard deviation of about
 //! `sigma * sqrt(192 / N) / W` for camera noise `sigma` and `N` frames over
 //! `W` (40 mrad/s at 2 mrad, 60 fps, 0.2 s; 41 measured in
@@ -113,17 +113,18 @@ mod tests {
         let mut e = RateEstimator::new(0.2, 0.2);
         for k in 0..=30 {
             let t = k as f64 / 60.0;
-            e.push(t, [0.1 + 0.2 * t - 0.3 * t * t, (7.0 * t).sin() * 0.05]);
+            e.push(t, [0.1 + 0.2 * t - 0.3 * t * t, (2.3 * t).sin() * 0.05]);
         }
         let est = e.estimate().expect("enough samples");
         let t = 0.5;
         assert!((est.t_s - t).abs() < 1e-12);
         assert!((est.angles[0] - (0.1 + 0.2 * t - 0.3 * t * t)).abs() < 1e-12);
         assert!((est.angles[2] - (0.2 - 0.6 * t)).abs() < 1e-10);
-        // A 0.9 s period over a 0.2 s window: the cubic term's error is small.
-        let want = 0.35 * (7.0 * t).cos();
+        // The rig's libration (2.3 rad/s) over 0.2 s: the cubic term's error,
+        // about omega^2 W^2 / 11 = 1.9 % of the peak rate.
+        let want = 0.05 * 2.3 * (2.3 * t).cos();
         assert!(
-            (est.angles[3] - want).abs() < 0.02 * 0.35,
+            (est.angles[3] - want).abs() < 0.03 * 0.05 * 2.3,
             "{} vs {want}",
             est.angles[3]
         );
