@@ -86,7 +86,7 @@ fn main() {
         LoopConfig::default().intervals
     );
     println!(
-        "the whole re-plan (prediction to the cut, re-solve, limit and tension check): p50 {t50:.2} ms, p99 {t99:.2} ms, max {tmax:.2} ms (its lead {:.0} ms)",
+        "the whole re-plan (prediction to the cut, re-solve, limit and tension check; no link here): p50 {t50:.2} ms, p99 {t99:.2} ms, max {tmax:.2} ms (its lead {:.0} ms)",
         LoopConfig::default().cut_lead_s * 1e3
     );
     println!(

@@ -118,6 +118,18 @@ pub const RAMP_TENSION_MARGIN_N: f64 = 1e-3;
 /// ramp keeps them, the gentlest that covers the distance is returned and
 /// the check will say why.
 pub fn reel_constant_speed(model: &Model, direction: Direction, duration_s: f64) -> Result<ConstantSpeed, RampError> {
+    reel_constant_speed_with_margin(model, direction, duration_s, RAMP_TENSION_MARGIN_N)
+}
+
+/// As [`reel_constant_speed`], keeping both tensions at or above `margin_n`
+/// [N] on `model` (a rig that is not quite the model needs more than the
+/// default's rounding margin).
+pub fn reel_constant_speed_with_margin(
+    model: &Model,
+    direction: Direction,
+    duration_s: f64,
+    margin_n: f64,
+) -> Result<ConstantSpeed, RampError> {
     let (a, b) = direction.endpoints_m(model.l_m, model.e_m);
     let Some(amax) = model.reel_accel_mps2 else {
         return ConstantSpeed::new(a, b, duration_s, None);
@@ -128,8 +140,8 @@ pub fn reel_constant_speed(model: &Model, direction: Direction, duration_s: f64)
             margin_m: 0.0,
             max_speed_mps: None,
             max_accel_mps2: None,
-            min_tension_n: Some(RAMP_TENSION_MARGIN_N),
-            min_tension2_n: RAMP_TENSION_MARGIN_N,
+            min_tension_n: Some(margin_n),
+            min_tension2_n: margin_n,
         };
         check_profile(model, p, &limits, CHECK_SAMPLES).is_ok_and(|(v, _)| v.is_empty())
     };

@@ -1,8 +1,8 @@
 //! Issue 14's acceptance: over 200 draws of the mismatch distribution for
 //! each of the paper's six transits, the closed loop's median residual
 //! amplitude of both th1 and th2 is at least 50 % below open-loop optimal's,
-//! and no closed-loop draw breaks a limit or the tension bound (on the true
-//! rig). About 5 minutes on 2 cores: its own test binary, so it has them.
+//! and no draw of any strategy breaks a limit or the tension bound (on the
+//! true rig) or aborts. About 5 minutes on 2 cores: its own test binary, so it has them.
 
 use tetherlab::campaign::{run, summarise, Campaign, Case, Mismatch, Strategy};
 use tetherlab::closed_loop::LoopConfig;
@@ -33,8 +33,16 @@ fn over_200_draws_per_case_the_closed_loop_halves_the_open_loop_residual_with_no
     for (case, r) in &s.closed_over_open {
         assert!(r[0] <= 0.5 && r[1] <= 0.5, "{case}: {r:?}");
     }
-    let closed = outcomes.iter().filter(|o| o.strategy == Strategy::ClosedLoop);
-    let bad: Vec<_> = closed.filter(|o| o.violations > 0 || o.aborted.is_some()).collect();
+    // No run of any strategy breaks a limit or aborts (each executed profile
+    // checked on its true rig from its release).
+    let bad: Vec<_> = outcomes
+        .iter()
+        .filter(|o| o.violations > 0 || o.aborted.is_some())
+        .collect();
     assert!(bad.is_empty(), "{bad:#?}");
+    assert!(outcomes
+        .iter()
+        .filter(|o| o.strategy == Strategy::ClosedLoop)
+        .all(|o| o.replans_accepted > 0));
     assert!(s.accepted());
 }

@@ -3,7 +3,9 @@
 //! release angles, its camera's noise and latency, its link's losses. Four
 //! strategies run the same draw:
 //!
-//! - **constant speed**, ramped at the reel's limit ([`reel_constant_speed`]);
+//! - **constant speed**, ramped as hard as the reel allows while both
+//!   tensions keep the closed loop's margin on the nominal model
+//!   ([`reel_constant_speed_with_margin`]);
 //! - **open-loop optimal** planned on the nominal model;
 //! - **open-loop optimal on the identified model**: planned on the model
 //!   `tetherlab identify` would give for this rig: its friction and
@@ -27,7 +29,7 @@ use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::check::{check_profile_from, reel_constant_speed, Limits, CHECK_SAMPLES};
+use crate::check::{check_profile_from, reel_constant_speed_with_margin, Limits, CHECK_SAMPLES};
 use crate::closed_loop::{run_closed_loop, Camera, Controller, Deadline, LinkFaults, LoopConfig};
 use crate::dynamics::{Model, ModelParams, RigParams};
 use crate::plan::{plan, PlanRequest, Terminal};
@@ -74,7 +76,7 @@ impl Default for Mismatch {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Strategy {
-    /// Constant speed, ramped at the reel's limit.
+    /// Constant speed, ramped within the reel's limit and the tension margin.
     ConstantSpeed,
     /// Optimal, planned on the nominal model.
     OpenLoop,
@@ -192,8 +194,10 @@ pub fn run(c: &Campaign, on_done: &(dyn Fn(&[Outcome]) + Sync)) -> anyhow::Resul
         let optimal = plan(&nominal_model, &req)
             .map_err(|e| anyhow::anyhow!("the nominal plan of {} failed: {e}", case.label()))?
             .profile();
-        let constant = reel_constant_speed(&nominal_model, case.direction, req.tf_s)
-            .map_err(|e| anyhow::anyhow!("the constant-speed transit of {} failed: {e}", case.label()))?;
+        // Ramped as gently as the closed loop's tension margin asks, on the nominal model.
+        let constant =
+            reel_constant_speed_with_margin(&nominal_model, case.direction, req.tf_s, c.loop_cfg.tension_margin_n)
+                .map_err(|e| anyhow::anyhow!("the constant-speed transit of {} failed: {e}", case.label()))?;
         plans.push((req, optimal, constant));
     }
     let jobs: Vec<(usize, usize)> = (0..c.cases.len())

@@ -55,13 +55,10 @@ pub struct Summary {
 
 impl Summary {
     /// The acceptance: in every case both medians at least 50 % below
-    /// open loop's, and no closed-loop run violated or aborted.
+    /// open loop's, and no run of any strategy violated a limit or aborted.
     pub fn accepted(&self) -> bool {
         let cut = self.closed_over_open.iter().all(|(_, r)| r[0] <= 0.5 && r[1] <= 0.5);
-        let clean = self
-            .violated_or_aborted
-            .iter()
-            .any(|&(s, n)| s == Strategy::ClosedLoop && n == 0);
+        let clean = self.violated_or_aborted.iter().all(|&(_, n)| n == 0);
         cut && clean && !self.closed_over_open.is_empty()
     }
 }

@@ -132,7 +132,7 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         a.out.join("campaign.png").display()
     );
     if !summary.accepted() {
-        println!("acceptance NOT met: closed loop's medians must be at most 50 % of open loop's, with no closed-loop violation or abort");
+        println!("acceptance NOT met: closed loop's medians must be at most 50 % of open loop's, with no run violating a limit or aborting");
     }
     Ok(())
 }

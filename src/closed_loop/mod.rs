@@ -121,7 +121,8 @@ pub struct ReplanRecord {
     pub x0: [f64; 6],
     /// The re-solve's time (one SQP iteration) [ms].
     pub solve_ms: f64,
-    /// Prediction, re-solve and checks [ms].
+    /// Prediction, re-solve, checks and the hand-over (live: until the MCU
+    /// answered) [ms]. The estimate before it is not counted.
     pub total_ms: f64,
     /// Largest normalised terminal-condition residual after the iteration.
     pub terminal_residual: f64,

@@ -56,7 +56,7 @@ pub struct ClosedLoopSummary {
     pub not_delivered: usize,
     /// Re-solve time (one SQP iteration) [ms]: p50, p99, max.
     pub solve_ms: [Option<f64>; 3],
-    /// The whole re-plan: prediction, re-solve, checks [ms]: p50, p99, max.
+    /// The whole re-plan: prediction, re-solve, checks and the MCU's answer [ms]: p50, p99, max.
     pub total_ms: [Option<f64>; 3],
     /// The records: one JSON object per line.
     pub records: String,
