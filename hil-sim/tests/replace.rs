@@ -56,6 +56,20 @@ async fn stream_with_replacement(
     cut_s: f64,
     send_at_s: f64,
 ) -> (Record, StreamReport, bool, Vec<String>) {
+    let (rec, report, end, took, seen) = stream_and_maybe_stop(plan, rest, cut_s, send_at_s, false).await;
+    assert_eq!(end, StreamEnd::Completed);
+    (rec, report, took, seen)
+}
+
+/// As [`stream_with_replacement`]; with `stop`, the operator stops the run
+/// (Ctrl-C) right after the re-plan is handed over.
+async fn stream_and_maybe_stop(
+    plan: &SampledProfile,
+    rest: SampledProfile,
+    cut_s: f64,
+    send_at_s: f64,
+    stop_too: bool,
+) -> (Record, StreamReport, StreamEnd, bool, Vec<String>) {
     let sim = Sim::start(FirmwareConfig::paper_rig(), Faults::default()).expect("pty");
     let link = SerialLink::open(&sim.device).expect("open");
     let mut rig = Rig::connect(link).await.expect("handshake");
@@ -69,7 +83,7 @@ async fn stream_with_replacement(
     });
     let mut start_clock = None;
     let mut seen = Vec::new();
-    let (_keep, stop) = tokio::sync::watch::channel(false);
+    let (stop_tx, stop) = tokio::sync::watch::channel(false);
     let (report, end, _) = rig
         .stream_with(plan, &cfg(), stop, &mut |e| match e {
             StreamEvent::Planned(r) => start_clock = Some(r.reel.start_clock),
@@ -78,6 +92,9 @@ async fn stream_with_replacement(
                 if run_s >= send_at_s {
                     if let Some(r) = pending.take() {
                         tx.send(r).expect("the stream listens");
+                        if stop_too {
+                            let _ = stop_tx.send(true);
+                        }
                     }
                 }
             }
@@ -87,9 +104,8 @@ async fn stream_with_replacement(
         })
         .await
         .expect("streams");
-    assert_eq!(end, StreamEnd::Completed);
     let took = answer.recv().expect("an answer");
-    (sim.stop(), report, took, seen)
+    (sim.stop(), report, end, took, seen)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -136,4 +152,23 @@ async fn a_re_plan_too_close_to_its_cut_is_not_sent_and_the_plan_runs_on() {
         assert!(worst <= 1.0, "{worst} steps off the plan");
         assert_eq!(rec.steps[0].last().map(|s| s.1), Some(12_800));
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stop_with_a_re_plan_in_flight_leaves_the_reel_halted() {
+    let plan = cubic(0.04, 0.0, 0.36, 2.0);
+    let cut = 1.2;
+    let at = plan.at(cut);
+    let rest = cubic(at.l1_m, at.l1dot_mps, 0.30, 2.0 - cut);
+    let (rec, _, end, took, seen) = stream_and_maybe_stop(&plan, rest, cut, 0.5, true).await;
+    assert_eq!(end, StreamEnd::Stopped);
+    assert!(!took, "a re-plan must not restart a stopped reel: {seen:?}");
+    assert!(rec.shutdowns.is_empty(), "a controlled stop: {:?}", rec.shutdowns);
+    // The reel halted near where it was at 0.5 s of the transit, far short of either end.
+    let final_pos = rec.steps[0].last().map_or(0, |s| s.1);
+    let at_stop = ((plan.at(0.6).l1_m - 0.04) * SPM) as i32;
+    assert!(
+        final_pos < at_stop,
+        "the reel moved on to {final_pos} steps (at 0.6 s: {at_stop})"
+    );
 }

@@ -43,6 +43,8 @@ pub type Replacements = mpsc::UnboundedReceiver<Replacement>;
 #[derive(Debug)]
 pub(super) struct InFlight {
     pub cut_clock: u64,
+    /// When `ReplaceAfter` went out [host s].
+    pub sent_s: f64,
     pub profile: SampledProfile,
     pub reply: std::sync::mpsc::Sender<bool>,
 }
@@ -83,6 +85,7 @@ impl<L: MotionLink> Rig<L> {
             .await?;
         Ok(Some(InFlight {
             cut_clock,
+            sent_s: self.clock.now_s(),
             profile: r.profile,
             reply: r.reply,
         }))

@@ -170,6 +170,12 @@ impl<L: MotionLink> Rig<L> {
                 }
                 // The lookahead is host time: on a faster-than-real-time MCU clock it covers more ticks.
                 let (ahead, margin) = (cfg.lookahead_s * rate, 0.05 * rate);
+                if in_flight
+                    .as_ref()
+                    .is_some_and(|f| self.clock.now_s() - f.sent_s > REPLACE_ANSWER_S)
+                {
+                    return Err(LinkError::Timeout("the MCU's answer to a ReplaceAfter"));
+                }
                 // While a replacement is in flight the reel waits for the MCU's answer.
                 let streams: &mut [&mut AxisStream] = if in_flight.is_some() {
                     &mut [&mut shaft]
@@ -221,10 +227,16 @@ impl<L: MotionLink> Rig<L> {
                         let (Some(f), Some(origin)) = (in_flight.take(), reel_origin) else {
                             return Err(LinkError::Protocol("a Replaced the host did not ask for".into()));
                         };
-                        let caps = self.info.axes[0];
-                        let segments = replaced_plan(&f, last_step_clock, position, origin, &report, &mut reel, &caps)?;
-                        let _ = f.reply.send(true);
-                        on_event(StreamEvent::Replaced { cut_clock: f.cut_clock, last_step_clock, position, segments });
+                        if end_kind == StreamEnd::Completed {
+                            let caps = self.info.axes[0];
+                            let segments =
+                                replaced_plan(&f, last_step_clock, position, origin, &report, &mut reel, &caps)?;
+                            let _ = f.reply.send(true);
+                            on_event(StreamEvent::Replaced { cut_clock: f.cut_clock, last_step_clock, position, segments });
+                        } else {
+                            // A stop came while the re-plan was in flight: the reel stays halted.
+                            let _ = f.reply.send(false);
+                        }
                     }
                     (McuMessage::ActionRan { action, scheduled, clock }, _) => {
                         on_event(StreamEvent::ActionRan { action, scheduled, clock });
@@ -292,6 +304,10 @@ impl<L: MotionLink> Rig<L> {
         self.link.send(schedule(0, Action::EnableDrivers { on: false })).await
     }
 }
+
+/// The longest wait for `Replaced` or `Refused` after a `ReplaceAfter` [s of
+/// host time]: the link retransmits, so a missing answer is a dead link.
+const REPLACE_ANSWER_S: f64 = 1.0;
 
 /// `ReplaceAfter`'s command index (spec section 4.1).
 const REPLACE_AFTER: u8 = 12;
