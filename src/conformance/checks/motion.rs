@@ -139,7 +139,10 @@ pub(super) fn timed_actions(p: &mut Probe) -> Result<Done, String> {
     };
     p.send(schedule(now + ms(&id, 170.0), cancelled))?;
     p.send(HostMessage::CancelAction { action: cancelled })?;
-    let tol = ms(&id, 1.0);
+    // 1 ms on the MCU's own clock; a target behind a pty gets its timing
+    // tolerance too (QEMU's emulated timer fires late when the PC is busy: a
+    // clean clone's CI saw 1.14 ms). The core in process is held to 1 ms.
+    let tol = ms(&id, 1.0).max(ms(&id, p.jitter_s() * 1e3));
     let mut worst = 0i64;
     for &(at, action) in &plan {
         let got = p.expect(
