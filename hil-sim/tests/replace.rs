@@ -25,6 +25,13 @@ fn cubic(l0: f64, v0: f64, l1: f64, tf_s: f64) -> SampledProfile {
     SampledProfile::from_knots(t, l, Some(v), Some(acc))
 }
 
+/// A re-plan of `plan` from `cut_s` on: from its state there to rest at
+/// 0.30 m (the plan stops at 0.36 m), by its tf.
+fn rest_of(plan: &SampledProfile, cut_s: f64) -> SampledProfile {
+    let at = plan.at(cut_s);
+    cubic(at.l1_m, at.l1dot_mps, 0.30, plan.duration_s() - cut_s)
+}
+
 fn cfg() -> StreamConfig {
     StreamConfig {
         spin_up_s: 1.0,
@@ -112,9 +119,7 @@ async fn stream_and_maybe_stop(
 async fn the_reel_follows_a_re_plan_from_its_cut() {
     let plan = cubic(0.04, 0.0, 0.36, 2.0);
     let cut = 1.2;
-    let at = plan.at(cut);
-    // A different rest: it stops at 0.30 m instead of 0.36 m.
-    let rest = cubic(at.l1_m, at.l1dot_mps, 0.30, 2.0 - cut);
+    let rest = rest_of(&plan, cut);
     let (rec, report, took, seen) = stream_with_replacement(&plan, rest.clone(), cut, 0.5).await;
     assert!(took, "the MCU took the re-plan: {seen:?}");
     assert_eq!(seen, ["replaced"]);
@@ -142,8 +147,7 @@ async fn a_re_plan_too_close_to_its_cut_is_not_sent_and_the_plan_runs_on() {
     // at 0.85 s (under MIN_CUT_AHEAD_S ahead: the kept steps would run out
     // before the new ones arrived).
     for cut in [0.2, 0.85] {
-        let at = plan.at(cut);
-        let rest = cubic(at.l1_m, at.l1dot_mps, 0.30, 2.0 - cut);
+        let rest = rest_of(&plan, cut);
         let (rec, report, took, seen) = stream_with_replacement(&plan, rest, cut, 0.8).await;
         assert!(!took);
         assert!(seen.is_empty(), "{seen:?}");
@@ -158,8 +162,7 @@ async fn a_re_plan_too_close_to_its_cut_is_not_sent_and_the_plan_runs_on() {
 async fn a_stop_with_a_re_plan_in_flight_leaves_the_reel_halted() {
     let plan = cubic(0.04, 0.0, 0.36, 2.0);
     let cut = 1.2;
-    let at = plan.at(cut);
-    let rest = cubic(at.l1_m, at.l1dot_mps, 0.30, 2.0 - cut);
+    let rest = rest_of(&plan, cut);
     let (rec, _, end, took, seen) = stream_and_maybe_stop(&plan, rest, cut, 0.5, true).await;
     assert_eq!(end, StreamEnd::Stopped);
     assert!(!took, "a re-plan must not restart a stopped reel: {seen:?}");

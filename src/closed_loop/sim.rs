@@ -7,13 +7,12 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::Vector3;
 use rand::RngExt;
 
 use super::{Controller, RateEstimator};
-use crate::dynamics::{Model, State};
+use crate::dynamics::Model;
 use crate::profile::Profile;
-use crate::simulate::{integrate_segment, Angles, IntegrationError, Tolerances};
+use crate::simulate::{integrate_segment, start_step, Angles, IntegrationError, Tolerances};
 
 /// The simulated camera.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -46,13 +45,7 @@ pub fn run_closed_loop(
     let tf = ctl.executed().duration_s();
     let dt = 1.0 / camera.fps;
     let mut estimator = RateEstimator::new(ctl.cfg.observer_window_s, ctl.cfg.diff_window_s);
-    let p0 = ctl.executed().at(0.0);
-    let at_rest = State {
-        q: Vector3::new(release[0], release[1], p0.l1_m),
-        qd: Vector3::new(release[2], release[3], 0.0),
-    };
-    let s = truth.velocity_step(&at_rest, p0.l1dot_mps);
-    let mut angles = [s.q[0], s.q[1], s.qd[0], s.qd[1]];
+    let mut angles = start_step(truth, ctl.executed(), release);
     let mut in_flight: VecDeque<(f64, f64, [f64; 2])> = VecDeque::new();
     let mut t = 0.0;
     for k in 1.. {

@@ -84,10 +84,17 @@ pub struct Trajectory {
 
 /// Simulates `profile` on `model` from rest at the profile's start.
 pub fn simulate(model: &Model, profile: &dyn Profile, opts: &SimOptions) -> Result<Trajectory, IntegrationError> {
+    let started = start_step(model, profile, opts.initial);
+    simulate_from(model, profile, opts, &state(started, profile.at(0.0)))
+}
+
+/// The angles just after the start of `profile`, from `at_rest` (angles and
+/// rates at rest before it): the impulse rule of the velocity step to the
+/// profile's speed at t = 0 (physics.md section 3; none if it starts at rest).
+pub fn start_step(model: &Model, profile: &dyn Profile, at_rest: Angles) -> Angles {
     let p0 = profile.at(0.0);
-    let at_rest = state(opts.initial, ProfilePoint { l1dot_mps: 0.0, ..p0 });
-    let started = model.velocity_step(&at_rest, p0.l1dot_mps);
-    simulate_from(model, profile, opts, &started)
+    let rest = state(at_rest, ProfilePoint { l1dot_mps: 0.0, ..p0 });
+    angles(&model.velocity_step(&rest, p0.l1dot_mps))
 }
 
 /// Simulates `profile` as the rest of a motion already under way (a
