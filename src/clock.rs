@@ -83,6 +83,57 @@ impl HostClock for ManualClock {
     }
 }
 
+/// The fitted line `mcu = offset_ticks + ticks_per_s host_s` between the
+/// host clock [s] and the MCU clock [ticks]: the one clock fit, made by the
+/// link's [`crate::link::clock::ClockSync`] (or exact in a lockstep) and
+/// used by the run's [`RunClock`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClockFit {
+    /// MCU clock at host time 0 [ticks].
+    pub offset_ticks: f64,
+    /// MCU ticks per host second [Hz] (more than the MCU's rate on a fast simulated rig).
+    pub ticks_per_s: f64,
+}
+
+impl ClockFit {
+    /// MCU clock at host time `host_s` [ticks].
+    pub fn mcu_at(&self, host_s: f64) -> f64 {
+        self.offset_ticks + self.ticks_per_s * host_s
+    }
+
+    /// Host time of MCU clock `mcu` [s].
+    pub fn host_at(&self, mcu: f64) -> f64 {
+        (mcu - self.offset_ticks) / self.ticks_per_s
+    }
+}
+
+/// An MCU clock rate [Hz]: the one place MCU ticks and seconds convert, with
+/// one rounding rule (to the nearest tick, never below 0).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct McuHz(pub f64);
+
+impl McuHz {
+    /// The MCU's declared rate.
+    pub fn of(clock_hz: u32) -> Self {
+        Self(f64::from(clock_hz))
+    }
+
+    /// `s` seconds as ticks (a duration or a clock value), rounded.
+    pub fn ticks(self, s: f64) -> u64 {
+        (s * self.0).round().max(0.0) as u64
+    }
+
+    /// `s` seconds as fractional ticks (for comparisons against an estimated clock).
+    pub fn ticks_f(self, s: f64) -> f64 {
+        s * self.0
+    }
+
+    /// `ticks` as seconds.
+    pub fn secs(self, ticks: f64) -> f64 {
+        ticks / self.0
+    }
+}
+
 /// The run's time axes, known once the motion is planned.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RunClock {
@@ -90,8 +141,8 @@ pub struct RunClock {
     pub transit_start_clock: f64,
     /// MCU clock rate [Hz].
     pub clock_hz: f64,
-    /// `(a, b)` of `mcu = a + b host_s` (the clock fit).
-    pub fit: (f64, f64),
+    /// The clock fit.
+    pub fit: ClockFit,
 }
 
 impl RunClock {
@@ -102,12 +153,12 @@ impl RunClock {
 
     /// Host time of MCU clock `mcu` [s].
     pub fn host_s_of_mcu(&self, mcu: f64) -> f64 {
-        (mcu - self.fit.0) / self.fit.1
+        self.fit.host_at(mcu)
     }
 
     /// MCU clock at host time `host_s` [ticks].
     pub fn mcu_of_host_s(&self, host_s: f64) -> f64 {
-        self.fit.0 + self.fit.1 * host_s
+        self.fit.mcu_at(host_s)
     }
 
     /// Run time of host time `host_s` [s].
@@ -144,11 +195,23 @@ mod tests {
         let rc = RunClock {
             transit_start_clock: 5e6,
             clock_hz: 1e6,
-            fit: (3e6, 1e6 * (1.0 + 20e-6)),
+            fit: ClockFit {
+                offset_ticks: 3e6,
+                ticks_per_s: 1e6 * (1.0 + 20e-6),
+            },
         };
         let host = rc.host_s_of_mcu(5e6);
         assert!((rc.mcu_of_host_s(host) - 5e6).abs() < 1e-6);
         assert!(rc.run_s_of_host(host).abs() < 1e-9);
         assert!((rc.run_s_of_mcu(6e6) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn mcu_seconds_round_to_the_nearest_tick_and_never_below_zero() {
+        let hz = McuHz(1e6);
+        assert_eq!(hz.ticks(1.0000004), 1_000_000);
+        assert_eq!(hz.ticks(1.0000006), 1_000_001);
+        assert_eq!(hz.ticks(-0.5), 0);
+        assert!((hz.secs(2.5e6) - 2.5).abs() < 1e-12);
     }
 }

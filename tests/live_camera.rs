@@ -67,7 +67,10 @@ fn the_capture_maps_a_live_cameras_host_times_through_the_clock_fit_to_run_time(
     let run_clock = RunClock {
         transit_start_clock: 3.5e6,
         clock_hz: 1e6,
-        fit: (3e6, 2e6),
+        fit: tetherlab::clock::ClockFit {
+            offset_ticks: 3e6,
+            ticks_per_s: 2e6,
+        },
     };
     let shared = Arc::new(Shared::new());
     *shared.run_clock.lock().expect("lock") = Some(run_clock);

@@ -6,6 +6,8 @@
 
 use std::collections::VecDeque;
 
+use crate::clock::ClockFit;
+
 /// Fits MCU ticks against host seconds.
 #[derive(Debug, Clone)]
 pub struct ClockSync {
@@ -37,8 +39,8 @@ impl ClockSync {
         self.samples.push_back((0.5 * (sent_s + received_s), mcu as f64, rtt));
     }
 
-    /// `(a, b)` of `mcu = a + b host`: the nominal rate with one usable sample.
-    pub fn fit(&self) -> Option<(f64, f64)> {
+    /// The fit: the nominal rate through the one sample when only one is usable.
+    pub fn fit(&self) -> Option<ClockFit> {
         let limit = 2.0 * self.min_rtt_s + 0.002;
         let good: Vec<(f64, f64)> = self
             .samples
@@ -48,7 +50,10 @@ impl ClockSync {
             .collect();
         let &(x0, y0) = good.first()?;
         if good.len() < 2 {
-            return Some((y0 - self.nominal_hz * x0, self.nominal_hz));
+            return Some(ClockFit {
+                offset_ticks: y0 - self.nominal_hz * x0,
+                ticks_per_s: self.nominal_hz,
+            });
         }
         let n = good.len() as f64;
         let (mx, my) = good
@@ -60,17 +65,20 @@ impl ClockSync {
             (a + dx * dx, b + dx * dy)
         });
         let b = if sxx > 0.0 { sxy / sxx } else { self.nominal_hz };
-        Some((y0 + my - b * (x0 + mx), b))
+        Some(ClockFit {
+            offset_ticks: y0 + my - b * (x0 + mx),
+            ticks_per_s: b,
+        })
     }
 
     /// Estimated MCU clock at host time `host_s`.
     pub fn mcu_at(&self, host_s: f64) -> Option<f64> {
-        self.fit().map(|(a, b)| a + b * host_s)
+        self.fit().map(|f| f.mcu_at(host_s))
     }
 
     /// Estimated host time of MCU clock `mcu`.
     pub fn host_at(&self, mcu: f64) -> Option<f64> {
-        self.fit().map(|(a, b)| (mcu - a) / b)
+        self.fit().map(|f| f.host_at(mcu))
     }
 }
 
@@ -88,9 +96,9 @@ mod tests {
             let rtt = 1e-4 + 1e-5 * f64::from(k % 7);
             c.add(t, t + rtt, (offset + hz * (t + rtt / 2.0)) as u64);
         }
-        let (a, b) = c.fit().expect("fit");
-        assert!((b / hz - 1.0).abs() < 1e-6, "rate {b}");
-        assert!((a - offset).abs() < 5.0, "offset {a}");
+        let f = c.fit().expect("fit");
+        assert!((f.ticks_per_s / hz - 1.0).abs() < 1e-6, "rate {}", f.ticks_per_s);
+        assert!((f.offset_ticks - offset).abs() < 5.0, "offset {}", f.offset_ticks);
         let t = c.host_at(c.mcu_at(1.234).expect("mcu")).expect("host");
         assert!((t - 1.234).abs() < 1e-9);
     }
@@ -105,7 +113,7 @@ mod tests {
             let t = 0.05 + 0.025 * f64::from(k);
             c.add(t, t + 2e-4, (hz * (t + 1e-4)) as u64);
         }
-        let (_, b) = c.fit().expect("fit");
+        let b = c.fit().expect("fit").ticks_per_s;
         assert!((b / hz - 1.0).abs() < 1e-4, "rate {b}");
         let err = c.mcu_at(2.0).expect("mcu") - hz * 2.0;
         assert!(err.abs() < 100.0, "{err} ticks off after 2 s");

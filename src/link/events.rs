@@ -19,8 +19,8 @@ pub enum StreamEvent {
     },
     /// An MCU telemetry sample.
     Telemetry(Telemetry),
-    /// A new clock fit `(a, b)` of `mcu = a + b host_s`.
-    ClockFit((f64, f64)),
+    /// A new clock fit.
+    ClockFit(crate::clock::ClockFit),
     /// The MCU ran a timed action.
     ActionRan {
         /// What.

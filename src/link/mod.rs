@@ -9,6 +9,7 @@
 pub mod axes;
 pub mod clock;
 pub mod events;
+pub mod pace;
 pub mod serial;
 pub mod session;
 pub mod steps;

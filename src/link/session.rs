@@ -9,17 +9,20 @@ use firmware_protocol::message::{Axis, AxisCaps, HostMessage, McuMessage, Refuse
 use firmware_protocol::PROTOCOL_VERSION;
 
 use super::axes::{check_limits, AxisStream, ShaftMotion, STEP_DT_S};
-use super::clock::ClockSync;
 pub use super::events::{Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
-use crate::clock::Clock;
+use super::pace::{pacer, Pacer};
+use crate::clock::{Clock, ClockFit};
 use crate::lockstep::Lockstep;
 use crate::profile::Profile;
 
+mod core;
 mod homing;
 mod replace;
 mod stream;
+
+pub use self::core::{ClampRelease, Outbox, StreamCore, StreamState, Tick};
 
 pub use homing::Homed;
 pub use replace::{Replacement, Replacements};
@@ -121,10 +124,9 @@ pub struct Rig<L> {
     link: L,
     /// The MCU's handshake.
     pub info: McuInfo,
-    sync: ClockSync,
     clock: Clock,
-    /// In a lockstep dry-run: the simulated MCU's virtual clock and horizon.
-    pace: Option<Arc<Lockstep>>,
+    /// Wall-clock pacing with a fitted clock, or a lockstep's exact one.
+    pacer: Box<dyn Pacer>,
     /// Closed-loop re-plans of the reel for the next stream.
     replacements: Option<Replacements>,
 }
@@ -195,9 +197,8 @@ impl<L: MotionLink> Rig<L> {
         let mut rig = Self {
             link,
             info,
-            sync: ClockSync::new(f64::from(info.clock_hz), 32),
+            pacer: pacer(pace, clock.clone(), f64::from(info.clock_hz)),
             clock,
-            pace,
             replacements: None,
         };
         // Spread the first samples over 0.2 s: a slope fitted over a few
@@ -219,7 +220,7 @@ impl<L: MotionLink> Rig<L> {
             let (msg, at) = recv_timeout(&mut self.link, Duration::from_secs(3), "a clock reply").await?;
             match msg {
                 McuMessage::Clock { clock } => {
-                    self.sync.add(sent, at, clock);
+                    self.pacer.add_sample(sent, at, clock);
                     return Ok(());
                 }
                 McuMessage::Shutdown { reason, clock } => return Err(shutdown(reason, clock)),
@@ -231,15 +232,12 @@ impl<L: MotionLink> Rig<L> {
 
     /// The MCU clock's rate against the host's, from the clock fit [ticks per host second].
     pub fn measured_clock_hz(&self) -> Option<f64> {
-        self.fit().map(|f| f.1)
+        self.fit().map(|f| f.ticks_per_s)
     }
 
-    /// `(a, b)` of `mcu = a + b host_s`: fitted, or exact in a lockstep.
-    pub fn fit(&self) -> Option<(f64, f64)> {
-        match &self.pace {
-            Some(_) => Some((0.0, f64::from(self.info.clock_hz))),
-            None => self.sync.fit(),
-        }
+    /// The clock fit: fitted, or exact in a lockstep.
+    pub fn fit(&self) -> Option<ClockFit> {
+        self.pacer.fit()
     }
 
     /// The link, for messages outside a stream (`tetherlab doctor`).
@@ -249,10 +247,7 @@ impl<L: MotionLink> Rig<L> {
 
     /// Estimated MCU clock now (exact in a lockstep).
     pub fn mcu_now(&self) -> f64 {
-        match &self.pace {
-            Some(p) => p.mcu_now() as f64,
-            None => self.sync.mcu_at(self.clock.now_s()).unwrap_or(0.0),
-        }
+        self.pacer.mcu_now()
     }
 
     /// The session's host clock.
@@ -261,45 +256,51 @@ impl<L: MotionLink> Rig<L> {
     }
 
     /// Converts both motions to step plans and checks them against the MCU's
-    /// limits, without sending anything.
+    /// limits, without sending anything ([`plan`]).
     pub fn plan(&self, profile: &dyn Profile, cfg: &StreamConfig, start_clock: u64) -> Result<StreamReport, LinkError> {
-        let hz = f64::from(self.info.clock_hz);
-        let [reel_caps, shaft_caps, _] = self.info.axes;
-        let tf = profile.duration_s();
-        let l0 = profile.at(0.0).l1_m;
-        let spm = f64::from(reel_caps.steps_per_unit);
-        let reel_n = |t: f64| (profile.at(t.clamp(0.0, tf)).l1_m - l0) * spm;
-        let spr = f64::from(shaft_caps.steps_per_unit);
-        let shaft = shaft_motion(cfg, tf);
-        let shaft_n = |t: f64| shaft.angle_rad(t) / std::f64::consts::TAU * spr;
-        let reel_start = start_clock + ((shaft.ramp_s + cfg.settle_s) * hz) as u64;
-        let report = StreamReport {
-            shaft: segments(&step_times(shaft_n, shaft.duration_s(), STEP_DT_S), start_clock, hz),
-            reel: segments(&step_times(reel_n, tf, STEP_DT_S), reel_start, hz),
-            clock_hz: self.info.clock_hz,
-            motion: shaft,
-            reel_origin_l1_m: l0,
-        };
-        check_limits("reel", &report.reel, &reel_caps, hz)?;
-        check_limits("main shaft", &report.shaft, &shaft_caps, hz)?;
-        let cover_s = queue_cover_s(&report, &self.info);
-        if cover_s < HOST_STALL_BUDGET_S + 0.05 || cfg.lookahead_s < HOST_STALL_BUDGET_S + 0.05 {
-            return Err(LinkError::Limits(format!(
-                "the MCU's step queues cover only {:.0} ms of this plan at worst, and the lookahead is {:.0} ms: \
-                 a host stall of {:.0} ms would underrun them (expected at least {:.0} ms)",
-                cover_s * 1e3,
-                cfg.lookahead_s * 1e3,
-                HOST_STALL_BUDGET_S * 1e3,
-                (HOST_STALL_BUDGET_S + 0.05) * 1e3
-            )));
-        }
-        Ok(report)
+        plan(&self.info, profile, cfg, start_clock)
     }
 
     /// Stops everything now (faults).
     pub async fn emergency_stop(&mut self) -> Result<(), LinkError> {
         self.link.send(HostMessage::EmergencyStop).await
     }
+}
+
+/// Both motions as step plans for an MCU of `info`, from `start_clock`,
+/// checked against its limits and its queues' cover; nothing is sent.
+pub fn plan(info: &McuInfo, profile: &dyn Profile, cfg: &StreamConfig, start_clock: u64) -> Result<StreamReport, LinkError> {
+    let hz = f64::from(info.clock_hz);
+    let [reel_caps, shaft_caps, _] = info.axes;
+    let tf = profile.duration_s();
+    let l0 = profile.at(0.0).l1_m;
+    let spm = f64::from(reel_caps.steps_per_unit);
+    let reel_n = |t: f64| (profile.at(t.clamp(0.0, tf)).l1_m - l0) * spm;
+    let spr = f64::from(shaft_caps.steps_per_unit);
+    let shaft = shaft_motion(cfg, tf);
+    let shaft_n = |t: f64| shaft.angle_rad(t) / std::f64::consts::TAU * spr;
+    let reel_start = start_clock + ((shaft.ramp_s + cfg.settle_s) * hz) as u64;
+    let report = StreamReport {
+        shaft: segments(&step_times(shaft_n, shaft.duration_s(), STEP_DT_S), start_clock, hz),
+        reel: segments(&step_times(reel_n, tf, STEP_DT_S), reel_start, hz),
+        clock_hz: info.clock_hz,
+        motion: shaft,
+        reel_origin_l1_m: l0,
+    };
+    check_limits("reel", &report.reel, &reel_caps, hz)?;
+    check_limits("main shaft", &report.shaft, &shaft_caps, hz)?;
+    let cover_s = queue_cover_s(&report, &info);
+    if cover_s < HOST_STALL_BUDGET_S + 0.05 || cfg.lookahead_s < HOST_STALL_BUDGET_S + 0.05 {
+        return Err(LinkError::Limits(format!(
+            "the MCU's step queues cover only {:.0} ms of this plan at worst, and the lookahead is {:.0} ms: \
+             a host stall of {:.0} ms would underrun them (expected at least {:.0} ms)",
+            cover_s * 1e3,
+            cfg.lookahead_s * 1e3,
+            HOST_STALL_BUDGET_S * 1e3,
+            (HOST_STALL_BUDGET_S + 0.05) * 1e3
+        )));
+    }
+    Ok(report)
 }
 
 /// The host stall a run must survive [s]: the queued motion and the

@@ -122,10 +122,8 @@ impl<L: MotionLink> Rig<L> {
     /// Lockstep: waits until the simulated MCU is at its horizon (what is sent
     /// then reaches it at that clock). Otherwise nothing.
     async fn hold(&mut self) -> Result<(), LinkError> {
-        if let Some(p) = &self.pace {
-            if !p.wait_paused(Duration::from_secs(30)).await {
-                return Err(LinkError::Timeout("the simulated MCU to reach the lockstep horizon"));
-            }
+        if !self.pacer.hold().await {
+            return Err(LinkError::Timeout("the simulated MCU to reach the lockstep horizon"));
         }
         Ok(())
     }
@@ -138,11 +136,7 @@ impl<L: MotionLink> Rig<L> {
         want: impl Fn(&McuMessage) -> bool,
     ) -> Result<Option<McuMessage>, LinkError> {
         loop {
-            if let Some(p) = &self.pace {
-                if p.paused() {
-                    p.step();
-                }
-            }
+            self.pacer.let_run();
             if let Ok(r) = tokio::time::timeout(Duration::from_millis(5), self.link.recv()).await {
                 match r?.0 {
                     m if want(&m) => return Ok(Some(m)),

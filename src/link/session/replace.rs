@@ -5,7 +5,6 @@
 //! `Refused(TooLate)` leaves the plan running. Either way the re-planner
 //! hears whether its profile took.
 
-use firmware_protocol::message::{Axis, HostMessage};
 use tokio::sync::mpsc;
 
 use super::{Rig, StreamReport, STEP_DT_S};
@@ -53,42 +52,6 @@ impl<L: MotionLink> Rig<L> {
     /// The next stream takes re-plans of its reel from `rx`.
     pub fn accept_replacements(&mut self, rx: Replacements) {
         self.replacements = Some(rx);
-    }
-
-    /// Sends `ReplaceAfter` for `r`, or refuses it at once (`None`) when
-    /// the reel's origin is not known yet or another is in flight.
-    pub(super) async fn start_replacement(
-        &mut self,
-        r: Replacement,
-        report: &StreamReport,
-        busy: bool,
-    ) -> Result<Option<InFlight>, LinkError> {
-        let hz = f64::from(self.info.clock_hz);
-        let cut_clock = report.reel.start_clock + (r.cut_s.max(0.0) * hz) as u64;
-        let rate = self.fit().map_or(hz, |f| f.1);
-        let too_close = (cut_clock as f64) < self.mcu_now() + MIN_CUT_AHEAD_S * rate;
-        if busy || r.cut_s <= 0.0 || too_close {
-            if too_close && !busy {
-                tracing::warn!(
-                    cut_s = r.cut_s,
-                    "a re-plan came too close to its cut to be handed over safely: the plan runs on"
-                );
-            }
-            let _ = r.reply.send(false);
-            return Ok(None);
-        }
-        self.link
-            .send(HostMessage::ReplaceAfter {
-                axis: Axis::Reel,
-                clock: cut_clock,
-            })
-            .await?;
-        Ok(Some(InFlight {
-            cut_clock,
-            sent_s: self.clock.now_s(),
-            profile: r.profile,
-            reply: r.reply,
-        }))
     }
 }
 
