@@ -26,6 +26,7 @@ pub mod plan;
 pub mod plot;
 pub mod profile;
 pub mod qemu;
+pub mod quantile;
 pub mod realtime;
 pub mod reproduce;
 pub mod rig_config;

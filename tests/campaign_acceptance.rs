@@ -2,13 +2,16 @@
 //! each of the paper's six transits, the closed loop's median residual
 //! amplitude of both th1 and th2 is at least 50 % below open-loop optimal's,
 //! and no draw of any strategy breaks a limit or the tension bound (on the
-//! true rig) or aborts. About 5 minutes on 2 cores: its own test binary, so it has them.
+//! true rig) or aborts. About 5 minutes on 2 cores in a release build, so
+//! it is left out of the README's test command and runs as its own CI step:
+//! `cargo test --release --test campaign_acceptance -- --ignored`.
 
 use tetherlab::campaign::{run, summarise, Campaign, Case, Mismatch, Strategy};
 use tetherlab::closed_loop::LoopConfig;
 use tetherlab::dynamics::RigParams;
 
 #[test]
+#[ignore = "a long acceptance run: `cargo test --release --test campaign_acceptance -- --ignored`"]
 fn over_200_draws_per_case_the_closed_loop_halves_the_open_loop_residual_with_no_violation() {
     let c = Campaign {
         nominal: RigParams::default(),

@@ -2,7 +2,7 @@
 //! simulated rig (tetherlab-sim on a pty, its camera on a socket): a rig
 //! that is not the model (friction x2, inclination +0.5 deg, masses +-10 %)
 //! released misaligned, against the same run open loop; the records; the
-//! replay's figure; and the refusals. Needs `cargo test --workspace`.
+//! replay's figure; and the refusals. Needs `cargo test --workspace --release`.
 
 mod common;
 
@@ -51,7 +51,7 @@ fn a_closed_loop_dry_run_re_plans_from_the_camera_and_leaves_less_libration_than
     let sim = Path::new(env!("CARGO_BIN_EXE_tetherlab")).with_file_name("tetherlab-sim");
     assert!(
         sim.is_file(),
-        "{} is missing: run `cargo test --workspace`",
+        "{} is missing: run `cargo test --workspace --release`",
         sim.display()
     );
     let tmp = tempfile::tempdir().expect("tmp");

@@ -23,7 +23,12 @@ impl Sim {
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
-            .unwrap_or_else(|e| panic!("{}: {e}: run the tests with `cargo test --workspace`", bin.display()));
+            .unwrap_or_else(|e| {
+                panic!(
+                    "{}: {e}: run the tests with `cargo test --workspace --release`",
+                    bin.display()
+                )
+            });
         let mut line = String::new();
         let out = child.stdout.take().expect("stdout");
         std::io::BufReader::new(out).read_line(&mut line).expect("pty path");

@@ -1,6 +1,6 @@
 //! The daemon end to end on the simulated rig: `tetherlab dry-run` and
 //! `tetherlab reproduce --rig sim` as processes, with `tetherlab-sim` on a
-//! real pty and its camera on a Unix socket. Needs `cargo test --workspace`
+//! real pty and its camera on a Unix socket. Needs `cargo test --workspace --release`
 //! (which builds tetherlab-sim beside tetherlab). The runs take the machine's
 //! cores, so they run one at a time.
 
@@ -11,6 +11,8 @@ use std::process::{Command, Output};
 use std::sync::Mutex;
 use std::time::Duration;
 
+use tetherlab::daemon::outcome::AbortReason;
+
 use common::{descent, run_dir, short_config, summary, tetherlab};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -19,7 +21,7 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     let sim = Path::new(env!("CARGO_BIN_EXE_tetherlab")).with_file_name("tetherlab-sim");
     assert!(
         sim.is_file(),
-        "{} is missing: run the tests with `cargo test --workspace`",
+        "{} is missing: run the tests with `cargo test --workspace --release`",
         sim.display()
     );
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
@@ -280,10 +282,10 @@ fn a_disconnect_mid_run_stops_the_motors_by_watchdog_and_leaves_readable_files()
     let dir = run_dir(&o);
     let s = summary(&dir);
     assert_eq!(s["status"], "aborted");
+    let why: AbortReason = serde_json::from_value(s["abort"].clone()).expect("an abort reason");
     assert!(
-        s["reason"].as_str().is_some_and(|r| r.contains("disconnected")),
-        "{}",
-        s["reason"]
+        matches!(why, AbortReason::Link { ref detail } if detail.contains("disconnected")),
+        "{why:?}"
     );
     let sim_log = std::fs::read_to_string(dir.join("sim.log")).expect("sim.log");
     assert!(
@@ -349,11 +351,8 @@ fn sigint_is_a_controlled_stop() {
     let dir = run_dir(&o);
     let s = summary(&dir);
     assert_eq!(s["status"], "aborted");
-    assert!(
-        s["reason"].as_str().is_some_and(|r| r.contains("Ctrl-C")),
-        "{}",
-        s["reason"]
-    );
+    let why: AbortReason = serde_json::from_value(s["abort"].clone()).expect("an abort reason");
+    assert_eq!(why, AbortReason::Operator { emergency: false });
     csvs_readable(&dir);
     // No emergency stop or fail-safe during the run; the watchdog may fire
     // only once the daemon has closed the port, after the motion ended.

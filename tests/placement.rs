@@ -7,6 +7,8 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
+use tetherlab::daemon::outcome::AbortReason;
+
 /// The paper rig with a homed reel (switch at L1 = 0.03 m) and a slider
 /// (20000 steps/m, switch at R = `home_r`, moved to R = `r`).
 fn config(dir: &Path, r: f64, home_r: f64) -> PathBuf {
@@ -123,10 +125,8 @@ fn a_slider_r_unlike_the_models_is_refused_and_a_missing_switch_aborts() {
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary")).expect("JSON");
     assert_eq!(s["status"], "aborted");
-    assert!(
-        s["abort"]["placement"].is_object() || s["reason"].as_str().is_some_and(|r| r.contains("placing the rig")),
-        "{s}"
-    );
+    let why: AbortReason = serde_json::from_value(s["abort"].clone()).expect("an abort reason");
+    assert!(matches!(why, AbortReason::Placement { .. }), "{s}");
 }
 
 #[test]

@@ -132,12 +132,10 @@ impl Record {
 
     /// The MCU's view of the link so far: host silences and its own lateness.
     pub fn link_report(&self, clock_hz: f64) -> LinkReport {
-        let mut g: Vec<f64> = self.host_gaps.iter().map(|&t| t as f64 / clock_hz * 1e3).collect();
-        g.sort_by(f64::total_cmp);
-        let at = |q: f64| g.get(((g.len() as f64 - 1.0) * q).round() as usize).copied();
+        let g = self.host_gaps.iter().map(|&t| t as f64 / clock_hz * 1e3);
         LinkReport {
-            host_gap_ms: [at(0.5), at(0.99), at(1.0)],
-            host_gaps: g.len(),
+            host_gap_ms: tetherlab::quantile::p50_p99_max(g),
+            host_gaps: self.host_gaps.len(),
             longest_host_silence_ms: self.stats.longest_host_silence_ticks as f64 / clock_hz * 1e3,
             longest_host_silence_awake_ms: self
                 .host_gaps_awake

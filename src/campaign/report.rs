@@ -122,7 +122,7 @@ pub fn summarise(outcomes: &[Outcome]) -> Summary {
     }
 }
 
-fn spread(mut v: Vec<f64>) -> Spread {
+fn spread(v: Vec<f64>) -> Spread {
     if v.is_empty() {
         return Spread {
             median: f64::NAN,
@@ -130,13 +130,8 @@ fn spread(mut v: Vec<f64>) -> Spread {
             worst: f64::NAN,
         };
     }
-    v.sort_by(f64::total_cmp);
-    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    Spread {
-        median: q(0.5),
-        p90: q(0.9),
-        worst: v[v.len() - 1],
-    }
+    let [median, p90, worst] = crate::quantile::quantiles(v, [0.5, 0.9, 1.0]).map(|q| q.unwrap_or(f64::NAN));
+    Spread { median, p90, worst }
 }
 
 /// The table as Markdown [mrad].

@@ -12,7 +12,7 @@ use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
 use toml_edit::{value, Array};
 
-use super::calibrate::{read_doc, section, write_doc};
+use super::calibration_doc::{read_doc, section, write_doc};
 use tetherlab::vision::calibrate::expand_images;
 use tetherlab::vision::pose::{find_board, find_board_in, fit_pose, BoardPlacement, BoardView};
 use tetherlab::vision::Calibration;

@@ -2,6 +2,7 @@
 
 mod calibrate;
 mod calibrate_board;
+mod calibration_doc;
 mod campaign;
 mod conformance;
 mod doctor;

@@ -15,12 +15,13 @@ use opencv::prelude::*;
 use tokio::sync::mpsc::error::TrySendError;
 use tokio::sync::{mpsc, oneshot};
 
-use super::rundir::LogMsg;
+pub use super::records::CaptureRow;
+use super::records::LogMsg;
 use crate::vision::avi::AviWriter;
 use crate::vision::fixed::ShaftAngles;
 use crate::vision::pipeline::{Backlog, Pipelined};
 use crate::vision::source::{Frame, FrameClock, FrameSource};
-use crate::vision::track::{FrameTrack, Tracker};
+use crate::vision::track::Tracker;
 use crate::vision::Calibration;
 
 use super::outcome::AbortReason;
@@ -37,8 +38,8 @@ pub struct Shared {
     until_bits: AtomicU64,
     /// Stop now.
     pub stop: AtomicBool,
-    /// A fault the supervisor must act on.
-    pub fault: Mutex<Option<AbortReason>>,
+    /// The first fault the supervisor must act on: a channel it selects on.
+    fault: tokio::sync::watch::Sender<Option<AbortReason>>,
     /// The main shaft's telemetry, for a fixed camera's table angle.
     pub shaft: ShaftFeed,
 }
@@ -129,25 +130,24 @@ impl Shared {
         f64::from_bits(self.until_bits.load(Ordering::SeqCst))
     }
 
-    /// Records a fault (the first one wins).
+    /// Records a fault (the first one wins) and wakes whoever waits for one.
     pub fn raise(&self, reason: AbortReason) {
-        if let Ok(mut f) = self.fault.lock() {
+        self.fault.send_if_modified(|f| {
+            let first = f.is_none();
             f.get_or_insert(reason);
-        }
+            first
+        });
     }
-}
 
-/// One tracked frame on the run's time axis.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CaptureRow {
-    /// Tracking (its `t_s` is run time).
-    pub track: FrameTrack,
-    /// Raw th1, th2 [rad].
-    pub raw: [Option<f64>; 2],
-    /// Simulator truth `[L1, th1, th2]`.
-    pub truth: Option<[f64; 3]>,
-    /// Exposure in host seconds (for latency).
-    pub exposure_host_s: f64,
+    /// The first fault raised, if any.
+    pub fn fault(&self) -> Option<AbortReason> {
+        self.fault.borrow().clone()
+    }
+
+    /// Faults as they are raised.
+    pub fn faults(&self) -> tokio::sync::watch::Receiver<Option<AbortReason>> {
+        self.fault.subscribe()
+    }
 }
 
 /// What the capture thread saw.

@@ -152,11 +152,7 @@ impl ClosedLoop {
             .join()
             .map_err(|_| anyhow::anyhow!("the closed-loop thread panicked"))??;
         let count = |f: &dyn Fn(&ReplanOutcome) -> bool| records.iter().filter(|r| f(&r.outcome)).count();
-        let pct = |mut v: Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            let at = |q: f64| v.get(((v.len() as f64 - 1.0) * q).round() as usize).copied();
-            [at(0.5), at(0.99), at(1.0)]
-        };
+        let pct = |v: Vec<f64>| crate::quantile::p50_p99_max(v);
         let solved: Vec<&ReplanRecord> = records.iter().filter(|r| r.solve_ms > 0.0).collect();
         let summary = ClosedLoopSummary {
             replans: records.len(),

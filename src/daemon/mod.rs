@@ -19,6 +19,7 @@ pub mod events;
 pub mod experiment;
 pub mod outcome;
 pub mod phases;
+pub mod records;
 pub mod rig;
 pub mod rundir;
 pub mod summary;

@@ -177,3 +177,9 @@ mod tests {
         assert_eq!(next(Phase::Stop, &s, Event::Ended { completed: true }), Phase::Finished);
     }
 }
+
+/// Every phase change is logged here, under one name: `phase`.
+pub(super) fn phase(status: &tokio::sync::watch::Sender<super::display::Status>, p: Phase, t_s: Option<f64>) {
+    tracing::info!(phase = ?p, t_s, "state");
+    status.send_modify(|s| s.phase = p);
+}

@@ -10,7 +10,8 @@ use anyhow::Context;
 use sha2::{Digest, Sha256};
 use tokio::sync::mpsc;
 
-use super::capture::CaptureRow;
+use super::records::CaptureRow;
+pub use super::records::LogMsg;
 use crate::link::session::Telemetry;
 use crate::vision::replay::TRACKING_HEADER;
 
@@ -63,15 +64,6 @@ impl RunDir {
 /// SHA-256 of `bytes`, hex.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
-}
-
-/// What the logger writes.
-#[derive(Debug, Clone, Copy)]
-pub enum LogMsg {
-    /// A telemetry sample with its run time [s], L1 [m] and table angle [rad].
-    Telemetry(Telemetry, f64, f64, f64),
-    /// A tracked frame.
-    Frame(CaptureRow),
 }
 
 /// Everything the logger wrote, for the summary.

@@ -19,7 +19,7 @@ use super::display::{self, Status};
 use super::events::EventsFile;
 use super::experiment::{verify, write_commanded, write_run_toml, RunMeta};
 use super::outcome::{AbortReason, PlacementFailed, Refused, RunStatus};
-use super::phases::Phase;
+use super::phases::{phase, Phase};
 use super::rundir::{logger, LogMsg, Logged, RunDir};
 use super::summary::{self, Summary};
 use super::tasks::{estimate, event_handler, timing, Plan};
@@ -32,6 +32,37 @@ use crate::vision::replay::ReplayOptions;
 
 /// Logger channel capacity: minutes of telemetry and frames.
 const LOG_CAPACITY: usize = 1 << 16;
+
+/// What is ready before anything moves: the connected rig, its checked plan
+/// (placed on the MCU clock when streamed), the reel's origin and scale, and
+/// the closed loop when asked for (its re-plans wired to the stream).
+struct Prepared<L> {
+    rig: Rig<L>,
+    plan: StreamReport,
+    /// L1 at reel position 0 [m].
+    l0_m: f64,
+    /// Reel steps per metre.
+    reel_steps_per_m: f64,
+    closed: Option<ClosedLoop>,
+}
+
+/// The run's workers: the capture thread and the logger (both own their
+/// channels' receiving ends), and the operator view.
+struct Workers {
+    capture: std::thread::JoinHandle<CaptureReport>,
+    logger: tokio::task::JoinHandle<anyhow::Result<Logged>>,
+    view: tokio::task::JoinHandle<()>,
+    status: watch::Sender<Status>,
+}
+
+/// How the motion went.
+struct Motion<L> {
+    rig: Rig<L>,
+    abort: Option<AbortReason>,
+    stats: StreamStats,
+    /// Spin-up to the end of the stream, wall time [s].
+    wall_s: f64,
+}
 
 pub(super) async fn run<L: MotionLink + Send + 'static>(
     req: &RunRequest,
@@ -55,13 +86,11 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     let (ready_tx, ready_rx) = oneshot::channel();
     let (status_tx, status_rx) = watch::channel(Status::default());
     let view = tokio::spawn(display::show(status_rx, req.progress));
-
     phase(&status_tx, Phase::Connect, None);
-    let cal = req.rig.calibration.clone();
     let capture = capture::spawn(
         ep.camera,
         ep.backlog,
-        cal.clone(),
+        req.rig.calibration.clone(),
         req.rig.l_m(),
         req.rig.config.camera.fps,
         &dir.path,
@@ -70,57 +99,173 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
         live_tx,
         ready_tx,
     )?;
-    let log_dir = dir.clone();
-    let dry = req.dry_run;
+    let (log_dir, dry) = (dir.clone(), req.dry_run);
     let logger = tokio::task::spawn_blocking(move || logger(&log_dir, log_rx, dry));
+    let workers = Workers {
+        capture,
+        logger,
+        view,
+        status: status_tx,
+    };
 
     let names = (ep.link_name.as_str(), ep.camera_name.as_str());
-    let started = before_motion(req, dir, ep.link, names, ready_rx, &stop_rx, &status_tx).await;
-    let (mut rig, plan, l0, spm, closed) = match started {
-        Ok(v) => v,
+    let prepared = match before_motion(req, dir, ep.link, names, ready_rx, &stop_rx, &workers.status).await {
+        Ok(p) => p,
         Err(e) => {
-            let placing = e.chain().any(|c| c.is::<PlacementFailed>());
-            if placing {
-                error!(error = %format!("{e:#}"), "placing the rig failed: the run ends before the table turns");
-            } else {
-                error!(error = %format!("{e:#}"), "run refused before any motion");
-            }
+            refuse(&mut summary, &e);
             shared.stop.store(true, Ordering::SeqCst);
             drop(log_tx);
-            let _ = close_workers(capture, logger, Duration::from_secs(5)).await;
-            let detail = format!("{e:#}");
-            let why = if placing {
-                AbortReason::Placement { detail }
-            } else {
-                AbortReason::BeforeMotion { detail }
-            };
-            summary.status = RunStatus::Aborted;
-            summary.reason = Some(why.to_string());
-            summary.abort = Some(why);
+            let _ = close_workers(workers.capture, workers.logger, Duration::from_secs(5)).await;
             write_summary(dir, &summary)?;
-            drop(status_tx);
-            let _ = view.await;
+            drop(workers.status);
+            let _ = workers.view.await;
             return Err(e);
         }
     };
+    let (l0_m, reel_steps_per_m) = (prepared.l0_m, prepared.reel_steps_per_m);
+    let rig_s = prepared.plan.motion.duration_s();
+    let tap = prepared.closed.as_ref().map(ClosedLoop::frames);
+    let estimator = tokio::spawn(estimate(live_rx, workers.status.clone(), prepared.rig.clock(), tap));
+    let (motion, closed_loop) = stream(req, prepared, stop_rx, log_tx, &workers.status, &shared).await?;
+    let clock_hz = f64::from(motion.rig.info.clock_hz);
+    let status = if motion.abort.is_none() {
+        RunStatus::Completed
+    } else {
+        RunStatus::Aborted
+    };
+    summary.status = status;
+    summary.reason = motion.abort.as_ref().map(ToString::to_string);
+    summary.abort = motion.abort.clone();
+    let Workers {
+        capture,
+        logger,
+        view,
+        status: status_tx,
+    } = workers;
+    let (cap_report, logged) = match close_workers(capture, logger, Duration::from_secs(120)).await {
+        Ok(v) => v,
+        Err(e) => {
+            // The files are as complete as the workers left them; say so and stop here.
+            logger_failed(&mut summary, &e);
+            write_summary(dir, &summary)?;
+            return Ok(summary);
+        }
+    };
+    let latency = estimator.await.unwrap_or_default();
+    // The loop's thread ends once the estimator (its frames' source) has.
+    let executed = closed_loop.and_then(|c| finish_closed_loop(c, &mut summary));
+    drop(motion.rig);
+    drop(status_tx);
+    let _ = view.await;
 
-    // 4..8: spin-up, release, transit, observe, stop, in the streamer task.
-    let clock = rig.clock();
-    let tap = closed.as_ref().map(ClosedLoop::frames);
-    let estimator = tokio::spawn(estimate(live_rx, status_tx.clone(), clock.clone(), tap));
+    summary.timing = timing(rig_s, &motion.stats, motion.wall_s, &latency, clock_hz, status);
+    let model = Model::new(&req.rig.params);
+    let inputs = summary::Inputs {
+        dir,
+        cal: &req.rig.calibration,
+        filter: ReplayOptions {
+            cutoff_hz: req.rig.config.filter.cutoff_hz,
+            order: req.rig.config.filter.order,
+            tether_m: Some(req.rig.l_m()),
+        },
+        model: &model,
+        // What the reel was commanded: with the closed loop, the re-plans from their cuts.
+        profile: executed
+            .as_ref()
+            .map_or(&req.profile as &dyn Profile, |e| e as &dyn Profile),
+        original: executed.as_ref().map(|_| &req.profile as &dyn Profile),
+        steps_per_m: reel_steps_per_m,
+        reel_zero_l1_m: l0_m,
+        observe_s: req.rig.observe_s(),
+        logged: &logged,
+        capture: &cap_report,
+    };
+    if let Err(e) = summary::finish(&inputs, &mut summary) {
+        warn!(error = %format!("{e:#}"), "the summary is incomplete");
+        summary.reason.get_or_insert(format!("summary incomplete: {e:#}"));
+    }
+    write_summary(dir, &summary)?;
+    info!(status = %summary.status, "run ends");
+    Ok(summary)
+}
+
+/// A run that ended before anything moved: refused, or its placement failed.
+fn refuse(summary: &mut Summary, e: &anyhow::Error) {
+    let placing = e.chain().any(|c| c.is::<PlacementFailed>());
+    let detail = format!("{e:#}");
+    if placing {
+        error!(error = %detail, "placing the rig failed: the run ends before the table turns");
+    } else {
+        error!(error = %detail, "run refused before any motion");
+    }
+    let why = if placing {
+        AbortReason::Placement { detail }
+    } else {
+        AbortReason::BeforeMotion { detail }
+    };
+    summary.status = RunStatus::Aborted;
+    summary.reason = Some(why.to_string());
+    summary.abort = Some(why);
+}
+
+/// Closing the capture or the logger failed: the run is aborted, its records as far as they got.
+fn logger_failed(summary: &mut Summary, e: &anyhow::Error) {
+    error!(error = %format!("{e:#}"), "closing the capture and the logger failed");
+    let why = AbortReason::Logger {
+        detail: format!("closing the capture and the logger failed: {e:#}"),
+    };
+    summary.status = RunStatus::Aborted;
+    summary.reason = Some(
+        summary
+            .reason
+            .take()
+            .map_or(why.to_string(), |r| format!("{r}; then {why}")),
+    );
+    summary.abort.get_or_insert(why);
+}
+
+/// The closed loop's records: the executed profile, or `None` (with a warning) if incomplete.
+fn finish_closed_loop(closed: ClosedLoop, summary: &mut Summary) -> Option<crate::closed_loop::Executed> {
+    match closed.finish() {
+        Ok((executed, figures)) => {
+            summary.closed_loop = Some(figures);
+            Some(executed)
+        }
+        Err(e) => {
+            warn!(error = %format!("{e:#}"), "the closed loop's records are incomplete");
+            None
+        }
+    }
+}
+
+/// States 4..8 (spin-up, release, transit, observe, stop) in the streamer
+/// task, supervised: a fault raised anywhere is an emergency stop. Returns
+/// how the motion ended, with the rig (its link's heartbeats live until
+/// everything is recorded) and the closed loop to finish.
+async fn stream<L: MotionLink + Send + 'static>(
+    req: &RunRequest,
+    p: Prepared<L>,
+    stop_rx: watch::Receiver<bool>,
+    log_tx: mpsc::Sender<LogMsg>,
+    status_tx: &watch::Sender<Status>,
+    shared: &Arc<Shared>,
+) -> anyhow::Result<(Motion<L>, Option<ClosedLoop>)> {
+    let Prepared {
+        mut rig,
+        plan,
+        l0_m,
+        reel_steps_per_m,
+        closed,
+    } = p;
     let cfg = req.rig.stream_config();
-    // The experiment on the rig's clock, spin-up to rest (even if it ends early).
-    let rig_s = plan.motion.duration_s();
     let (estop_tx, estop_rx) = oneshot::channel::<AbortReason>();
-    let spr = f64::from(rig.info.axes[1].steps_per_unit);
     let units = Plan {
-        l0_m: l0,
-        reel_steps_per_m: spm,
-        shaft_steps_per_rev: spr,
+        l0_m,
+        reel_steps_per_m,
+        shaft_steps_per_rev: f64::from(rig.info.axes[1].steps_per_unit),
         release_lead_s: cfg.release_lead_s,
     };
-    let mut on_event = event_handler(shared.clone(), log_tx.clone(), status_tx.clone(), units, clock);
-    drop(log_tx);
+    let mut on_event = event_handler(shared.clone(), log_tx, status_tx.clone(), units, rig.clock());
     let wall_start = Instant::now();
     let streamer = tokio::spawn(async move {
         let result = tokio::select! {
@@ -138,23 +283,19 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
         }
         (rig, result)
     });
-    // The rig (and its link's heartbeats) lives until everything is recorded.
-    let (rig, result) = supervise(streamer, estop_tx, &shared).await?;
+    let (rig, result) = supervise(streamer, estop_tx, shared).await?;
+    let wall_s = wall_start.elapsed().as_secs_f64();
     let mcu_end = rig.mcu_now();
-
-    let fault = shared.fault.lock().ok().and_then(|f| f.clone());
     let (abort, stats) = match result {
         Ok((_, StreamEnd::Completed, s)) => (None, s),
-        Ok((_, StreamEnd::Stopped, s)) => (Some(fault.unwrap_or(AbortReason::Operator { emergency: false })), s),
+        Ok((_, StreamEnd::Stopped, s)) => (
+            Some(shared.fault().unwrap_or(AbortReason::Operator { emergency: false })),
+            s,
+        ),
         Err(e) => (Some(e), StreamStats::default()),
     };
-    let status = if abort.is_none() {
-        RunStatus::Completed
-    } else {
-        RunStatus::Aborted
-    };
     phase(
-        &status_tx,
+        status_tx,
         if abort.is_none() {
             Phase::Finished
         } else {
@@ -164,91 +305,24 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     );
     if let Some(why) = &abort {
         // Record up to now only.
-        let tb = shared.run_clock.lock().ok().and_then(|g| *g);
-        if let Some(tb) = tb {
-            shared.set_until(tb.run_s_of_mcu(mcu_end));
-        } else {
-            shared.stop.store(true, Ordering::SeqCst);
+        match shared.run_clock.lock().ok().and_then(|g| *g) {
+            Some(tb) => shared.set_until(tb.run_s_of_mcu(mcu_end)),
+            None => shared.stop.store(true, Ordering::SeqCst),
         }
         warn!(reason = %why, "run aborted");
     }
-    summary.status = status;
-    summary.reason = abort.as_ref().map(ToString::to_string);
-    summary.abort = abort;
-    let (cap_report, logged) = match close_workers(capture, logger, Duration::from_secs(120)).await {
-        Ok(v) => v,
-        Err(e) => {
-            // The files are as complete as the workers left them; say so and stop here.
-            error!(error = %format!("{e:#}"), "closing the capture and the logger failed");
-            let why = AbortReason::Logger {
-                detail: format!("closing the capture and the logger failed: {e:#}"),
-            };
-            summary.status = RunStatus::Aborted;
-            summary.reason = Some(
-                summary
-                    .reason
-                    .take()
-                    .map_or(why.to_string(), |r| format!("{r}; then {why}")),
-            );
-            summary.abort.get_or_insert(why);
-            write_summary(dir, &summary)?;
-            return Ok(summary);
-        }
-    };
-    // Spin-up to the last frame recorded and logged.
-    let wall_s = wall_start.elapsed().as_secs_f64();
-    let latency = estimator.await.unwrap_or_default();
-    // The loop's thread ends once the estimator (its frames' source) has.
-    let executed = match closed.map(ClosedLoop::finish) {
-        Some(Ok((executed, figures))) => {
-            summary.closed_loop = Some(figures);
-            Some(executed)
-        }
-        Some(Err(e)) => {
-            warn!(error = %format!("{e:#}"), "the closed loop's records are incomplete");
-            None
-        }
-        None => None,
-    };
-    let clock_hz = f64::from(rig.info.clock_hz);
-    drop(rig);
-    drop(status_tx);
-    let _ = view.await;
-
-    summary.timing = timing(rig_s, &stats, wall_s, &latency, clock_hz, status);
-    let model = Model::new(&req.rig.params);
-    let inputs = summary::Inputs {
-        dir,
-        cal: &cal,
-        filter: ReplayOptions {
-            cutoff_hz: req.rig.config.filter.cutoff_hz,
-            order: req.rig.config.filter.order,
-            tether_m: Some(req.rig.l_m()),
+    Ok((
+        Motion {
+            rig,
+            abort,
+            stats,
+            wall_s,
         },
-        model: &model,
-        // What the reel was commanded: with the closed loop, the re-plans from their cuts.
-        profile: executed
-            .as_ref()
-            .map_or(&req.profile as &dyn Profile, |e| e as &dyn Profile),
-        original: executed.as_ref().map(|_| &req.profile as &dyn Profile),
-        steps_per_m: spm,
-        reel_zero_l1_m: l0,
-        observe_s: req.rig.observe_s(),
-        logged: &logged,
-        capture: &cap_report,
-    };
-    if let Err(e) = summary::finish(&inputs, &mut summary) {
-        warn!(error = %format!("{e:#}"), "the summary is incomplete");
-        summary.reason.get_or_insert(format!("summary incomplete: {e:#}"));
-    }
-    write_summary(dir, &summary)?;
-    info!(status = %summary.status, "run ends");
-    Ok(summary)
+        closed,
+    ))
 }
 
-/// States 1-3: connect, verify, slider. Nothing moves here. Returns the
-/// checked step plan (streamed as it is), L1 at reel position 0, the reel's
-/// steps per metre, and the closed loop when asked for (its re-plans wired to the stream).
+/// States 1-3: connect, verify, slider. Nothing moves here.
 async fn before_motion<L: MotionLink>(
     req: &RunRequest,
     dir: &RunDir,
@@ -257,7 +331,7 @@ async fn before_motion<L: MotionLink>(
     camera_ready: oneshot::Receiver<anyhow::Result<()>>,
     stop: &watch::Receiver<bool>,
     status: &watch::Sender<Status>,
-) -> anyhow::Result<(Rig<L>, StreamReport, f64, f64, Option<ClosedLoop>)> {
+) -> anyhow::Result<Prepared<L>> {
     let rig = Rig::connect_with(link, req.pace.clone())
         .await
         .with_context(|| format!("no handshake with the motion controller on {link_name}"))?;
@@ -328,7 +402,13 @@ async fn before_motion<L: MotionLink>(
     let l0 = placed.map_err(|e| e.context(PlacementFailed))?;
     write_commanded(dir, &req.profile, &cfg, spm, l0)?;
     anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
-    Ok((rig, plan, l0, spm, closed))
+    Ok(Prepared {
+        rig,
+        plan,
+        l0_m: l0,
+        reel_steps_per_m: spm,
+        closed,
+    })
 }
 
 /// Phase 3, placing the rig: the slider homed and moved to R, the reel
@@ -382,28 +462,23 @@ async fn place<L: MotionLink>(rig: &mut Rig<L>, req: &RunRequest) -> anyhow::Res
 
 type StreamResult = Result<(StreamReport, StreamEnd, StreamStats), AbortReason>;
 
-/// Waits for the streamer; raises an emergency stop on the first fault.
+/// Waits for the streamer; raises an emergency stop on the first fault,
+/// the moment it is raised (the faults' channel, not a polled flag).
 async fn supervise<L: Send + 'static>(
     mut streamer: tokio::task::JoinHandle<(Rig<L>, StreamResult)>,
     estop: oneshot::Sender<AbortReason>,
     shared: &Shared,
 ) -> anyhow::Result<(Rig<L>, StreamResult)> {
-    let mut estop = Some(estop);
-    let mut tick = tokio::time::interval(Duration::from_millis(20));
-    loop {
-        tokio::select! {
-            r = &mut streamer => return r.context("the streamer task failed"),
-            _ = tick.tick() => {
-                let fault = shared.fault.lock().ok().and_then(|f| f.clone());
-                if let Some(f) = fault {
-                    if let Some(tx) = estop.take() {
-                        error!(fault = %f, "fault: emergency stop");
-                        let _ = tx.send(f);
-                    }
-                }
-            }
-        }
+    let mut faults = shared.faults();
+    let fault = tokio::select! {
+        r = &mut streamer => return r.context("the streamer task failed"),
+        f = faults.wait_for(Option::is_some) => f.ok().and_then(|f| f.clone()),
+    };
+    if let Some(f) = fault {
+        error!(fault = %f, "fault: emergency stop");
+        let _ = estop.send(f);
     }
+    streamer.await.context("the streamer task failed")
 }
 
 /// Ctrl-C: the first is a controlled stop, a second one an emergency stop.
@@ -433,12 +508,6 @@ async fn close_workers(
     };
     let logged = logger.await.context("the logger panicked")??;
     Ok((cap, logged))
-}
-
-/// Every phase change is logged here, under one name: `phase`.
-pub(super) fn phase(status: &watch::Sender<Status>, p: Phase, t_s: Option<f64>) {
-    info!(phase = ?p, t_s, "state");
-    status.send_modify(|s| s.phase = p);
 }
 
 fn write_summary(dir: &RunDir, s: &Summary) -> anyhow::Result<()> {

@@ -10,10 +10,10 @@ use super::capture::{CaptureRow, RunClock, Shared};
 use super::closed_loop::LoopFrame;
 use super::display::Status;
 use super::outcome::{AbortReason, RunStatus};
+use super::phases::phase;
 use super::phases::{self, Event, Phase, Schedule};
 use super::rundir::LogMsg;
 use super::summary::Timing;
-use super::supervisor::phase;
 use crate::clock::Clock;
 use crate::filter::LiveEstimator;
 use crate::link::session::{StreamEvent, StreamReport, StreamStats};
@@ -188,10 +188,8 @@ pub(super) fn timing(
     status: RunStatus,
 ) -> Timing {
     let pct = |v: &[f64], scale: f64| -> Option<[f64; 3]> {
-        let mut v: Vec<f64> = v.iter().map(|x| x * scale).collect();
-        v.sort_by(f64::total_cmp);
-        let at = |q: f64| v.get(((v.len() as f64 - 1.0) * q).round() as usize).copied();
-        Some([at(0.5)?, at(0.99)?, at(1.0)?])
+        let [p50, p99, max] = crate::quantile::p50_p99_max(v.iter().map(|x| x * scale));
+        Some([p50?, p99?, max?])
     };
     Timing {
         rig_time_s: rig_s,

@@ -66,7 +66,11 @@ pub struct FreeRun(Option<Arc<Lockstep>>);
 
 impl Debug for FreeRun {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(if self.0.is_some() { "FreeRun(lockstep)" } else { "FreeRun(none)" })
+        f.write_str(if self.0.is_some() {
+            "FreeRun(lockstep)"
+        } else {
+            "FreeRun(none)"
+        })
     }
 }
 

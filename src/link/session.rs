@@ -10,9 +10,9 @@ use firmware_protocol::PROTOCOL_VERSION;
 
 use super::axes::{check_limits, AxisStream, ShaftMotion, STEP_DT_S};
 pub use super::events::{Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
+use super::pace::{pacer, Pacer};
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
-use super::pace::{pacer, Pacer};
 use crate::clock::{Clock, ClockFit};
 use crate::lockstep::Lockstep;
 use crate::profile::Profile;
@@ -269,7 +269,12 @@ impl<L: MotionLink> Rig<L> {
 
 /// Both motions as step plans for an MCU of `info`, from `start_clock`,
 /// checked against its limits and its queues' cover; nothing is sent.
-pub fn plan(info: &McuInfo, profile: &dyn Profile, cfg: &StreamConfig, start_clock: u64) -> Result<StreamReport, LinkError> {
+pub fn plan(
+    info: &McuInfo,
+    profile: &dyn Profile,
+    cfg: &StreamConfig,
+    start_clock: u64,
+) -> Result<StreamReport, LinkError> {
     let hz = f64::from(info.clock_hz);
     let [reel_caps, shaft_caps, _] = info.axes;
     let tf = profile.duration_s();

@@ -10,7 +10,7 @@ use opencv::imgcodecs;
 use opencv::imgproc;
 use opencv::prelude::*;
 
-use super::pose::find_board_in;
+use super::board::find_board_in;
 use super::track::Tracker;
 use super::{Calibration, Mounting};
 
@@ -277,7 +277,7 @@ pub fn suggest_colors(frame: &Path) -> Result<ColorSuggestion, CalibrateError> {
     blobs.sort_by_key(|b| std::cmp::Reverse(b.2));
     s.sort_unstable();
     v.sort_unstable();
-    let pct = |x: &[u8], p: f64| x[((x.len() - 1) as f64 * p) as usize];
+    let pct = |x: &[u8], p: f64| crate::quantile::quantile(x, p).unwrap_or(0);
     let (s_lo, v_lo) = (pct(&s, 0.02).saturating_sub(20), pct(&v, 0.02).saturating_sub(20));
     Ok(ColorSuggestion {
         ranges: vec![

@@ -3,6 +3,7 @@
 //! sources, and offline replay into angle time series.
 
 pub mod avi;
+pub mod board;
 pub mod calibrate;
 pub mod calibration;
 pub mod detect;

@@ -118,12 +118,18 @@ impl StreamCore {
             out.events.push(StreamEvent::ClockFit(fit));
         }
         out.send.push(schedule(0, Action::Clamp { hold: true }));
-        let period_ticks = u32::try_from(hz.ticks(cfg.telemetry_period_s)).unwrap_or(u32::MAX).max(1);
+        let period_ticks = u32::try_from(hz.ticks(cfg.telemetry_period_s))
+            .unwrap_or(u32::MAX)
+            .max(1);
         out.send.push(HostMessage::ConfigureTelemetry { period_ticks });
         // The drivers come on at a set clock, shortly before the first step.
         let enable_at = start_clock.saturating_sub(hz.ticks(0.1 * cfg.lead_s));
         out.send.push(schedule(enable_at, Action::EnableDrivers { on: true }));
-        let shaft = AxisStream::new(Axis::MainShaft, &report.shaft, caps(&axes, Axis::MainShaft).queue_capacity);
+        let shaft = AxisStream::new(
+            Axis::MainShaft,
+            &report.shaft,
+            caps(&axes, Axis::MainShaft).queue_capacity,
+        );
         let reel = AxisStream::new(Axis::Reel, &report.reel, caps(&axes, Axis::Reel).queue_capacity);
         for a in [&shaft, &reel] {
             out.send.push(HostMessage::ResetStepClock {
@@ -271,7 +277,11 @@ impl StreamCore {
         if now.stop_requested && self.running() {
             self.stop(now.mcu, out);
         }
-        if self.in_flight.as_ref().is_some_and(|f| now.host_s - f.sent_s > REPLACE_ANSWER_S) {
+        if self
+            .in_flight
+            .as_ref()
+            .is_some_and(|f| now.host_s - f.sent_s > REPLACE_ANSWER_S)
+        {
             return Err(LinkError::Timeout("the MCU's answer to a ReplaceAfter"));
         }
         self.send_due(now.mcu, rate, out);
@@ -424,7 +434,15 @@ impl StreamCore {
             return Ok(());
         }
         let caps = *caps(&self.axes, Axis::Reel);
-        let segments = replaced_plan(&f, last_step_clock, position, origin, &self.report, &mut self.reel, &caps)?;
+        let segments = replaced_plan(
+            &f,
+            last_step_clock,
+            position,
+            origin,
+            &self.report,
+            &mut self.reel,
+            &caps,
+        )?;
         let _ = f.reply.send(true);
         out.events.push(StreamEvent::Replaced {
             cut_clock: f.cut_clock,

@@ -251,7 +251,11 @@ fn a_whole_transit_runs_to_done_completed_with_every_step_sent_once() {
     assert_eq!(b.core.clamp(), ClampRelease::Ran(b.core.release.scheduled));
     let (_, end, stats) = b.core.into_outcome();
     assert_eq!(end, StreamEnd::Completed);
-    assert!(stats.min_lead_s > 0.0, "every segment went out before its first step: {}", stats.min_lead_s);
+    assert!(
+        stats.min_lead_s > 0.0,
+        "every segment went out before its first step: {}",
+        stats.min_lead_s
+    );
 }
 
 #[test]
@@ -263,7 +267,10 @@ fn segments_go_out_no_earlier_than_the_lookahead() {
     let first_reel = b.core.report().reel.start_clock as f64 / HZ;
     b.run(first_reel - 0.51, None).expect("runs");
     assert_eq!(b.reel_steps_sent(), 0, "no reel segment before its lookahead");
-    assert!(queued(&b.sent, Axis::MainShaft) > 0, "the shaft's first segments are out");
+    assert!(
+        queued(&b.sent, Axis::MainShaft) > 0,
+        "the shaft's first segments are out"
+    );
     b.run(first_reel - 0.49, None).expect("runs");
     assert!(b.reel_steps_sent() > 0, "the reel's first segment is out 0.5 s ahead");
 }
@@ -280,7 +287,10 @@ fn a_stop_before_the_release_cancels_it_halts_the_reel_and_ramps_the_shaft_down(
         }
     });
     let halt = b.sent.iter().position(|m| *m == HostMessage::Halt { axis: Axis::Reel });
-    assert!(cancel.is_some() && halt.is_some() && cancel < halt, "{cancel:?} {halt:?}");
+    assert!(
+        cancel.is_some() && halt.is_some() && cancel < halt,
+        "{cancel:?} {halt:?}"
+    );
     assert!(b.events.iter().any(|e| matches!(e, StreamEvent::Stopping { .. })));
     // The shaft turned less than its plan: it ramped down early.
     let planned = b.core.report().shaft.ideal.last().expect("steps").1;
@@ -308,7 +318,10 @@ fn a_table_at_the_wrong_rate_aborts_before_the_release_and_cancels_it() {
     let mut b = Bench::new();
     b.shaft_scale = 0.9;
     let e = b.run(10.0, None).expect_err("aborts");
-    assert!(matches!(e, LinkError::Fault(ref s) if s.contains("not at a steady")), "{e}");
+    assert!(
+        matches!(e, LinkError::Fault(ref s) if s.contains("not at a steady")),
+        "{e}"
+    );
     assert_eq!(b.core.state(), StreamState::Aborted);
     assert!(b.sent.contains(&HostMessage::CancelAction {
         action: Action::Clamp { hold: false }
@@ -320,7 +333,10 @@ fn no_shaft_telemetry_by_the_transit_aborts() {
     let mut b = Bench::new();
     b.telemetry = false;
     let e = b.run(10.0, None).expect_err("aborts");
-    assert!(matches!(e, LinkError::Fault(ref s) if s.contains("never checked")), "{e}");
+    assert!(
+        matches!(e, LinkError::Fault(ref s) if s.contains("never checked")),
+        "{e}"
+    );
 }
 
 #[test]
@@ -328,7 +344,10 @@ fn an_unreported_release_aborts_half_a_second_after_its_schedule() {
     let mut b = Bench::new();
     b.release_late = None;
     let e = b.run(10.0, None).expect_err("aborts");
-    assert!(matches!(e, LinkError::Fault(ref s) if s.contains("did not report the clamp release")), "{e}");
+    assert!(
+        matches!(e, LinkError::Fault(ref s) if s.contains("did not report the clamp release")),
+        "{e}"
+    );
     let due_s = b.core.release.scheduled as f64 / HZ + 0.5;
     assert!((b.t_s - due_s).abs() < 0.005, "at {} s, due {due_s} s", b.t_s);
 }
@@ -338,7 +357,10 @@ fn a_release_off_its_schedule_by_more_than_the_tolerance_aborts() {
     let mut b = Bench::new();
     b.release_late = Some(1_500);
     let e = b.run(10.0, None).expect_err("aborts");
-    assert!(matches!(e, LinkError::Fault(ref s) if s.contains("1.500 ms from its schedule")), "{e}");
+    assert!(
+        matches!(e, LinkError::Fault(ref s) if s.contains("1.500 ms from its schedule")),
+        "{e}"
+    );
 }
 
 #[test]
@@ -433,7 +455,10 @@ fn a_replan_in_flight_holds_the_reel_until_replaced_then_streams_the_rest() {
     b.core.on_message(msg, b.t_s, &mut out).expect("replaced");
     b.take(out);
     assert_eq!(rx.try_recv(), Ok(true));
-    assert!(b.events.iter().any(|e| matches!(e, StreamEvent::Replaced { cut_clock, .. } if *cut_clock == cut)));
+    assert!(b
+        .events
+        .iter()
+        .any(|e| matches!(e, StreamEvent::Replaced { cut_clock, .. } if *cut_clock == cut)));
     assert!(b.run(10.0, None).expect("runs"));
     assert_eq!(b.core.state(), StreamState::Done(StreamEnd::Completed));
 }
@@ -476,7 +501,11 @@ fn an_unanswered_replace_after_is_a_dead_link_after_one_second() {
     b.core.on_replacement(r, at(b.t_s, false), &mut out);
     let e = b.run(10.0, None).expect_err("times out");
     assert!(matches!(e, LinkError::Timeout(_)), "{e}");
-    assert!((b.t_s - sent_s - REPLACE_ANSWER_S).abs() < 0.005, "after {} s", b.t_s - sent_s);
+    assert!(
+        (b.t_s - sent_s - REPLACE_ANSWER_S).abs() < 0.005,
+        "after {} s",
+        b.t_s - sent_s
+    );
 }
 
 #[test]

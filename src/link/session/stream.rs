@@ -111,7 +111,11 @@ impl<L: MotionLink> Rig<L> {
     }
 
     /// Sends what the core asked for and hands its events on, in order.
-    async fn flush(&mut self, out: &mut Outbox, on_event: &mut (dyn FnMut(StreamEvent) + Send)) -> Result<(), LinkError> {
+    async fn flush(
+        &mut self,
+        out: &mut Outbox,
+        on_event: &mut (dyn FnMut(StreamEvent) + Send),
+    ) -> Result<(), LinkError> {
         for e in out.events.drain(..) {
             on_event(e);
         }
