@@ -81,18 +81,18 @@ fn the_capture_maps_a_live_cameras_host_times_through_the_clock_fit_to_run_time(
     let (ready_tx, _ready_rx) = tokio::sync::oneshot::channel();
     let cam_clock = clock.clone();
     let before = clock.now_s();
-    let handle = capture::spawn(
-        Box::new(move || Ok(Box::new(open(cam_clock)) as _)),
-        Backlog::Shed,
+    let handle = capture::CaptureTask {
+        open: Box::new(move || Ok(Box::new(open(cam_clock)) as _)),
+        backlog: Backlog::Shed,
         cal,
-        0.8,
-        FPS,
-        dir.path(),
-        shared.clone(),
-        log_tx,
-        live_tx,
-        ready_tx,
-    )
+        tether_m: 0.8,
+        fps: FPS,
+        dir: dir.path().to_path_buf(),
+        shared: shared.clone(),
+        log: log_tx,
+        live: live_tx,
+    }
+    .spawn(ready_tx)
     .expect("capture");
     let report = handle.join().expect("capture thread");
     let after = clock.now_s();

@@ -170,171 +170,201 @@ pub struct CaptureReport {
 /// Opens a camera on its reader thread.
 pub type Opener = crate::vision::pipeline::OpenSource;
 
-/// Starts the capture thread; `ready` answers once the first frame has been checked against the calibration.
-#[allow(clippy::too_many_arguments)]
-pub fn spawn(
-    open: Opener,
-    backlog: Backlog,
-    cal: Calibration,
-    tether_m: f64,
-    fps: f64,
-    dir: &Path,
-    shared: Arc<Shared>,
-    log: mpsc::Sender<LogMsg>,
-    live: mpsc::Sender<CaptureRow>,
-    ready: oneshot::Sender<anyhow::Result<()>>,
-) -> std::io::Result<std::thread::JoinHandle<CaptureReport>> {
-    let dir = dir.to_path_buf();
-    std::thread::Builder::new().name("capture".into()).spawn(move || {
-        let mut report = CaptureReport::default();
-        let mut ready = Some(ready);
-        let result = capture(
-            open,
-            backlog,
-            &cal,
-            tether_m,
-            fps,
-            &dir,
-            &shared,
-            &log,
-            &live,
-            &mut ready,
-            &mut report,
-        );
-        if let Err(e) = result {
-            let msg = format!("{e:#}");
-            if let Some(r) = ready.take() {
-                let _ = r.send(Err(e));
-            } else {
-                tracing::error!(error = %msg, "camera capture failed");
-                shared.raise(AbortReason::Camera {
-                    detail: format!("capture failed: {msg}"),
-                });
-            }
-            report.error = Some(msg);
-        }
-        report
-    })
+/// The capture thread's task: the camera to open, what to track with, and
+/// the channels it owns the sending ends of.
+pub struct CaptureTask {
+    /// Opens the camera on the capture thread.
+    pub open: Opener,
+    /// What the reader does while tracking is behind.
+    pub backlog: Backlog,
+    /// The camera's calibration.
+    pub cal: Calibration,
+    /// Tether length L [m], for the tracker's identity check.
+    pub tether_m: f64,
+    /// The camera's frame rate [Hz].
+    pub fps: f64,
+    /// The run directory (`video.avi`, `frame_times.csv`).
+    pub dir: PathBuf,
+    /// The run clock, the recording window, stop and faults.
+    pub shared: Arc<Shared>,
+    /// To the logger: every tracked frame (never dropped: a full logger is a fault).
+    pub log: mpsc::Sender<LogMsg>,
+    /// To the live estimator (dropped when it is behind: display only).
+    pub live: mpsc::Sender<CaptureRow>,
 }
 
-#[allow(clippy::too_many_arguments)]
-fn capture(
-    open: Opener,
-    backlog: Backlog,
-    cal: &Calibration,
-    tether_m: f64,
-    fps: f64,
-    dir: &Path,
-    shared: &Shared,
-    log: &mpsc::Sender<LogMsg>,
-    live: &mpsc::Sender<CaptureRow>,
-    ready: &mut Option<oneshot::Sender<anyhow::Result<()>>>,
-    report: &mut CaptureReport,
-) -> anyhow::Result<()> {
-    // Decode on a thread of its own, three frames ahead of the tracking here.
-    // One decoder: a live camera's frame decodes in a fraction of its period,
-    // and the other core belongs to the link and the tracking.
-    let mut source = Pipelined::open(open, 3, 1, backlog)?;
-    let clock = source.clock();
-    let first = source.next_frame()?.context("the camera gave no frame")?;
-    let (w, h) = (first.image.cols(), first.image.rows());
-    anyhow::ensure!(
-        (w, h) == (cal.camera.width_px as i32, cal.camera.height_px as i32),
-        "the camera gives {w}x{h} px frames but the calibration says camera.width_px x camera.height_px = {}x{}",
-        cal.camera.width_px,
-        cal.camera.height_px
-    );
-    if let Some(r) = ready.take() {
-        let _ = r.send(Ok(()));
+impl std::fmt::Debug for CaptureTask {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CaptureTask")
+            .field("dir", &self.dir)
+            .field("fps", &self.fps)
+            .finish()
     }
-    let mut tracker = Tracker::new(cal, Some(tether_m))?;
-    let mut shaft = Shaft {
-        // Only a fixed camera reads the shaft; dropping the receiver otherwise
-        // makes the telemetry handler's sends fail instead of piling up.
-        rx: shared
-            .shaft
-            .rx
-            .lock()
-            .ok()
-            .and_then(|mut r| r.take())
-            .filter(|_| cal.fixed.is_some()),
-        angles: ShaftAngles::default(),
-        extrapolated: 0,
-    };
-    let mut rec = Recorder::new(dir, fps, Size::new(w, h));
-    let mut prev: Option<(u64, f64)> = None;
-    let mut next: Option<Frame> = Some(first);
-    loop {
-        let frame = match next.take() {
-            Some(f) => f,
-            None => match source.next_frame()? {
-                Some(f) => f,
-                None => anyhow::bail!("the camera stream ended"),
-            },
-        };
-        if shared.stop.load(Ordering::SeqCst) {
-            break;
-        }
-        let Some(tb) = shared.run_clock.lock().ok().and_then(|g| *g) else {
-            report.before_run += 1;
-            continue;
-        };
-        let (t_run, exposure_host_s) = match clock {
-            FrameClock::Mcu => {
-                let mcu = frame.t_s * tb.clock_hz;
-                (tb.run_s_of_mcu(mcu), tb.host_s_of_mcu(mcu))
+}
+
+impl CaptureTask {
+    /// Starts the thread: it opens the camera, says on `ready` whether it
+    /// streams, then records and tracks every frame in the run's window.
+    pub fn spawn(
+        self,
+        ready: oneshot::Sender<anyhow::Result<()>>,
+    ) -> std::io::Result<std::thread::JoinHandle<CaptureReport>> {
+        std::thread::Builder::new().name("capture".into()).spawn(move || {
+            let mut report = CaptureReport::default();
+            let mut ready = Some(ready);
+            let shared = self.shared.clone();
+            if let Err(e) = self.run(&mut ready, &mut report) {
+                let msg = format!("{e:#}");
+                if let Some(r) = ready.take() {
+                    let _ = r.send(Err(e));
+                } else {
+                    tracing::error!(error = %msg, "camera capture failed");
+                    shared.raise(AbortReason::Camera {
+                        detail: format!("capture failed: {msg}"),
+                    });
+                }
+                report.error = Some(msg);
             }
-            FrameClock::Host | FrameClock::Recording => (tb.run_s_of_host(frame.t_s), frame.t_s),
-        };
-        if t_run < shared.from_s() {
-            report.before_run += 1;
-            continue;
-        }
-        if t_run > shared.until_s() {
-            break;
-        }
-        if let Some((pi, pt)) = prev {
-            let by_number = frame.index.saturating_sub(pi + 1);
-            let by_time = (((t_run - pt) * fps).round() as i64 - 1).max(0) as u64;
-            let missing = by_number.max(by_time);
-            if missing > 0 {
-                tracing::warn!(after_frame = pi, missing, t_s = t_run, "camera frames missing");
-                report.gaps.push((pi, missing));
-            }
-        }
-        prev = Some((frame.index, t_run));
-        rec.write(&frame, t_run)?;
-        let shaft_rad = match cal.fixed {
-            Some(_) => shaft.at(t_run),
-            None => None,
-        };
-        let track = tracker.track_at(&frame.image, t_run, frame.index, shaft_rad)?;
-        let row = CaptureRow {
-            track,
-            raw: track.angles(cal.table.reel_m),
-            truth: frame.truth,
-            exposure_host_s,
-        };
-        report.frames += 1;
-        match log.try_send(LogMsg::Frame(row)) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) => shared.raise(AbortReason::Logger {
-                detail: "it cannot keep up with the camera: stopping rather than losing data".into(),
-            }),
-            Err(TrySendError::Closed(_)) => break,
-        }
-        if live.try_send(row).is_err() {
-            report.live_dropped += 1;
-        }
+            report
+        })
     }
-    report.shed = source.shed();
-    if shaft.extrapolated > 0 {
-        tracing::warn!(
-            frames = shaft.extrapolated,
-            "a fixed camera's table angle was extrapolated: the main-shaft telemetry came more than 1 s late"
+
+    fn run(
+        self,
+        ready: &mut Option<oneshot::Sender<anyhow::Result<()>>>,
+        report: &mut CaptureReport,
+    ) -> anyhow::Result<()> {
+        let Self {
+            open,
+            backlog,
+            cal,
+            tether_m,
+            fps,
+            dir,
+            shared,
+            log,
+            live,
+        } = self;
+        let (cal, shared) = (&cal, &*shared);
+        // Decode on a thread of its own, three frames ahead of the tracking here.
+        // One decoder: a live camera's frame decodes in a fraction of its period,
+        // and the other core belongs to the link and the tracking.
+        let mut source = Pipelined::open(open, 3, 1, backlog)?;
+        let clock = source.clock();
+        let first = source.next_frame()?.context("the camera gave no frame")?;
+        let (w, h) = (first.image.cols(), first.image.rows());
+        anyhow::ensure!(
+            (w, h) == (cal.camera.width_px as i32, cal.camera.height_px as i32),
+            "the camera gives {w}x{h} px frames but the calibration says camera.width_px x camera.height_px = {}x{}",
+            cal.camera.width_px,
+            cal.camera.height_px
         );
+        if let Some(r) = ready.take() {
+            let _ = r.send(Ok(()));
+        }
+        let mut tracker = Tracker::new(cal, Some(tether_m))?;
+        let mut shaft = Shaft {
+            // Only a fixed camera reads the shaft; dropping the receiver otherwise
+            // makes the telemetry handler's sends fail instead of piling up.
+            rx: shared
+                .shaft
+                .rx
+                .lock()
+                .ok()
+                .and_then(|mut r| r.take())
+                .filter(|_| cal.fixed.is_some()),
+            angles: ShaftAngles::default(),
+            extrapolated: 0,
+        };
+        let mut rec = Recorder::new(&dir, fps, Size::new(w, h));
+        let mut prev: Option<(u64, f64)> = None;
+        let mut next: Option<Frame> = Some(first);
+        loop {
+            let frame = match next.take() {
+                Some(f) => f,
+                None => source.next_frame()?.context("the camera stream ended")?,
+            };
+            if shared.stop.load(Ordering::SeqCst) {
+                break;
+            }
+            let Some((t_run, exposure_host_s)) = frame_time(shared, &frame, clock) else {
+                report.before_run += 1;
+                continue;
+            };
+            if t_run > shared.until_s() {
+                break;
+            }
+            count_gap(fps, prev, &frame, t_run, report);
+            prev = Some((frame.index, t_run));
+            rec.write(&frame, t_run)?;
+            let shaft_rad = cal.fixed.as_ref().and_then(|_| shaft.at(t_run));
+            let track = tracker.track_at(&frame.image, t_run, frame.index, shaft_rad)?;
+            let row = CaptureRow {
+                track,
+                raw: track.angles(cal.table.reel_m),
+                truth: frame.truth,
+                exposure_host_s,
+            };
+            report.frames += 1;
+            if !deliver((&log, &live, shared), row, report) {
+                break;
+            }
+        }
+        report.shed = source.shed();
+        if shaft.extrapolated > 0 {
+            tracing::warn!(
+                frames = shaft.extrapolated,
+                "a fixed camera's table angle was extrapolated: the main-shaft telemetry came more than 1 s late"
+            );
+        }
+        rec.finish()
     }
-    rec.finish()
+}
+
+/// Frames missing before `frame` (by number or by time at `fps`), recorded as a gap.
+fn count_gap(fps: f64, prev: Option<(u64, f64)>, frame: &Frame, t_run: f64, report: &mut CaptureReport) {
+    let Some((pi, pt)) = prev else { return };
+    let by_number = frame.index.saturating_sub(pi + 1);
+    let by_time = (((t_run - pt) * fps).round() as i64 - 1).max(0) as u64;
+    let missing = by_number.max(by_time);
+    if missing > 0 {
+        tracing::warn!(after_frame = pi, missing, t_s = t_run, "camera frames missing");
+        report.gaps.push((pi, missing));
+    }
+}
+
+/// Hands a tracked frame to the logger (a full logger is a fault) and
+/// the estimator (dropped when it is behind); `false` once the logger is gone.
+fn deliver(
+    (log, live, shared): (&mpsc::Sender<LogMsg>, &mpsc::Sender<CaptureRow>, &Shared),
+    row: CaptureRow,
+    report: &mut CaptureReport,
+) -> bool {
+    match log.try_send(LogMsg::Frame(row)) {
+        Ok(()) => {}
+        Err(TrySendError::Full(_)) => shared.raise(AbortReason::Logger {
+            detail: "it cannot keep up with the camera: stopping rather than losing data".into(),
+        }),
+        Err(TrySendError::Closed(_)) => return false,
+    }
+    if live.try_send(row).is_err() {
+        report.live_dropped += 1;
+    }
+    true
+}
+
+/// A frame's run time and exposure in host seconds, once the run clock is
+/// known and the frame is inside the recording window's start.
+fn frame_time(shared: &Shared, frame: &Frame, clock: FrameClock) -> Option<(f64, f64)> {
+    let tb = shared.run_clock.lock().ok().and_then(|g| *g)?;
+    let (t_run, exposure_host_s) = match clock {
+        FrameClock::Mcu => {
+            let mcu = frame.t_s * tb.clock_hz;
+            (tb.run_s_of_mcu(mcu), tb.host_s_of_mcu(mcu))
+        }
+        FrameClock::Host | FrameClock::Recording => (tb.run_s_of_host(frame.t_s), frame.t_s),
+    };
+    (t_run >= shared.from_s()).then_some((t_run, exposure_host_s))
 }
 
 /// `video.avi` (MJPEG AVI; a camera's own JPEG is stored as it is, other

@@ -114,6 +114,12 @@ pub fn next(phase: Phase, schedule: &Schedule, event: Event) -> Phase {
     }
 }
 
+/// Every phase change is logged here, under one name: `phase`.
+pub(super) fn phase(status: &tokio::sync::watch::Sender<super::display::Status>, p: Phase, t_s: Option<f64>) {
+    tracing::info!(phase = ?p, t_s, "state");
+    status.send_modify(|s| s.phase = p);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -176,10 +182,4 @@ mod tests {
         );
         assert_eq!(next(Phase::Stop, &s, Event::Ended { completed: true }), Phase::Finished);
     }
-}
-
-/// Every phase change is logged here, under one name: `phase`.
-pub(super) fn phase(status: &tokio::sync::watch::Sender<super::display::Status>, p: Phase, t_s: Option<f64>) {
-    tracing::info!(phase = ?p, t_s, "state");
-    status.send_modify(|s| s.phase = p);
 }

@@ -13,7 +13,7 @@ use firmware_protocol::message::{Axis, Direction, HostMessage};
 use tokio::sync::{mpsc, oneshot, watch};
 use tracing::{error, info, warn};
 
-use super::capture::{self, CaptureReport, CaptureRow, Shared};
+use super::capture::{CaptureReport, CaptureRow, CaptureTask, Shared};
 use super::closed_loop::ClosedLoop;
 use super::display::{self, Status};
 use super::events::EventsFile;
@@ -55,6 +55,30 @@ struct Workers {
     status: watch::Sender<Status>,
 }
 
+impl Workers {
+    /// Starts the view (in phase Connect), the capture thread and the logger.
+    fn start(
+        req: &RunRequest,
+        dir: &RunDir,
+        capture: CaptureTask,
+        ready: oneshot::Sender<anyhow::Result<()>>,
+        log_rx: mpsc::Receiver<LogMsg>,
+    ) -> anyhow::Result<Self> {
+        let (status, status_rx) = watch::channel(Status::default());
+        let view = tokio::spawn(display::show(status_rx, req.progress));
+        phase(&status, Phase::Connect, None);
+        let capture = capture.spawn(ready)?;
+        let (log_dir, dry) = (dir.clone(), req.dry_run);
+        let logger = tokio::task::spawn_blocking(move || logger(&log_dir, log_rx, dry));
+        Ok(Self {
+            capture,
+            logger,
+            view,
+            status,
+        })
+    }
+}
+
 /// How the motion went.
 struct Motion<L> {
     rig: Rig<L>,
@@ -84,29 +108,18 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     let (log_tx, log_rx) = mpsc::channel::<LogMsg>(LOG_CAPACITY);
     let (live_tx, live_rx) = mpsc::channel::<CaptureRow>(64);
     let (ready_tx, ready_rx) = oneshot::channel();
-    let (status_tx, status_rx) = watch::channel(Status::default());
-    let view = tokio::spawn(display::show(status_rx, req.progress));
-    phase(&status_tx, Phase::Connect, None);
-    let capture = capture::spawn(
-        ep.camera,
-        ep.backlog,
-        req.rig.calibration.clone(),
-        req.rig.l_m(),
-        req.rig.config.camera.fps,
-        &dir.path,
-        shared.clone(),
-        log_tx.clone(),
-        live_tx,
-        ready_tx,
-    )?;
-    let (log_dir, dry) = (dir.clone(), req.dry_run);
-    let logger = tokio::task::spawn_blocking(move || logger(&log_dir, log_rx, dry));
-    let workers = Workers {
-        capture,
-        logger,
-        view,
-        status: status_tx,
+    let capture = CaptureTask {
+        open: ep.camera,
+        backlog: ep.backlog,
+        cal: req.rig.calibration.clone(),
+        tether_m: req.rig.l_m(),
+        fps: req.rig.config.camera.fps,
+        dir: dir.path.clone(),
+        shared: shared.clone(),
+        log: log_tx.clone(),
+        live: live_tx,
     };
+    let workers = Workers::start(req, dir, capture, ready_tx, log_rx)?;
 
     let names = (ep.link_name.as_str(), ep.camera_name.as_str());
     let prepared = match before_motion(req, dir, ep.link, names, ready_rx, &stop_rx, &workers.status).await {
@@ -159,6 +172,29 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     let _ = view.await;
 
     summary.timing = timing(rig_s, &motion.stats, motion.wall_s, &latency, clock_hz, status);
+    analyse(
+        req,
+        dir,
+        &mut summary,
+        executed.as_ref(),
+        (l0_m, reel_steps_per_m),
+        (&logged, &cap_report),
+    );
+    write_summary(dir, &summary)?;
+    info!(status = %summary.status, "run ends");
+    Ok(summary)
+}
+
+/// The run's figures against the model and the truth, into `summary`
+/// (what is missing is said in its `reason`, never an error).
+fn analyse(
+    req: &RunRequest,
+    dir: &RunDir,
+    summary: &mut Summary,
+    executed: Option<&crate::closed_loop::Executed>,
+    (l0_m, reel_steps_per_m): (f64, f64),
+    (logged, capture): (&Logged, &CaptureReport),
+) {
     let model = Model::new(&req.rig.params);
     let inputs = summary::Inputs {
         dir,
@@ -170,28 +206,24 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
         },
         model: &model,
         // What the reel was commanded: with the closed loop, the re-plans from their cuts.
-        profile: executed
-            .as_ref()
-            .map_or(&req.profile as &dyn Profile, |e| e as &dyn Profile),
-        original: executed.as_ref().map(|_| &req.profile as &dyn Profile),
+        profile: executed.map_or(&req.profile as &dyn Profile, |e| e as &dyn Profile),
+        original: executed.map(|_| &req.profile as &dyn Profile),
         steps_per_m: reel_steps_per_m,
         reel_zero_l1_m: l0_m,
         observe_s: req.rig.observe_s(),
-        logged: &logged,
-        capture: &cap_report,
+        logged,
+        capture,
     };
-    if let Err(e) = summary::finish(&inputs, &mut summary) {
+    if let Err(e) = summary::finish(&inputs, summary) {
         warn!(error = %format!("{e:#}"), "the summary is incomplete");
         summary.reason.get_or_insert(format!("summary incomplete: {e:#}"));
     }
-    write_summary(dir, &summary)?;
-    info!(status = %summary.status, "run ends");
-    Ok(summary)
 }
 
 /// A run that ended before anything moved: refused, or its placement failed.
 fn refuse(summary: &mut Summary, e: &anyhow::Error) {
-    let placing = e.chain().any(|c| c.is::<PlacementFailed>());
+    // A context type is found by downcasting (`chain` yields anyhow's wrapper, never it).
+    let placing = e.downcast_ref::<PlacementFailed>().is_some();
     let detail = format!("{e:#}");
     if placing {
         error!(error = %detail, "placing the rig failed: the run ends before the table turns");
@@ -383,10 +415,28 @@ async fn before_motion<L: MotionLink>(
         None => None,
     };
     phase(status, Phase::Slider, None);
-    // Ctrl-C while placing: the homing or move is dropped and both axes halt.
+    let l0 = place_or_stop(&mut rig, req, stop).await?;
+    write_commanded(dir, &req.profile, &cfg, spm, l0)?;
+    anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
+    Ok(Prepared {
+        rig,
+        plan,
+        l0_m: l0,
+        reel_steps_per_m: spm,
+        closed,
+    })
+}
+
+/// Phase 3 with Ctrl-C: a stop while placing drops the homing or move, and
+/// both axes halt. Returns L1 at reel position 0 [m].
+async fn place_or_stop<L: MotionLink>(
+    rig: &mut Rig<L>,
+    req: &RunRequest,
+    stop: &watch::Receiver<bool>,
+) -> anyhow::Result<f64> {
     let mut stopped = stop.clone();
     let placed = tokio::select! {
-        r = place(&mut rig, req) => r,
+        r = place(rig, req) => r,
         _ = async {
             // No stop sender any more: never a stop.
             if stopped.wait_for(|s| *s).await.is_err() {
@@ -399,16 +449,7 @@ async fn before_motion<L: MotionLink>(
             let _ = rig.link_mut().send(HostMessage::Halt { axis }).await;
         }
     }
-    let l0 = placed.map_err(|e| e.context(PlacementFailed))?;
-    write_commanded(dir, &req.profile, &cfg, spm, l0)?;
-    anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
-    Ok(Prepared {
-        rig,
-        plan,
-        l0_m: l0,
-        reel_steps_per_m: spm,
-        closed,
-    })
+    placed.map_err(|e| e.context(PlacementFailed))
 }
 
 /// Phase 3, placing the rig: the slider homed and moved to R, the reel

@@ -294,7 +294,7 @@ pub fn plan(
     };
     check_limits("reel", &report.reel, &reel_caps, hz)?;
     check_limits("main shaft", &report.shaft, &shaft_caps, hz)?;
-    let cover_s = queue_cover_s(&report, &info);
+    let cover_s = queue_cover_s(&report, info);
     if cover_s < HOST_STALL_BUDGET_S + 0.05 || cfg.lookahead_s < HOST_STALL_BUDGET_S + 0.05 {
         return Err(LinkError::Limits(format!(
             "the MCU's step queues cover only {:.0} ms of this plan at worst, and the lookahead is {:.0} ms: \
