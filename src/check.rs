@@ -196,34 +196,9 @@ pub fn check_profile_from(
     };
     let rows = &traj.samples[..=traj.tf_index];
     let mut out = Vec::new();
-    let mut steps = Vec::new();
     let (lo, hi) = (limits.margin_m, model.l_m - limits.margin_m);
-    // Each check: quantity, value, limit, and the signed excess (> 0 is a violation).
-    let mut scan = |quantity: &'static str, value: &dyn Fn(usize) -> f64, excess: &dyn Fn(f64) -> (f64, f64)| {
-        let mut run: Option<Violation> = None;
-        for (k, s) in rows.iter().enumerate() {
-            let v = value(k);
-            let (over, limit) = excess(v);
-            if over > tolerance(limit) {
-                let r = run.get_or_insert(Violation {
-                    quantity,
-                    t_start_s: s.t_s,
-                    t_end_s: s.t_s,
-                    worst_value: v,
-                    t_worst_s: s.t_s,
-                    limit,
-                });
-                r.t_end_s = s.t_s;
-                if excess(r.worst_value).0 < over {
-                    r.worst_value = v;
-                    r.t_worst_s = s.t_s;
-                    r.limit = limit;
-                }
-            } else if let Some(r) = run.take() {
-                out.push(r);
-            }
-        }
-        out.extend(run);
+    let mut scan = |quantity, value: &dyn Fn(usize) -> f64, excess: &dyn Fn(f64) -> (f64, f64)| {
+        out.extend(violations(rows, quantity, value, excess));
     };
     scan("L1_m", &|k| rows[k].profile.l1_m, &|v| {
         if v < lo {
@@ -236,46 +211,88 @@ pub fn check_profile_from(
         scan("L1dot_mps", &|k| rows[k].profile.l1dot_mps, &|v| (v.abs() - vmax, vmax));
     }
     if let Some(amax) = limits.max_accel_mps2 {
-        // The acceleration a sample states, or the one its speed implies
-        // since the sample before, whichever is larger: a profile CSV whose
-        // speed jumps between rows while its L1ddot column says 0 is caught.
-        let accel = |k: usize| {
-            let stated = rows[k].profile.l1ddot_mps2;
-            let implied = k.checked_sub(1).map_or(0.0, |j| {
-                (rows[k].profile.l1dot_mps - rows[j].profile.l1dot_mps) / (rows[k].t_s - rows[j].t_s)
-            });
-            if implied.abs() > stated.abs() {
-                implied
-            } else {
-                stated
-            }
-        };
-        scan("L1ddot_mps2", &accel, &|v| (v.abs() - amax, amax));
-        // Before 0 and after tf the climber is at rest: a speed at either end
-        // is a step the reel cannot make (its largest step is zero).
-        let ends = [0, rows.len() - 1];
-        for k in ends.into_iter().skip(usize::from(continuing.is_some())) {
-            let v = rows[k].profile.l1dot_mps;
-            let step_tol = limits.max_speed_mps.map_or(LIMIT_ABS_TOL, tolerance);
-            if v.abs() > step_tol {
-                steps.push(Violation {
-                    quantity: "L1dot_step_mps",
-                    t_start_s: rows[k].t_s,
-                    t_end_s: rows[k].t_s,
-                    worst_value: v,
-                    t_worst_s: rows[k].t_s,
-                    limit: 0.0,
-                });
-            }
-        }
+        scan("L1ddot_mps2", &|k| accel_at(rows, k), &|v| (v.abs() - amax, amax));
     }
     if let Some(tmin) = limits.min_tension_n {
         scan("T_N", &|k| rows[k].t_n, &|v| (tmin - v, tmin));
     }
     let t2min = limits.min_tension2_n;
     scan("T2_N", &|k| rows[k].t2_n, &|v| (t2min - v, t2min));
-    out.extend(steps);
+    if limits.max_accel_mps2.is_some() {
+        out.extend(end_steps(rows, limits, continuing.is_some()));
+    }
     Ok((out, traj))
+}
+
+/// The runs of samples where `value` is beyond its limit: `excess(v)` is the
+/// signed excess (> 0 is a violation) and the limit it is measured against.
+fn violations(
+    rows: &[crate::simulate::Sample],
+    quantity: &'static str,
+    value: &dyn Fn(usize) -> f64,
+    excess: &dyn Fn(f64) -> (f64, f64),
+) -> Vec<Violation> {
+    let mut out = Vec::new();
+    let mut run: Option<Violation> = None;
+    for (k, s) in rows.iter().enumerate() {
+        let v = value(k);
+        let (over, limit) = excess(v);
+        if over > tolerance(limit) {
+            let r = run.get_or_insert(Violation {
+                quantity,
+                t_start_s: s.t_s,
+                t_end_s: s.t_s,
+                worst_value: v,
+                t_worst_s: s.t_s,
+                limit,
+            });
+            r.t_end_s = s.t_s;
+            if excess(r.worst_value).0 < over {
+                r.worst_value = v;
+                r.t_worst_s = s.t_s;
+                r.limit = limit;
+            }
+        } else if let Some(r) = run.take() {
+            out.push(r);
+        }
+    }
+    out.extend(run);
+    out
+}
+
+/// The acceleration a sample states, or the one its speed implies since the
+/// sample before, whichever is larger: a profile CSV whose speed jumps
+/// between rows while its L1ddot column says 0 is caught.
+fn accel_at(rows: &[crate::simulate::Sample], k: usize) -> f64 {
+    let stated = rows[k].profile.l1ddot_mps2;
+    let implied = k.checked_sub(1).map_or(0.0, |j| {
+        (rows[k].profile.l1dot_mps - rows[j].profile.l1dot_mps) / (rows[k].t_s - rows[j].t_s)
+    });
+    if implied.abs() > stated.abs() {
+        implied
+    } else {
+        stated
+    }
+}
+
+/// Before 0 and after tf the climber is at rest: a speed at either end is a
+/// step the reel cannot make (its largest step is zero). A continuation has
+/// no start step.
+fn end_steps(rows: &[crate::simulate::Sample], limits: &Limits, continuing: bool) -> Vec<Violation> {
+    let ends = [0, rows.len() - 1];
+    let step_tol = limits.max_speed_mps.map_or(LIMIT_ABS_TOL, tolerance);
+    ends.into_iter()
+        .skip(usize::from(continuing))
+        .filter(|&k| rows[k].profile.l1dot_mps.abs() > step_tol)
+        .map(|k| Violation {
+            quantity: "L1dot_step_mps",
+            t_start_s: rows[k].t_s,
+            t_end_s: rows[k].t_s,
+            worst_value: rows[k].profile.l1dot_mps,
+            t_worst_s: rows[k].t_s,
+            limit: 0.0,
+        })
+        .collect()
 }
 
 #[cfg(test)]

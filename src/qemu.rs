@@ -47,36 +47,7 @@ impl QemuMcu {
                 image.display()
             );
         }
-        // The emulated MCU must not be descheduled by the PC's load more than a real
-        // one is: QEMU runs at SCHED_FIFO where allowed, below the host's serial link
-        // (which must always preempt it). Not under -icount: a measurement runs as it is.
-        let realtime = extra.is_empty() && realtime_allowed();
-        let mut cmd = if realtime {
-            let mut c = Command::new("chrt");
-            c.args(["-f", &QEMU_FIFO_PRIORITY.to_string(), "qemu-system-arm"]);
-            c
-        } else {
-            Command::new("qemu-system-arm")
-        };
-        if realtime {
-            tracing::info!(priority = QEMU_FIFO_PRIORITY, "QEMU at real-time priority (SCHED_FIFO)");
-        } else if extra.is_empty() {
-            tracing::warn!("QEMU at normal priority (SCHED_FIFO not allowed): a busy PC delays the emulated MCU");
-        }
-        let mut child = cmd
-            .process_group(0)
-            .args([
-                "-M",
-                "mps2-an386",
-                "-nographic",
-                "-monitor",
-                "none",
-                "-serial",
-                "pty",
-                "-serial",
-                "pty",
-            ])
-            .args(extra)
+        let mut child = qemu_command(extra)
             .arg("-kernel")
             .arg(image)
             .stdin(Stdio::null())
@@ -84,44 +55,16 @@ impl QemuMcu {
             .stderr(Stdio::piped())
             .spawn()
             .context("cannot start qemu-system-arm (install it with scripts/setup)")?;
-        let (tx, rx) = std::sync::mpsc::channel();
         let mut log_file = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
-        for pipe in [
-            child
-                .stdout
-                .take()
-                .map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
-            child
-                .stderr
-                .take()
-                .map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
-        ]
-        .into_iter()
-        .flatten()
-        {
-            let (tx, mut log) = (tx.clone(), log_file.try_clone()?);
-            std::thread::spawn(move || {
-                for line in BufReader::new(pipe).lines().map_while(Result::ok) {
-                    let _ = writeln!(log, "{line}");
-                    let _ = tx.send(line);
-                }
-            });
-        }
-        let mut ptys = Vec::new();
-        while ptys.len() < 2 {
-            match rx.recv_timeout(Duration::from_secs(10)) {
-                Ok(line) => {
-                    if let Some(p) = line.split_whitespace().find(|w| w.starts_with("/dev/pts/")) {
-                        ptys.push(PathBuf::from(p));
-                    }
-                }
-                Err(_) => {
-                    let _ = child.kill();
-                    let _ = writeln!(log_file, "tetherlab: no two ptys from QEMU within 10 s");
-                    bail!("QEMU did not open its two serial ptys (see {})", log.display());
-                }
+        let lines = tee_output(&mut child, &log_file)?;
+        let ptys = match two_ptys(&lines) {
+            Some(p) => p,
+            None => {
+                let _ = child.kill();
+                let _ = writeln!(log_file, "tetherlab: no two ptys from QEMU within 10 s");
+                bail!("QEMU did not open its two serial ptys (see {})", log.display());
             }
-        }
+        };
         // QEMU notices an opened pty only when it polls (once a second) and
         // drops what the firmware writes until then: open both, then wait.
         let mut held = Vec::new();
@@ -135,13 +78,83 @@ impl QemuMcu {
             held.push(f);
         }
         std::thread::sleep(Duration::from_millis(1_200));
+        let [device, events] = ptys;
         Ok(Self {
             child,
-            device: ptys[0].clone(),
-            events: ptys[1].clone(),
+            device,
+            events,
             _held: held,
         })
     }
+}
+
+/// `qemu-system-arm` for the mps2-an386 board with both UARTs on ptys, in a
+/// process group of its own. The emulated MCU must not be descheduled by the
+/// PC's load more than a real one is: QEMU runs at SCHED_FIFO where allowed,
+/// below the host's serial link (which must always preempt it). Not under
+/// `-icount` (`extra` given): a measurement runs as it is.
+fn qemu_command(extra: &[&str]) -> Command {
+    let realtime = extra.is_empty() && realtime_allowed();
+    let mut cmd = if realtime {
+        let mut c = Command::new("chrt");
+        c.args(["-f", &QEMU_FIFO_PRIORITY.to_string(), "qemu-system-arm"]);
+        c
+    } else {
+        Command::new("qemu-system-arm")
+    };
+    if realtime {
+        tracing::info!(priority = QEMU_FIFO_PRIORITY, "QEMU at real-time priority (SCHED_FIFO)");
+    } else if extra.is_empty() {
+        tracing::warn!("QEMU at normal priority (SCHED_FIFO not allowed): a busy PC delays the emulated MCU");
+    }
+    cmd.process_group(0)
+        .args([
+            "-M",
+            "mps2-an386",
+            "-nographic",
+            "-monitor",
+            "none",
+            "-serial",
+            "pty",
+            "-serial",
+            "pty",
+        ])
+        .args(extra);
+    cmd
+}
+
+/// Copies the child's stdout and stderr to `log`, line by line, and hands
+/// each line on (the ptys QEMU opened are named there).
+fn tee_output(child: &mut Child, log: &std::fs::File) -> anyhow::Result<std::sync::mpsc::Receiver<String>> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let pipes = [
+        child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+        child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+    ];
+    for pipe in pipes.into_iter().flatten() {
+        let (tx, mut log) = (tx.clone(), log.try_clone()?);
+        std::thread::spawn(move || {
+            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                let _ = writeln!(log, "{line}");
+                let _ = tx.send(line);
+            }
+        });
+    }
+    Ok(rx)
+}
+
+/// The first two ptys QEMU names in its output, if within 10 s each.
+fn two_ptys(lines: &std::sync::mpsc::Receiver<String>) -> Option<[PathBuf; 2]> {
+    let mut ptys = Vec::new();
+    while ptys.len() < 2 {
+        let line = lines.recv_timeout(Duration::from_secs(10)).ok()?;
+        if let Some(p) = line.split_whitespace().find(|w| w.starts_with("/dev/pts/")) {
+            ptys.push(PathBuf::from(p));
+        }
+    }
+    let events = ptys.pop()?;
+    let device = ptys.pop()?;
+    Some([device, events])
 }
 
 impl Drop for QemuMcu {

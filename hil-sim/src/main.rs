@@ -86,63 +86,10 @@ struct Args {
 
 fn main() -> anyhow::Result<()> {
     let a = Args::parse();
-    a.faults.validate().map_err(anyhow::Error::msg)?;
+    validate(&a)?;
     let faults = Faults::from_options(&a.faults, a.sim_time_scale);
-    if let Some(s) = a.sim_time_scale {
-        anyhow::ensure!(s > 0.0 && s.is_finite(), "--sim-time-scale must be > 0, got {s}");
-    }
-    anyhow::ensure!(
-        a.camera_fps > 0.0 && a.camera_fps.is_finite(),
-        "--camera-fps must be > 0, got {}",
-        a.camera_fps
-    );
-    anyhow::ensure!(
-        (0..=100).contains(&a.jpeg_quality),
-        "--jpeg-quality must be 0 to 100, got {}",
-        a.jpeg_quality
-    );
-    anyhow::ensure!(
-        (1..=16).contains(&a.receive_window),
-        "--receive-window must be 1 to 16, got {}",
-        a.receive_window
-    );
-    let mut cfg = FirmwareConfig::paper_rig();
-    cfg.receive_window = a.receive_window;
-    anyhow::ensure!(
-        a.reel_steps_per_m > 0.0 && a.shaft_steps_per_rev > 0.0,
-        "--reel-steps-per-m and --shaft-steps-per-rev must be > 0"
-    );
-    cfg.axes[0].steps_per_unit = a.reel_steps_per_m;
-    cfg.axes[1].steps_per_unit = a.shaft_steps_per_rev;
-    // The rig's switches, at true motor positions [steps] from where the simulator starts.
-    let mut switches = [None; 3];
-    if let Some(spm) = a.slider_steps_per_m {
-        anyhow::ensure!(spm > 0.0, "--slider-steps-per-m must be > 0, got {spm}");
-        cfg.axes[2] = firmware_protocol::message::AxisCaps {
-            present: true,
-            steps_per_unit: spm,
-            max_step_rate_hz: 20_000,
-            queue_capacity: 128,
-            min_position: -spm as i32,
-            max_position: spm as i32,
-        };
-        if let (Some(home), Some(start)) = (a.slider_home_r_m, a.slider_start_r_m) {
-            switches[2] = Some(((home - start) * f64::from(spm)).round() as i32);
-        }
-    }
-    if let (Some(home), Some(start)) = (a.reel_home_l1_m, a.l1_start_m) {
-        switches[0] = Some(((home - start) * f64::from(a.reel_steps_per_m)).round() as i32);
-    }
-    // The simulated rig's own physics: --sim-params (model error on purpose), else the run's --params.
-    let model = match a.faults.sim_params.as_ref().or(a.params.as_ref()) {
-        Some(p) => ModelParams::load(p)?,
-        None => ModelParams::preset("rig-paper").context("preset")?,
-    };
-    anyhow::ensure!(
-        matches!(model, ModelParams::Rig(_)),
-        "--params must describe the rig (model = \"rig\")"
-    );
-    let model = Model::new(&model);
+    let (mut cfg, switches) = firmware_config(&a)?;
+    let model = rig_model(&a)?;
     let physics = a.l1_start_m.map(|l1| {
         let p = Physics::new(model.clone(), l1, f64::from(a.reel_steps_per_m)).with_clamp_angles([
             a.faults.sim_release_theta1_rad.unwrap_or(0.0),
@@ -175,37 +122,117 @@ fn main() -> anyhow::Result<()> {
         ),
     };
     if let Some(path) = &a.camera_socket {
-        anyhow::ensure!(
-            a.l1_start_m.is_some(),
-            "--camera-socket needs --l1-start-m (the physics)"
-        );
-        let cal_path = a.calibration.as_ref().context("--camera-socket needs --calibration")?;
-        let cal = Calibration::load(cal_path)?;
-        let _ = std::fs::remove_file(path);
-        let listener = UnixListener::bind(path).with_context(|| format!("cannot listen on {}", path.display()))?;
-        let opts = StreamOptions {
-            fps: a.camera_fps,
-            drop_rate: a.faults.sim_drop_frame_rate.unwrap_or(0.0),
-            jpeg_quality: a.jpeg_quality,
-            seed: faults.seed,
-            clock_hz: f64::from(cfg.clock_hz),
-            shaft_steps_per_rev: f64::from(a.shaft_steps_per_rev),
-            from_zero: a.lockstep.is_some(),
-        };
-        serve(
-            listener,
-            Camera::new(&cal, CameraOptions::default()),
-            model,
-            rig.truth(),
-            opts,
-        )?;
+        serve_camera(&a, path, &rig, model, faults.seed, f64::from(cfg.clock_hz))?;
     }
     println!("{}", rig.device().display());
+    // In fast mode the watchdog counts wall time (MCU ticks over the time scale): so do the silences.
+    report_until_done(&a, &rig, f64::from(cfg.clock_hz) * a.sim_time_scale.unwrap_or(1.0))
+}
+
+/// The options' ranges, checked before anything starts.
+fn validate(a: &Args) -> anyhow::Result<()> {
+    a.faults.validate().map_err(anyhow::Error::msg)?;
+    if let Some(s) = a.sim_time_scale {
+        anyhow::ensure!(s > 0.0 && s.is_finite(), "--sim-time-scale must be > 0, got {s}");
+    }
+    anyhow::ensure!(
+        a.camera_fps > 0.0 && a.camera_fps.is_finite(),
+        "--camera-fps must be > 0, got {}",
+        a.camera_fps
+    );
+    anyhow::ensure!(
+        (0..=100).contains(&a.jpeg_quality),
+        "--jpeg-quality must be 0 to 100, got {}",
+        a.jpeg_quality
+    );
+    anyhow::ensure!(
+        (1..=16).contains(&a.receive_window),
+        "--receive-window must be 1 to 16, got {}",
+        a.receive_window
+    );
+    anyhow::ensure!(
+        a.reel_steps_per_m > 0.0 && a.shaft_steps_per_rev > 0.0,
+        "--reel-steps-per-m and --shaft-steps-per-rev must be > 0"
+    );
+    Ok(())
+}
+
+/// The emulated MCU's configuration, and the rig's switches at true motor
+/// positions [steps] from where the simulator starts.
+fn firmware_config(a: &Args) -> anyhow::Result<(FirmwareConfig, [Option<i32>; 3])> {
+    let mut cfg = FirmwareConfig::paper_rig();
+    cfg.receive_window = a.receive_window;
+    cfg.axes[0].steps_per_unit = a.reel_steps_per_m;
+    cfg.axes[1].steps_per_unit = a.shaft_steps_per_rev;
+    let mut switches = [None; 3];
+    if let Some(spm) = a.slider_steps_per_m {
+        anyhow::ensure!(spm > 0.0, "--slider-steps-per-m must be > 0, got {spm}");
+        cfg.axes[2] = firmware_protocol::message::AxisCaps {
+            present: true,
+            steps_per_unit: spm,
+            max_step_rate_hz: 20_000,
+            queue_capacity: 128,
+            min_position: -spm as i32,
+            max_position: spm as i32,
+        };
+        if let (Some(home), Some(start)) = (a.slider_home_r_m, a.slider_start_r_m) {
+            switches[2] = Some(((home - start) * f64::from(spm)).round() as i32);
+        }
+    }
+    if let (Some(home), Some(start)) = (a.reel_home_l1_m, a.l1_start_m) {
+        switches[0] = Some(((home - start) * f64::from(a.reel_steps_per_m)).round() as i32);
+    }
+    Ok((cfg, switches))
+}
+
+/// The simulated rig's own physics: --sim-params (model error on purpose), else the run's --params.
+fn rig_model(a: &Args) -> anyhow::Result<Model> {
+    let model = match a.faults.sim_params.as_ref().or(a.params.as_ref()) {
+        Some(p) => ModelParams::load(p)?,
+        None => ModelParams::preset("rig-paper").context("preset")?,
+    };
+    anyhow::ensure!(
+        matches!(model, ModelParams::Rig(_)),
+        "--params must describe the rig (model = \"rig\")"
+    );
+    Ok(Model::new(&model))
+}
+
+/// The synthetic camera, streaming the rig's truth on the Unix socket `path`.
+fn serve_camera(a: &Args, path: &std::path::Path, rig: &Rig, model: Model, seed: u64, clock_hz: f64) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.l1_start_m.is_some(),
+        "--camera-socket needs --l1-start-m (the physics)"
+    );
+    let cal_path = a.calibration.as_ref().context("--camera-socket needs --calibration")?;
+    let cal = Calibration::load(cal_path)?;
+    let _ = std::fs::remove_file(path);
+    let listener = UnixListener::bind(path).with_context(|| format!("cannot listen on {}", path.display()))?;
+    let opts = StreamOptions {
+        fps: a.camera_fps,
+        drop_rate: a.faults.sim_drop_frame_rate.unwrap_or(0.0),
+        jpeg_quality: a.jpeg_quality,
+        seed,
+        clock_hz,
+        shaft_steps_per_rev: f64::from(a.shaft_steps_per_rev),
+        from_zero: a.lockstep.is_some(),
+    };
+    serve(
+        listener,
+        Camera::new(&cal, CameraOptions::default()),
+        model,
+        rig.truth(),
+        opts,
+    )?;
+    Ok(())
+}
+
+/// Runs until killed or `--seconds`: shutdowns on stderr as they come, the
+/// link report (silences on the watchdog's `hz`) rewritten every 0.2 s.
+fn report_until_done(a: &Args, rig: &Rig, hz: f64) -> anyhow::Result<()> {
     let start = std::time::Instant::now();
     let mut reported = 0;
     let mut written = start;
-    // In fast mode the watchdog counts wall time (MCU ticks over the time scale): so do the silences.
-    let hz = f64::from(cfg.clock_hz) * a.sim_time_scale.unwrap_or(1.0);
     while a.seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
         std::thread::sleep(std::time::Duration::from_millis(50));
         let rep = rig.link_report(hz);

@@ -88,121 +88,30 @@ pub struct CheckArgs {
     json: bool,
 }
 
+/// Plans a transit, checks it as check-profile and the daemon will, and
+/// writes the profile CSV, its `.json` report (and `.png` with --plot).
 pub fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
     let params = resolve_params(args.model, args.params.as_deref())?;
     let model = Model::new(&params);
-    if !(args.tf_orbits > 0.0 && args.tf_orbits.is_finite()) {
-        bail!("--tf-orbits must be > 0, got {}", args.tf_orbits);
-    }
-    if args.rows < 2 {
-        bail!("--rows must be at least 2");
-    }
-    let weights: [f64; 4] = args
-        .weights
-        .clone()
-        .try_into()
-        .map_err(|_| anyhow::anyhow!("--weights takes exactly 4 numbers"))?;
-    let scale_to_rig = args.scale_to.is_some();
-    if scale_to_rig && !matches!(params, ModelParams::Orbit(_)) {
-        bail!("--scale-to rig re-expresses an orbit plan: use it with --model orbit");
-    }
-    let mut req = PlanRequest {
-        terminal: args.terminal,
-        weights,
-        min_tension_n: args.min_tension_n,
-        guess: args.guess,
-        max_iterations: args.max_iterations,
-        ..PlanRequest::new(args.direction, args.tf_orbits * model.orbit_period_s())
-    };
-    // The planner holds T >= bound at its nodes; between them T can dip a
-    // little below it. The plan must pass the same check as check-profile and
-    // the daemon, so a dip is planned away: the bound is raised by twice the
-    // dip and the plan solved again (a few times at most).
-    let mut tightenings = 0;
-    let (plan, target_params, profile, target, violations) = loop {
-        let plan = plan(&model, &req).context("planning failed")?;
-        // The profile is written for the rig when --scale-to rig, otherwise for the planning model.
-        let (target_params, profile) = if scale_to_rig {
-            let rig_params = resolve_params(Some(ModelKind::Rig), args.rig_params.as_deref())?;
-            let rig = Model::new(&rig_params);
-            let scaled = plan
-                .profile()
-                .scaled(rig.orbit_period_s() / model.orbit_period_s(), rig.l_m / model.l_m);
-            (rig_params, scaled)
-        } else {
-            (params.clone(), plan.profile())
-        };
-        let target = Model::new(&target_params);
-        let mut limits = Limits::from_params(&target_params, None);
-        if let Some(t) = args.min_tension_n {
-            limits.min_tension_n = Some(t);
-        }
-        let (violations, _) =
-            check_profile(&target, &profile, &limits, CHECK_SAMPLES).context("re-simulating the plan failed")?;
-        let dip_n = violations
-            .iter()
-            .filter(|v| v.quantity == "T_N")
-            .map(|v| v.limit - v.worst_value)
-            .fold(0.0, f64::max);
-        match req.min_tension_n {
-            Some(bound) if dip_n > 0.0 && !scale_to_rig && tightenings < 3 => {
-                tightenings += 1;
-                req.min_tension_n = Some(bound + 2.0 * dip_n);
-                eprintln!(
-                    "plan: T(t) dips {dip_n:.2e} N below {bound} N between the planner's nodes; planning again with a bound of {:.6} N",
-                    bound + 2.0 * dip_n
-                );
-            }
-            _ => break (plan, target_params, profile, target, violations),
-        }
-    };
+    let req = request(&args, &params, &model)?;
+    let checked = plan_checked(&args, &params, &model, req)?;
     let traj = simulate(
-        &target,
-        &profile,
+        &checked.target,
+        &checked.profile,
         &SimOptions {
             samples: args.rows,
             ..SimOptions::default()
         },
     )
     .context("re-simulating the plan failed")?;
-
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    let file = File::create(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    write_profile_csv(BufWriter::new(file), &traj).with_context(|| format!("cannot write {}", args.out.display()))?;
-    let report = report(
-        &plan,
-        &req,
-        &params,
-        &target_params,
-        scale_to_rig,
-        args.tf_orbits,
-        &traj,
-        &target,
-        violations,
-    );
+    write_csv(&args.out, &traj)?;
+    let report = report(&checked, &params, args.scale_to.is_some(), args.tf_orbits, &traj);
     let json = serde_json::to_string_pretty(&report)?;
     let json_path = args.out.with_extension("json");
     std::fs::write(&json_path, &json).with_context(|| format!("cannot write {}", json_path.display()))?;
     print_violations(&args.out, &report.violations);
     if args.plot {
-        let png = args.out.with_extension("png");
-        draw_with_constant(
-            &png,
-            &target,
-            &traj,
-            args.direction,
-            &format!("{:?} plan", args.terminal),
-            &format!(
-                "{} model, terminal {:?}, {}{}",
-                target_params.kind().name(),
-                args.terminal,
-                args.min_tension_n
-                    .map_or("no tension bound".to_string(), |t| format!("T >= {t} N")),
-                if scale_to_rig { " (planned on the orbit)" } else { "" }
-            ),
-        )?;
+        plot(&args, &checked, &traj)?;
     }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
@@ -222,28 +131,164 @@ pub fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn report(
-    plan: &Plan,
-    req: &PlanRequest,
-    params: &ModelParams,
-    target_params: &ModelParams,
-    scaled: bool,
-    tf_orbits: f64,
-    traj: &Trajectory,
-    target: &Model,
+/// The planner's request from the arguments, once they are checked:
+/// `--tf-orbits` (in orbits of `model`) becomes seconds.
+fn request(args: &PlanArgs, params: &ModelParams, model: &Model) -> anyhow::Result<PlanRequest> {
+    if !(args.tf_orbits > 0.0 && args.tf_orbits.is_finite()) {
+        bail!("--tf-orbits must be > 0, got {}", args.tf_orbits);
+    }
+    if args.rows < 2 {
+        bail!("--rows must be at least 2");
+    }
+    let weights: [f64; 4] = args
+        .weights
+        .clone()
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("--weights takes exactly 4 numbers"))?;
+    if args.scale_to.is_some() && !matches!(params, ModelParams::Orbit(_)) {
+        bail!("--scale-to rig re-expresses an orbit plan: use it with --model orbit");
+    }
+    Ok(PlanRequest {
+        terminal: args.terminal,
+        weights,
+        min_tension_n: args.min_tension_n,
+        guess: args.guess,
+        max_iterations: args.max_iterations,
+        ..PlanRequest::new(args.direction, args.tf_orbits * model.orbit_period_s())
+    })
+}
+
+/// A plan, the profile made of it and that profile's check.
+struct Checked {
+    plan: Plan,
+    /// The request last solved (its tension bound perhaps raised).
+    req: PlanRequest,
+    /// The model the profile is for: the rig with --scale-to rig, else the planning model.
+    target_params: ModelParams,
+    target: Model,
+    profile: SampledProfile,
+    /// What the check found (empty: feasible).
     violations: Vec<Violation>,
-) -> PlanReport {
+}
+
+/// Plans and checks the profile against the target's limits.
+///
+/// The planner holds T >= bound at its nodes; between them T can dip a
+/// little below it. The plan must pass the same check as check-profile and
+/// the daemon, so a dip is planned away: the bound is raised by twice the
+/// dip and the plan solved again (a few times at most).
+fn plan_checked(args: &PlanArgs, params: &ModelParams, model: &Model, mut req: PlanRequest) -> anyhow::Result<Checked> {
+    let scale_to_rig = args.scale_to.is_some();
+    let mut tightenings = 0;
+    loop {
+        let plan = plan(model, &req).context("planning failed")?;
+        let (target_params, profile) = target_profile(args, params, model, &plan)?;
+        let target = Model::new(&target_params);
+        let mut limits = Limits::from_params(&target_params, None);
+        if let Some(t) = args.min_tension_n {
+            limits.min_tension_n = Some(t);
+        }
+        let (violations, _) =
+            check_profile(&target, &profile, &limits, CHECK_SAMPLES).context("re-simulating the plan failed")?;
+        let dip_n = tension_dip_n(&violations);
+        match req.min_tension_n {
+            Some(bound) if dip_n > 0.0 && !scale_to_rig && tightenings < 3 => {
+                tightenings += 1;
+                req.min_tension_n = Some(bound + 2.0 * dip_n);
+                eprintln!(
+                    "plan: T(t) dips {dip_n:.2e} N below {bound} N between the planner's nodes; planning again with a bound of {:.6} N",
+                    bound + 2.0 * dip_n
+                );
+            }
+            _ => {
+                return Ok(Checked {
+                    plan,
+                    req,
+                    target_params,
+                    target,
+                    profile,
+                    violations,
+                })
+            }
+        }
+    }
+}
+
+/// The profile is written for the rig when --scale-to rig (time in orbits
+/// and L1 in tether lengths kept), otherwise for the planning model.
+fn target_profile(
+    args: &PlanArgs,
+    params: &ModelParams,
+    model: &Model,
+    plan: &Plan,
+) -> anyhow::Result<(ModelParams, SampledProfile)> {
+    if args.scale_to.is_none() {
+        return Ok((params.clone(), plan.profile()));
+    }
+    let rig_params = resolve_params(Some(ModelKind::Rig), args.rig_params.as_deref())?;
+    let rig = Model::new(&rig_params);
+    let scaled = plan
+        .profile()
+        .scaled(rig.orbit_period_s() / model.orbit_period_s(), rig.l_m / model.l_m);
+    Ok((rig_params, scaled))
+}
+
+/// How far the tension falls below its bound at worst [N] (0: it never does).
+fn tension_dip_n(violations: &[Violation]) -> f64 {
+    violations
+        .iter()
+        .filter(|v| v.quantity == "T_N")
+        .map(|v| v.limit - v.worst_value)
+        .fold(0.0, f64::max)
+}
+
+/// Writes the profile CSV to `out`, making its directory if need be.
+fn write_csv(out: &Path, traj: &Trajectory) -> anyhow::Result<()> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    write_profile_csv(BufWriter::new(file), traj).with_context(|| format!("cannot write {}", out.display()))
+}
+
+/// --plot: the `.png` beside the CSV, the plan over the constant-speed transit.
+fn plot(args: &PlanArgs, c: &Checked, traj: &Trajectory) -> anyhow::Result<()> {
+    let png = args.out.with_extension("png");
+    draw_with_constant(
+        &png,
+        &c.target,
+        traj,
+        args.direction,
+        &format!("{:?} plan", args.terminal),
+        &format!(
+            "{} model, terminal {:?}, {}{}",
+            c.target_params.kind().name(),
+            args.terminal,
+            args.min_tension_n
+                .map_or("no tension bound".to_string(), |t| format!("T >= {t} N")),
+            if args.scale_to.is_some() {
+                " (planned on the orbit)"
+            } else {
+                ""
+            }
+        ),
+    )
+}
+
+/// The `.json` report: the plan on `params` (the planning model) and its
+/// re-simulation `traj` on the target; `scaled`: re-expressed on the rig.
+fn report(c: &Checked, params: &ModelParams, scaled: bool, tf_orbits: f64, traj: &Trajectory) -> PlanReport {
+    let plan = &c.plan;
     let transit = &traj.samples[..=traj.tf_index];
     let t_min = transit.iter().fold(
         (f64::INFINITY, 0.0),
         |a, s| if s.t_n < a.0 { (s.t_n, s.t_s) } else { a },
     );
     PlanReport {
-        model: target_params.kind().name(),
-        params: target_params.clone(),
+        model: c.target_params.kind().name(),
+        params: c.target_params.clone(),
         planned_on: params.kind().name(),
-        request: req.clone(),
+        request: c.req.clone(),
         tf_orbits,
         j: plan.j,
         j_terminal: plan.j_terminal,
@@ -255,7 +300,7 @@ fn report(
         },
         terminal_state_resimulated: TerminalState::from_trajectory(traj),
         t_min_n: t_min.0,
-        t_min_t_orbits: t_min.1 / target.orbit_period_s(),
+        t_min_t_orbits: t_min.1 / c.target.orbit_period_s(),
         intervals: plan.grid.intervals,
         substeps: plan.grid.substeps,
         refinements: plan.refinements.clone(),
@@ -264,7 +309,7 @@ fn report(
         constraint_residual: plan.constraint_residual,
         tension_violation_n: plan.tension_violation_n,
         wall_s: plan.wall_s,
-        violations,
+        violations: c.violations.clone(),
     }
 }
 

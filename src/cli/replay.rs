@@ -2,7 +2,7 @@
 
 use std::fs::File;
 use std::io::BufWriter;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::Args;
@@ -16,8 +16,9 @@ use tetherlab::plot::{plot_angles, AngleSeries};
 use tetherlab::rig_config::FilterConfig;
 use tetherlab::vision::fixed::ShaftAngles;
 use tetherlab::vision::pipeline::{self, Backlog, Pipelined};
-use tetherlab::vision::replay::{annotate, replay, write_tracking_csv, ReplayError, ReplayOptions, ReplaySummary};
+use tetherlab::vision::replay::{annotate, replay, write_tracking_csv, ReplayError, ReplayOptions, ReplaySummary, Row};
 use tetherlab::vision::source::{FrameSource, FrameTimes, VideoFile};
+use tetherlab::vision::track::FrameTrack;
 use tetherlab::vision::Calibration;
 
 #[derive(Debug, Args)]
@@ -93,28 +94,36 @@ struct RunToml {
     tracking: TrackingSection,
 }
 
+/// What a replay reads: a recording's settings come from the arguments
+/// (its calibration is required), a run directory's from its `run.toml`.
 fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
-    let defaults = FilterConfig::default();
-    if !args.video.is_dir() {
-        let calibration = args.calibration.clone().with_context(|| {
-            format!(
-                "{}: a recording needs --calibration FILE (a run directory brings its own)",
-                args.video.display()
-            )
-        })?;
-        return Ok(Inputs {
-            video: args.video.clone(),
-            timestamps: args.timestamps.clone(),
-            calibration,
-            cutoff_hz: args.cutoff_hz.unwrap_or(defaults.cutoff_hz),
-            order: args.order.unwrap_or(defaults.order),
-            tether_m: args.tether_m.unwrap_or(0.40),
-            run: None,
-            telemetry: None,
-            orbit_period_s: None,
-        });
+    if args.video.is_dir() {
+        return run_dir_inputs(args, &args.video);
     }
-    let dir = &args.video;
+    let defaults = FilterConfig::default();
+    let calibration = args.calibration.clone().with_context(|| {
+        format!(
+            "{}: a recording needs --calibration FILE (a run directory brings its own)",
+            args.video.display()
+        )
+    })?;
+    Ok(Inputs {
+        video: args.video.clone(),
+        timestamps: args.timestamps.clone(),
+        calibration,
+        cutoff_hz: args.cutoff_hz.unwrap_or(defaults.cutoff_hz),
+        order: args.order.unwrap_or(defaults.order),
+        tether_m: args.tether_m.unwrap_or(0.40),
+        run: None,
+        telemetry: None,
+        orbit_period_s: None,
+    })
+}
+
+/// A run directory's inputs: its `run.toml`'s `[tracking]` section, each
+/// setting replaced by the argument that gives it (with a warning: the
+/// result then differs from the run's own tracking.csv).
+fn run_dir_inputs(args: &ReplayArgs, dir: &Path) -> anyhow::Result<Inputs> {
     let path = dir.join("run.toml");
     let text = std::fs::read_to_string(&path).with_context(|| {
         format!(
@@ -131,6 +140,7 @@ fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
         )
     })?;
     let t = run.tracking;
+    // The table rate [rad/s] the run was configured with, if it says.
     let omega = text.parse::<toml::Table>().ok().and_then(|v| {
         v.get("config")?
             .get("resolved")?
@@ -138,6 +148,22 @@ fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
             .get("omega_radps")?
             .as_float()
     });
+    warn_overrides(args);
+    Ok(Inputs {
+        video: dir.join(&t.video),
+        timestamps: Some(args.timestamps.clone().unwrap_or_else(|| dir.join(&t.frame_times))),
+        calibration: args.calibration.clone().unwrap_or_else(|| dir.join(&t.calibration)),
+        cutoff_hz: args.cutoff_hz.unwrap_or(t.filter_cutoff_hz),
+        order: args.order.unwrap_or(t.filter_order),
+        tether_m: args.tether_m.unwrap_or(t.tether_m),
+        run: Some(dir.to_path_buf()),
+        telemetry: Some(dir.join("telemetry.csv")).filter(|p| p.exists()),
+        orbit_period_s: omega.filter(|w| *w > 0.0).map(|w| std::f64::consts::TAU / w),
+    })
+}
+
+/// Names the arguments that replace a run directory's own settings.
+fn warn_overrides(args: &ReplayArgs) {
     let overridden: Vec<&str> = [
         ("--calibration", args.calibration.is_some()),
         ("--timestamps", args.timestamps.is_some()),
@@ -155,47 +181,21 @@ fn inputs(args: &ReplayArgs) -> anyhow::Result<Inputs> {
             overridden.join(", ")
         );
     }
-    Ok(Inputs {
-        video: dir.join(&t.video),
-        timestamps: Some(args.timestamps.clone().unwrap_or_else(|| dir.join(&t.frame_times))),
-        calibration: args.calibration.clone().unwrap_or_else(|| dir.join(&t.calibration)),
-        cutoff_hz: args.cutoff_hz.unwrap_or(t.filter_cutoff_hz),
-        order: args.order.unwrap_or(t.filter_order),
-        tether_m: args.tether_m.unwrap_or(t.tether_m),
-        run: Some(dir.clone()),
-        telemetry: Some(dir.join("telemetry.csv")).filter(|p| p.exists()),
-        orbit_period_s: omega.filter(|w| *w > 0.0).map(|w| std::f64::consts::TAU / w),
-    })
 }
 
+/// Replays a recording or a run directory into `--out`: tracking.csv,
+/// summary.json, angles.png (and annotated.avi, profile.png when asked for
+/// or when the run re-planned), then the one-line report.
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let inp = inputs(&args)?;
     let cal = Calibration::load(&inp.calibration)?;
-    let file = VideoFile::open(&inp.video, inp.timestamps.as_deref())?;
+    let file = open_video(&inp)?;
     let frame_times = file.frame_times().clone();
-    if let FrameTimes::Guessed { fps } = frame_times {
-        eprintln!(
-            "replay: {} has no frame times; they are guessed from {fps} frames/s (pass --timestamps frame,t_s to give them)",
-            inp.video.display()
-        );
-    }
     let fps = file.fps().max(1.0);
     // Decode on a thread of its own beside the tracking; a recording drops nothing.
     let mut source = Pipelined::wrap(file, 4, pipeline::one_per_core(), Backlog::Block)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let bar = indicatif::ProgressBar::new(source.len_hint().unwrap_or(0));
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let mut writer: Option<VideoWriter> = None;
-    let annotated = args.out.join("annotated.avi");
-    let opts = ReplayOptions {
-        cutoff_hz: inp.cutoff_hz,
-        order: inp.order,
-        tether_m: Some(inp.tether_m),
-    };
-    let video_name = inp.video.display().to_string();
+    let bar = progress_bar(source.len_hint());
     let shaft = match (&cal.fixed, &inp.telemetry) {
         (Some(_), Some(p)) => Some(ShaftAngles::from_telemetry_csv(p)?),
         _ => None,
@@ -205,39 +205,14 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         (Some(_), Some(_)) => "telemetry",
         (Some(_), None) => "fiducial",
     };
-    let result = replay(
-        &mut source as &mut dyn FrameSource,
-        &cal,
-        &opts,
-        shaft.as_ref(),
-        |frame, track| {
-            bar.inc(1);
-            if args.annotate {
-                if writer.is_none() {
-                    let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G')?;
-                    writer = Some(VideoWriter::new(
-                        annotated.display().to_string(),
-                        fourcc,
-                        fps,
-                        Size::new(frame.cols(), frame.rows()),
-                        true,
-                    )?);
-                }
-                if let Some(w) = writer.as_mut() {
-                    w.write(&annotate(frame, track)?)?;
-                }
-            }
-            Ok::<(), ReplayError>(())
-        },
-    );
+    let video_name = inp.video.display().to_string();
+    let mut annotated = args
+        .annotate
+        .then(|| Annotated::new(args.out.join("annotated.avi"), fps));
+    let result = track(&mut source, &cal, &inp, shaft.as_ref(), &bar, annotated.as_mut());
     bar.finish_and_clear();
     let (rows, summary) = result.with_context(|| format!("replay of {video_name} failed; no tracking.csv written"))?;
-    let csv = args.out.join("tracking.csv");
-    write_tracking_csv(
-        BufWriter::new(File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?),
-        &rows,
-    )
-    .with_context(|| format!("cannot write {}", csv.display()))?;
+    write_csv(&args.out.join("tracking.csv"), &rows)?;
     let report = Report {
         summary: &summary,
         inputs: &inp,
@@ -250,6 +225,110 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     }
+    plot(&args.out, &inp, &rows, &video_name, frame_times.guessed())?;
+    let realised = draw_realised(&args, &inp, &rows)?;
+    if args.json {
+        return Ok(());
+    }
+    print_report(&args.out, &summary, realised);
+    Ok(())
+}
+
+/// Opens the recording, saying so when its frame times are only guessed.
+fn open_video(inp: &Inputs) -> anyhow::Result<VideoFile> {
+    let file = VideoFile::open(&inp.video, inp.timestamps.as_deref())?;
+    if let FrameTimes::Guessed { fps } = file.frame_times() {
+        eprintln!(
+            "replay: {} has no frame times; they are guessed from {fps} frames/s (pass --timestamps frame,t_s to give them)",
+            inp.video.display()
+        );
+    }
+    Ok(file)
+}
+
+/// The frame counter on stderr (`len`: the frames expected, 0 if unknown).
+fn progress_bar(len: Option<u64>) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len.unwrap_or(0));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// Tracks every frame of `source`, counting them on `bar` and drawing the
+/// markers into `annotated` (with `--annotate`).
+fn track(
+    source: &mut Pipelined,
+    cal: &Calibration,
+    inp: &Inputs,
+    shaft: Option<&ShaftAngles>,
+    bar: &indicatif::ProgressBar,
+    mut annotated: Option<&mut Annotated>,
+) -> Result<(Vec<Row>, ReplaySummary), ReplayError> {
+    let opts = ReplayOptions {
+        cutoff_hz: inp.cutoff_hz,
+        order: inp.order,
+        tether_m: Some(inp.tether_m),
+    };
+    replay(source as &mut dyn FrameSource, cal, &opts, shaft, |frame, track| {
+        bar.inc(1);
+        if let Some(a) = annotated.as_mut() {
+            a.write(frame, track)?;
+        }
+        Ok::<(), ReplayError>(())
+    })
+}
+
+/// annotated.avi, opened at the first frame (its size is the frames') and
+/// closed when dropped.
+struct Annotated {
+    path: PathBuf,
+    /// Frame rate of the video written [frames/s].
+    fps: f64,
+    writer: Option<VideoWriter>,
+}
+
+impl Annotated {
+    /// Nothing is opened yet: the first frame gives the size.
+    fn new(path: PathBuf, fps: f64) -> Self {
+        Self {
+            path,
+            fps,
+            writer: None,
+        }
+    }
+
+    /// Appends `frame` with the markers of `track` drawn on it.
+    fn write(&mut self, frame: &Mat, track: &FrameTrack) -> Result<(), ReplayError> {
+        if self.writer.is_none() {
+            let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G')?;
+            self.writer = Some(VideoWriter::new(
+                self.path.display().to_string(),
+                fourcc,
+                self.fps,
+                Size::new(frame.cols(), frame.rows()),
+                true,
+            )?);
+        }
+        if let Some(w) = self.writer.as_mut() {
+            w.write(&annotate(frame, track)?)?;
+        }
+        Ok(())
+    }
+}
+
+/// Writes tracking.csv to `csv`.
+fn write_csv(csv: &Path, rows: &[Row]) -> anyhow::Result<()> {
+    write_tracking_csv(
+        BufWriter::new(File::create(csv).with_context(|| format!("cannot create {}", csv.display()))?),
+        rows,
+    )
+    .with_context(|| format!("cannot write {}", csv.display()))
+}
+
+/// angles.png: the raw and zero-phase angles, in orbits when the run says its period.
+fn plot(out: &Path, inp: &Inputs, rows: &[Row], video_name: &str, guessed: bool) -> anyhow::Result<()> {
     let series = AngleSeries {
         orbit_period_s: inp.orbit_period_s,
         t_s: rows.iter().map(|r| r.track.t_s).collect(),
@@ -261,41 +340,42 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         ],
     };
     plot_angles(
-        &args.out.join("angles.png"),
+        &out.join("angles.png"),
         &format!(
             "replay of {video_name}{}",
-            if frame_times.guessed() {
-                " (frame times guessed)"
-            } else {
-                ""
-            }
+            if guessed { " (frame times guessed)" } else { "" }
         ),
         &series,
     )?;
-    // A closed-loop run: the reel as it moved against the plan it started from.
-    let realised = match (args.video.is_dir(), inp.orbit_period_s) {
-        (true, Some(period)) => {
-            let deg = |v: Option<f64>| v.map_or(f64::NAN, f64::to_degrees);
-            let angles = tetherlab::plot::Series {
-                label: "camera (zero-phase)".into(),
-                t_orbits: rows.iter().map(|r| r.track.t_s / period).collect(),
-                l1_over_l: vec![f64::NAN; rows.len()],
-                theta1_deg: rows.iter().map(|r| deg(r.filtered[0])).collect(),
-                theta2_deg: rows.iter().map(|r| deg(r.filtered[1])).collect(),
-                ..Default::default()
-            };
-            let png = args.out.join("profile.png");
-            tetherlab::closed_loop::draw_realised(&args.video, inp.tether_m, period, angles, &png)?
-        }
-        _ => None,
+    Ok(())
+}
+
+/// A closed-loop run: the reel as it moved against the plan it started from
+/// (profile.png). The number of re-plans in force, if the run had any; only a
+/// run directory with an orbit period has them.
+fn draw_realised(args: &ReplayArgs, inp: &Inputs, rows: &[Row]) -> anyhow::Result<Option<usize>> {
+    let (true, Some(period)) = (args.video.is_dir(), inp.orbit_period_s) else {
+        return Ok(None);
     };
-    if args.json {
-        return Ok(());
-    }
+    let deg = |v: Option<f64>| v.map_or(f64::NAN, f64::to_degrees);
+    let angles = tetherlab::plot::Series {
+        label: "camera (zero-phase)".into(),
+        t_orbits: rows.iter().map(|r| r.track.t_s / period).collect(),
+        l1_over_l: vec![f64::NAN; rows.len()],
+        theta1_deg: rows.iter().map(|r| deg(r.filtered[0])).collect(),
+        theta2_deg: rows.iter().map(|r| deg(r.filtered[1])).collect(),
+        ..Default::default()
+    };
+    let png = args.out.join("profile.png");
+    tetherlab::closed_loop::draw_realised(&args.video, inp.tether_m, period, angles, &png)
+}
+
+/// The one-line report (after the closed loop's, if it re-planned).
+fn print_report(out: &Path, summary: &ReplaySummary, realised: Option<usize>) {
     if let Some(n) = realised {
         println!(
             "closed loop: {n} re-plans in force; wrote {}/profile.png (realised reel profile against the original)",
-            args.out.display()
+            out.display()
         );
     }
     println!(
@@ -304,7 +384,6 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         summary.frames_missing,
         summary.climber_found_pct,
         summary.sub_found_pct,
-        args.out.display()
+        out.display()
     );
-    Ok(())
 }

@@ -5,6 +5,7 @@ use std::io::BufRead;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
@@ -12,7 +13,7 @@ use clap::Args;
 
 use tetherlab::clock::WallClock;
 use tetherlab::closed_loop::LoopConfig;
-use tetherlab::daemon::summary::McuLink;
+use tetherlab::daemon::summary::{McuLink, Summary};
 use tetherlab::daemon::{execute, Backlog, CameraEndpoint, Endpoints, ResolvedRig, RunDir, RunOutcome, RunRequest};
 use tetherlab::link::serial::SerialLink;
 use tetherlab::lockstep::Lockstep;
@@ -143,6 +144,40 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         None => rig,
     };
     let profile = SampledProfile::from_csv_path(&args.profile, rig.l_m())?;
+    validate(args)?;
+    let dir = RunDir::create(&args.runs_dir, &args.name)?;
+    dir.write("calibration.toml", &rig.calibration_text)?;
+    let mut sim = SimRig::start(args, &rig, &profile, &dir)?;
+    let endpoints = sim.endpoints(&rig)?;
+    let req = RunRequest {
+        rig,
+        profile_path: args.profile.clone(),
+        profile,
+        name: args.name.clone(),
+        dry_run: true,
+        simulator: sim.args.clone(),
+        progress,
+        pace: sim.pace.take(),
+        closed_loop: args.closed_loop.then(LoopConfig::default),
+    };
+    let mut outcome = execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()));
+    if !outcome.as_ref().is_ok_and(RunOutcome::completed) {
+        // As a real controller would, the simulated one keeps running after an
+        // abort: give its watchdog (250 ms) time to act and be logged.
+        std::thread::sleep(Duration::from_millis(600));
+    } else if args.mcu == Mcu::Sim {
+        // Its report is rewritten every 0.2 s.
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    if let (Ok(o), Mcu::Sim) = (&mut outcome, args.mcu) {
+        attach_mcu_link(o, &sim.mcu_link, &dir)?;
+    }
+    sim.finish();
+    outcome
+}
+
+/// The combinations of options a dry-run refuses.
+fn validate(args: &DryRunArgs) -> anyhow::Result<()> {
     if args.fast && !(args.time_scale > 1.0 && args.time_scale.is_finite()) {
         bail!("--time-scale {}: expected a number > 1", args.time_scale);
     }
@@ -156,17 +191,122 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
     if args.mcu == Mcu::Qemu && (args.fast || !args.faults.is_empty()) {
         bail!("--mcu qemu runs in real time on the firmware image: --fast and the --sim-* faults need --mcu sim");
     }
-    let dir = RunDir::create(&args.runs_dir, &args.name)?;
-    dir.write("calibration.toml", &rig.calibration_text)?;
-    // Unix socket paths are short (108 bytes): a temporary name, not one inside the run directory.
-    static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let socket = std::env::temp_dir().join(format!(
-        "tetherlab-cam-{}-{}.sock",
-        std::process::id(),
-        RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-    ));
+    Ok(())
+}
+
+/// The simulated rig of one dry-run: `tetherlab-sim` (and QEMU with --mcu
+/// qemu), its camera socket and, on virtual time, the lockstep socket.
+///
+/// The fields are dropped in this order (the processes first): on an
+/// error the processes are killed and the sockets left; [`SimRig::finish`]
+/// removes them after a run.
+#[derive(Debug)]
+struct SimRig {
+    sim: SimProcess,
+    /// Fast: the simulated MCU's virtual time in lockstep with this host
+    /// (taken by the run request).
+    pace: Option<Arc<Lockstep>>,
+    qemu: Option<QemuMcu>,
+    /// `tetherlab-sim`'s arguments, name and value, as the run records them.
+    args: Vec<[String; 2]>,
+    /// The camera's Unix socket.
+    socket: PathBuf,
+    /// The lockstep socket (bound only when fast).
+    lock_path: PathBuf,
+    /// Where the simulated MCU reports its view of the link (--mcu sim).
+    mcu_link: PathBuf,
+}
+
+impl SimRig {
+    /// Starts QEMU (--mcu qemu), binds the lockstep socket (--fast), then
+    /// starts `tetherlab-sim`, logging into `dir`.
+    fn start(args: &DryRunArgs, rig: &ResolvedRig, profile: &SampledProfile, dir: &RunDir) -> anyhow::Result<Self> {
+        // Unix socket paths are short (108 bytes): a temporary name, not one inside the run directory.
+        static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let socket = std::env::temp_dir().join(format!(
+            "tetherlab-cam-{}-{}.sock",
+            std::process::id(),
+            RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+        ));
+        let mut sim_args = sim_args(args, rig, profile, &socket, dir);
+        let mcu_link = dir.file("mcu_link.json");
+        if args.mcu == Mcu::Sim {
+            sim_args.push(["--report".into(), mcu_link.display().to_string()]);
+        }
+        let qemu = match args.mcu {
+            Mcu::Sim => None,
+            Mcu::Qemu => {
+                let q = QemuMcu::start(&args.qemu_firmware, &dir.file("qemu.log"))?;
+                sim_args.push(["--mcu-events".into(), q.events.display().to_string()]);
+                Some(q)
+            }
+        };
+        let lock_path = socket.with_extension("lockstep");
+        let pace = if args.fast {
+            let l = Lockstep::bind(&lock_path, SIM_CLOCK_HZ)
+                .with_context(|| format!("cannot bind the lockstep socket {}", lock_path.display()))?;
+            sim_args.push(["--lockstep".into(), lock_path.display().to_string()]);
+            Some(l)
+        } else {
+            None
+        };
+        let sim = SimProcess::start(&sim_args, &dir.file("sim.log"))?;
+        Ok(Self {
+            sim,
+            pace,
+            qemu,
+            args: sim_args,
+            socket,
+            lock_path,
+            mcu_link,
+        })
+    }
+
+    /// The simulated rig's endpoints: its pty (QEMU's with --mcu qemu) and
+    /// its camera socket, on the lockstep clock when fast.
+    fn endpoints(&self, rig: &ResolvedRig) -> anyhow::Result<Endpoints<SerialLink>> {
+        let port = self.qemu.as_ref().map_or(self.sim.device.clone(), |q| q.device.clone());
+        let clock: tetherlab::clock::Clock = match &self.pace {
+            Some(l) => l.clone(),
+            None => WallClock::shared(),
+        };
+        let camera = CameraEndpoint::Socket(self.socket.clone());
+        Ok(Endpoints {
+            link: SerialLink::open_with(&port, rig.config.serial.baud, clock.clone())?,
+            link_name: port.display().to_string(),
+            camera: camera.opener(rig, clock),
+            camera_name: camera.name(),
+            // A lockstep run keeps every frame (the same in every run); a real-time one sheds.
+            backlog: if self.pace.is_some() {
+                Backlog::Block
+            } else {
+                Backlog::Shed
+            },
+        })
+    }
+
+    /// Stops the simulator, then QEMU, and removes the sockets.
+    fn finish(self) {
+        drop(self.sim);
+        drop(self.qemu);
+        let _ = std::fs::remove_file(&self.socket);
+        let _ = std::fs::remove_file(&self.lock_path);
+        let _ = std::fs::remove_file(tetherlab::lockstep::sim_path(&self.lock_path));
+    }
+}
+
+/// `tetherlab-sim`'s arguments for the rig as configured: the profile's
+/// start, the camera (on `socket`), the steppers, the switches and slider,
+/// the time scale and the faults.
+fn sim_args(
+    args: &DryRunArgs,
+    rig: &ResolvedRig,
+    profile: &SampledProfile,
+    socket: &Path,
+    dir: &RunDir,
+) -> Vec<[String; 2]> {
     let mut sim_args: Vec<[String; 2]> = vec![
-        ["--l1-start-m".into(), profile_start(&profile).to_string()],
+        ["--l1-start-m".into(), profile_start(profile).to_string()],
         ["--camera-socket".into(), socket.display().to_string()],
         [
             "--calibration".into(),
@@ -197,73 +337,7 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         sim_args.push(["--sim-time-scale".into(), args.time_scale.to_string()]);
     }
     sim_args.extend(args.faults.args());
-    let mcu_link = dir.file("mcu_link.json");
-    if args.mcu == Mcu::Sim {
-        sim_args.push(["--report".into(), mcu_link.display().to_string()]);
-    }
-    let qemu = match args.mcu {
-        Mcu::Sim => None,
-        Mcu::Qemu => {
-            let q = QemuMcu::start(&args.qemu_firmware, &dir.file("qemu.log"))?;
-            sim_args.push(["--mcu-events".into(), q.events.display().to_string()]);
-            Some(q)
-        }
-    };
-    // Fast: the simulated MCU's virtual time in lockstep with this host.
-    let lock_path = socket.with_extension("lockstep");
-    let pace = if args.fast {
-        let l = Lockstep::bind(&lock_path, SIM_CLOCK_HZ)
-            .with_context(|| format!("cannot bind the lockstep socket {}", lock_path.display()))?;
-        sim_args.push(["--lockstep".into(), lock_path.display().to_string()]);
-        Some(l)
-    } else {
-        None
-    };
-    let sim = SimProcess::start(&sim_args, &dir.file("sim.log"))?;
-    let port = qemu.as_ref().map_or(sim.device.clone(), |q| q.device.clone());
-    let clock: tetherlab::clock::Clock = match &pace {
-        Some(l) => l.clone(),
-        None => WallClock::shared(),
-    };
-    // The simulated rig's endpoints: its pty and its camera socket.
-    let camera = CameraEndpoint::Socket(socket.clone());
-    let endpoints = Endpoints {
-        link: SerialLink::open_with(&port, rig.config.serial.baud, clock.clone())?,
-        link_name: port.display().to_string(),
-        camera: camera.opener(&rig, clock),
-        camera_name: camera.name(),
-        // A lockstep run keeps every frame (the same in every run); a real-time one sheds.
-        backlog: if pace.is_some() { Backlog::Block } else { Backlog::Shed },
-    };
-    let req = RunRequest {
-        rig,
-        profile_path: args.profile.clone(),
-        profile,
-        name: args.name.clone(),
-        dry_run: true,
-        simulator: sim_args,
-        progress,
-        pace,
-        closed_loop: args.closed_loop.then(LoopConfig::default),
-    };
-    let mut outcome = execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()));
-    if !outcome.as_ref().is_ok_and(RunOutcome::completed) {
-        // As a real controller would, the simulated one keeps running after an
-        // abort: give its watchdog (250 ms) time to act and be logged.
-        std::thread::sleep(Duration::from_millis(600));
-    } else if args.mcu == Mcu::Sim {
-        // Its report is rewritten every 0.2 s.
-        std::thread::sleep(Duration::from_millis(300));
-    }
-    if let (Ok(o), Mcu::Sim) = (&mut outcome, args.mcu) {
-        attach_mcu_link(o, &mcu_link, &dir)?;
-    }
-    drop(sim);
-    drop(qemu);
-    let _ = std::fs::remove_file(&socket);
-    let _ = std::fs::remove_file(&lock_path);
-    let _ = std::fs::remove_file(tetherlab::lockstep::sim_path(&lock_path));
-    outcome
+    sim_args
 }
 
 /// The clock of `tetherlab-sim`'s built-in MCU (`FirmwareConfig::paper_rig`) [Hz].
@@ -284,9 +358,10 @@ fn profile_start(p: &SampledProfile) -> f64 {
     p.at(0.0).l1_m
 }
 
+/// Prints a run's outcome; an aborted run is an error (exit code 1) naming
+/// its directory, after what it recorded.
 fn report(o: RunOutcome) -> anyhow::Result<()> {
     let s = &o.summary;
-    let deg = |v: Option<f64>| v.map_or("--".into(), |v| format!("{:+.3}°", v.to_degrees()));
     println!("run directory: {}", o.dir.display());
     println!(
         "status: {}{}",
@@ -294,15 +369,7 @@ fn report(o: RunOutcome) -> anyhow::Result<()> {
         s.reason.as_ref().map_or(String::new(), |r| format!(" ({r})"))
     );
     if let Some(m) = &s.mcu_link {
-        let ms = |v: Option<f64>| v.map_or("--".into(), |v| format!("{v:.1}"));
-        println!(
-            "link, on the MCU's clock: host silences p50 {} / p99 {} / max {} ms ({} ms with the simulator's own stalls); simulator loop at most {:.1} ms late",
-            ms(m.host_gap_ms[0]),
-            ms(m.host_gap_ms[1]),
-            ms(Some(m.longest_host_silence_awake_ms)),
-            ms(Some(m.longest_host_silence_ms)),
-            m.longest_loop_gap_ms
-        );
+        print_mcu_link(m);
     }
     if !o.completed() {
         // No figures of merit for a run that did not finish: only what it recorded.
@@ -316,6 +383,29 @@ fn report(o: RunOutcome) -> anyhow::Result<()> {
             o.dir.display()
         );
     }
+    print_angles(s);
+    print_timing(s);
+    Ok(())
+}
+
+/// The link as the (simulated) MCU saw it, on its own clock [ms].
+fn print_mcu_link(m: &McuLink) {
+    let ms = |v: Option<f64>| v.map_or("--".into(), |v| format!("{v:.1}"));
+    println!(
+        "link, on the MCU's clock: host silences p50 {} / p99 {} / max {} ms ({} ms with the simulator's own stalls); simulator loop at most {:.1} ms late",
+        ms(m.host_gap_ms[0]),
+        ms(m.host_gap_ms[1]),
+        ms(Some(m.longest_host_silence_awake_ms)),
+        ms(Some(m.longest_host_silence_ms)),
+        m.longest_loop_gap_ms
+    );
+}
+
+/// The figures of merit: the angles at arrival and after it [°], the
+/// model's prediction, the camera against the simulator's truth [mrad] and
+/// the reel's tracking [steps].
+fn print_angles(s: &Summary) {
+    let deg = |v: Option<f64>| v.map_or("--".into(), |v| format!("{:+.3}°", v.to_degrees()));
     println!(
         "theta(tf): th1 {} th2 {}   residual amplitude: th1 {} th2 {}",
         deg(s.theta_tf_rad[0]),
@@ -346,6 +436,10 @@ fn report(o: RunOutcome) -> anyhow::Result<()> {
             s.reel.samples
         );
     }
+}
+
+/// Rig and wall time [s], the latencies (p50 / p99 / max [ms]) and the camera's gaps.
+fn print_timing(s: &Summary) {
     let t = &s.timing;
     let pct = |v: Option<[f64; 3]>| {
         v.map_or("--".into(), |l| {
@@ -367,7 +461,6 @@ fn report(o: RunOutcome) -> anyhow::Result<()> {
             s.camera.gaps.len()
         );
     }
-    Ok(())
 }
 
 /// The simulated rig as a child process; killed when dropped.

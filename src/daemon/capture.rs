@@ -82,6 +82,22 @@ struct Shaft {
 }
 
 impl Shaft {
+    /// The shaft feed's receiving end, for a fixed camera only: dropping it
+    /// otherwise makes the telemetry handler's sends fail instead of piling up.
+    fn of(shared: &Shared, cal: &Calibration) -> Self {
+        Self {
+            rx: shared
+                .shaft
+                .rx
+                .lock()
+                .ok()
+                .and_then(|mut r| r.take())
+                .filter(|_| cal.fixed.is_some()),
+            angles: ShaftAngles::default(),
+            extrapolated: 0,
+        }
+    }
+
     /// The shaft angle at run time `t_s`, once telemetry has passed it.
     fn at(&mut self, t_s: f64) -> Option<f64> {
         let deadline = std::time::Instant::now() + SHAFT_WAIT;
@@ -263,19 +279,7 @@ impl CaptureTask {
             let _ = r.send(Ok(()));
         }
         let mut tracker = Tracker::new(cal, Some(tether_m))?;
-        let mut shaft = Shaft {
-            // Only a fixed camera reads the shaft; dropping the receiver otherwise
-            // makes the telemetry handler's sends fail instead of piling up.
-            rx: shared
-                .shaft
-                .rx
-                .lock()
-                .ok()
-                .and_then(|mut r| r.take())
-                .filter(|_| cal.fixed.is_some()),
-            angles: ShaftAngles::default(),
-            extrapolated: 0,
-        };
+        let mut shaft = Shaft::of(shared, cal);
         let mut rec = Recorder::new(&dir, fps, Size::new(w, h));
         let mut prev: Option<(u64, f64)> = None;
         let mut next: Option<Frame> = Some(first);

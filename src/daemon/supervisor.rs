@@ -140,6 +140,37 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     let tap = prepared.closed.as_ref().map(ClosedLoop::frames);
     let estimator = tokio::spawn(estimate(live_rx, workers.status.clone(), prepared.rig.clock(), tap));
     let (motion, closed_loop) = stream(req, prepared, stop_rx, log_tx, &workers.status, &shared).await?;
+    let done = Done {
+        motion,
+        closed_loop,
+        estimator,
+        rig_s,
+        reel: (l0_m, reel_steps_per_m),
+    };
+    record(req, dir, summary, done, workers).await
+}
+
+/// The motion is over: what [`record`] needs.
+struct Done<L> {
+    motion: Motion<L>,
+    closed_loop: Option<ClosedLoop>,
+    estimator: tokio::task::JoinHandle<Vec<f64>>,
+    /// The experiment on the rig's clock, spin-up to rest [s].
+    rig_s: f64,
+    /// L1 at reel position 0 [m], reel steps per metre.
+    reel: (f64, f64),
+}
+
+/// Closes the workers, then writes the summary: the one place a run that
+/// moved writes its final `summary.json`.
+async fn record<L>(req: &RunRequest, dir: &RunDir, mut summary: Summary, done: Done<L>, workers: Workers) -> anyhow::Result<Summary> {
+    let Done {
+        motion,
+        closed_loop,
+        estimator,
+        rig_s,
+        reel,
+    } = done;
     let clock_hz = f64::from(motion.rig.info.clock_hz);
     let status = if motion.abort.is_none() {
         RunStatus::Completed
@@ -177,13 +208,14 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
         dir,
         &mut summary,
         executed.as_ref(),
-        (l0_m, reel_steps_per_m),
+        reel,
         (&logged, &cap_report),
     );
     write_summary(dir, &summary)?;
     info!(status = %summary.status, "run ends");
     Ok(summary)
 }
+
 
 /// The run's figures against the model and the truth, into `summary`
 /// (what is missing is said in its `reason`, never an error).

@@ -211,28 +211,17 @@ fn is_quiet(e: &std::io::Error) -> bool {
 }
 
 fn io_thread(
-    mut port: Box<dyn serialport::SerialPort>,
+    port: Box<dyn serialport::SerialPort>,
     mut out: mpsc::Receiver<HostMessage>,
     events: mpsc::UnboundedSender<Event>,
     clock: Clock,
 ) {
-    let start = Instant::now();
-    let now_us = || start.elapsed().as_micros() as u64;
-    // The window is the MCU's advertised receive window once `Identify` arrives.
-    let mut link: Link<{ MAX_HOST_WINDOW }> = Link::new();
-    link.set_peer_window(1);
-    let mut decoder = Decoder::new();
-    let mut frame = [0u8; MAX_FRAME];
-    let mut read_buf = [0u8; 512];
-    let mut last_sent = Instant::now();
-    let mut backlog: VecDeque<HostMessage> = VecDeque::new();
-    // What went out under which seq, to name the message of a `Refused`.
-    let mut sent_log: VecDeque<(u8, HostMessage)> = VecDeque::new();
+    let mut io = IoThread::new(port);
     let close = |e: LinkError| {
         let _ = events.send(Event::Closed(e));
     };
     // Flush a receiver that may have started mid-frame, then start a session.
-    if let Err(e) = send(&mut port, &[0]).and_then(|()| reset_link(&mut port, &mut decoder)) {
+    if let Err(e) = send(&mut io.port, &[0]).and_then(|()| reset_link(&mut io.port, &mut io.decoder)) {
         return close(e);
     }
     let mut pass = Instant::now();
@@ -242,102 +231,176 @@ fn io_thread(
         if late > Duration::from_millis(40) {
             tracing::warn!(late_ms = late.as_secs_f64() * 1e3, "the serial thread ran late");
         }
+        let step = io
+            .take_outgoing(&mut out)
+            .and_then(|()| io.heartbeat())
+            .and_then(|()| io.send_backlog())
+            .and_then(|()| io.poll())
+            .and_then(|()| io.read(&events, &clock));
+        match step {
+            Ok(()) => {}
+            Err(Stop::Quiet) => return,
+            Err(Stop::Closed(e)) => return close(e),
+        }
+    }
+}
+
+/// Why the I/O thread ends.
+enum Stop {
+    /// The session's side is gone: nobody to tell.
+    Quiet,
+    /// The link failed: the session hears why.
+    Closed(LinkError),
+}
+
+impl From<LinkError> for Stop {
+    fn from(e: LinkError) -> Self {
+        Self::Closed(e)
+    }
+}
+
+/// The I/O thread's state: the reliable link's window, the frame decoder,
+/// and what waits to go out.
+struct IoThread {
+    port: Box<dyn serialport::SerialPort>,
+    start: Instant,
+    link: Link<{ MAX_HOST_WINDOW }>,
+    decoder: Decoder,
+    frame: [u8; MAX_FRAME],
+    read_buf: [u8; 512],
+    last_sent: Instant,
+    backlog: VecDeque<HostMessage>,
+    /// What went out under which seq, to name the message of a `Refused`.
+    sent_log: VecDeque<(u8, HostMessage)>,
+}
+
+impl IoThread {
+    fn new(port: Box<dyn serialport::SerialPort>) -> Self {
+        // The window is the MCU's advertised receive window once `Identify` arrives.
+        let mut link: Link<{ MAX_HOST_WINDOW }> = Link::new();
+        link.set_peer_window(1);
+        Self {
+            port,
+            start: Instant::now(),
+            link,
+            decoder: Decoder::new(),
+            frame: [0u8; MAX_FRAME],
+            read_buf: [0u8; 512],
+            last_sent: Instant::now(),
+            backlog: VecDeque::new(),
+            sent_log: VecDeque::new(),
+        }
+    }
+
+    /// The link's clock [µs since the thread started].
+    fn now_us(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+
+    /// Everything the session queued, behind what waits already.
+    fn take_outgoing(&mut self, out: &mut mpsc::Receiver<HostMessage>) -> Result<(), Stop> {
         loop {
             match out.try_recv() {
-                Ok(m) => backlog.push_back(m),
-                Err(mpsc::error::TryRecvError::Empty) => break,
-                Err(mpsc::error::TryRecvError::Disconnected) => return,
+                Ok(m) => self.backlog.push_back(m),
+                Err(mpsc::error::TryRecvError::Empty) => return Ok(()),
+                Err(mpsc::error::TryRecvError::Disconnected) => return Err(Stop::Quiet),
             }
         }
-        if last_sent.elapsed() >= HEARTBEAT_EVERY {
-            if backlog.is_empty() && link.can_send() {
-                backlog.push_back(HostMessage::Heartbeat);
-            } else {
-                // Window full (acks lost): a pure ack still feeds the MCU's watchdog.
-                let n = link.keepalive(&mut frame);
-                if let Err(e) = send(&mut port, &frame[..n]) {
-                    return close(e);
-                }
-                last_sent = Instant::now();
-            }
+    }
+
+    /// A heartbeat when nothing went out for a while; with the window full
+    /// (acks lost), a pure ack still feeds the MCU's watchdog.
+    fn heartbeat(&mut self) -> Result<(), Stop> {
+        if self.last_sent.elapsed() < HEARTBEAT_EVERY {
+            return Ok(());
         }
-        while link.can_send() {
-            let Some(m) = backlog.pop_front() else { break };
-            let payload = match message::encode(&m) {
-                Ok(p) => p,
-                // `send` checked it: unreachable, but never skipped silently.
-                Err(source) => {
-                    return close(LinkError::Encode {
-                        message: format!("{m:?}"),
-                        source,
-                    })
-                }
+        if self.backlog.is_empty() && self.link.can_send() {
+            self.backlog.push_back(HostMessage::Heartbeat);
+        } else {
+            let n = self.link.keepalive(&mut self.frame);
+            send(&mut self.port, &self.frame[..n])?;
+            self.last_sent = Instant::now();
+        }
+        Ok(())
+    }
+
+    /// Sends what waits while the MCU's window has room.
+    fn send_backlog(&mut self) -> Result<(), Stop> {
+        while self.link.can_send() {
+            let Some(m) = self.backlog.pop_front() else { break };
+            // `send` checked it: unreachable, but never skipped silently.
+            let payload = message::encode(&m).map_err(|source| LinkError::Encode {
+                message: format!("{m:?}"),
+                source,
+            })?;
+            let seq = self.link.next_seq();
+            let now = self.now_us();
+            let Ok(n) = self.link.send(&payload, now, &mut self.frame) else {
+                self.backlog.push_front(m);
+                break;
             };
-            let seq = link.next_seq();
-            match link.send(&payload, now_us(), &mut frame) {
-                Ok(n) => {
-                    if let Err(e) = send(&mut port, &frame[..n]) {
-                        return close(e);
-                    }
-                    last_sent = Instant::now();
-                    sent_log.push_back((seq, m));
-                    if sent_log.len() > 256 {
-                        sent_log.pop_front();
-                    }
-                }
-                Err(_) => {
-                    backlog.push_front(m);
-                    break;
-                }
+            send(&mut self.port, &self.frame[..n])?;
+            self.last_sent = Instant::now();
+            self.sent_log.push_back((seq, m));
+            if self.sent_log.len() > 256 {
+                self.sent_log.pop_front();
             }
         }
-        if let Some(n) = link.poll(now_us(), &mut frame) {
-            if let Err(e) = send(&mut port, &frame[..n]) {
-                return close(e);
-            }
+        Ok(())
+    }
+
+    /// Retransmissions and acks due; a link with no acks for too long is dead.
+    fn poll(&mut self) -> Result<(), Stop> {
+        let now = self.now_us();
+        if let Some(n) = self.link.poll(now, &mut self.frame) {
+            send(&mut self.port, &self.frame[..n])?;
         }
-        if link.dead() {
-            return close(LinkError::Disconnected(
+        if self.link.dead() {
+            return Err(LinkError::Disconnected(
                 "no acknowledgement from the MCU (link dead after 8 retransmission timeouts)".into(),
-            ));
+            )
+            .into());
         }
-        match port.read(&mut read_buf) {
-            Ok(0) => return close(LinkError::Disconnected("the device closed (read returned 0)".into())),
-            Ok(n) => {
-                let at = clock.now_s();
-                for &b in &read_buf[..n] {
-                    let Some(Ok(f)) = decoder.push(b) else { continue };
-                    let payload: &[u8] = match link.receive(&f, now_us()) {
-                        Received::Data(p) => p,
-                        // An answer to an earlier reset of ours is stale; nonce 0 means the MCU lost the session.
-                        Received::Reset(_, 0) => return close(LinkError::Reset),
-                        _ => continue,
-                    };
-                    let msg = match message::decode::<McuMessage>(payload) {
-                        Ok(m) => m,
-                        Err(e) => return close(LinkError::Malformed(e)),
-                    };
-                    match msg {
-                        McuMessage::Identify { receive_window, .. } => link.set_peer_window(receive_window),
-                        McuMessage::Refused { seq, reason, .. } => {
-                            let what = sent_log.iter().rev().find(|s| s.0 == seq).map(|s| s.1);
-                            tracing::warn!(seq, ?what, ?reason, "the MCU refused a message");
-                        }
-                        _ => {}
-                    }
-                    if events.send(Event::Message(msg, at)).is_err() {
-                        return;
-                    }
-                }
-            }
-            Err(e) if is_quiet(&e) => {}
+        Ok(())
+    }
+
+    /// Reads what the port has (waiting at most its timeout) and hands every
+    /// message to the session, stamped on `clock` at the read.
+    fn read(&mut self, events: &mpsc::UnboundedSender<Event>, clock: &Clock) -> Result<(), Stop> {
+        let n = match self.port.read(&mut self.read_buf) {
+            Ok(0) => return Err(LinkError::Disconnected("the device closed (read returned 0)".into()).into()),
+            Ok(n) => n,
+            Err(e) if is_quiet(&e) => return Ok(()),
             Err(e) => {
-                return close(LinkError::Io {
+                return Err(LinkError::Io {
                     what: "read",
                     source: Arc::new(e),
-                })
+                }
+                .into())
             }
+        };
+        let at = clock.now_s();
+        for k in 0..n {
+            let Some(Ok(f)) = self.decoder.push(self.read_buf[k]) else { continue };
+            let now = self.now_us();
+            let payload: &[u8] = match self.link.receive(&f, now) {
+                Received::Data(p) => p,
+                // An answer to an earlier reset of ours is stale; nonce 0 means the MCU lost the session.
+                Received::Reset(_, 0) => return Err(LinkError::Reset.into()),
+                _ => continue,
+            };
+            let msg = message::decode::<McuMessage>(payload).map_err(LinkError::Malformed)?;
+            match msg {
+                McuMessage::Identify { receive_window, .. } => self.link.set_peer_window(receive_window),
+                McuMessage::Refused { seq, reason, .. } => {
+                    let what = self.sent_log.iter().rev().find(|s| s.0 == seq).map(|s| s.1);
+                    tracing::warn!(seq, ?what, ?reason, "the MCU refused a message");
+                }
+                _ => {}
+            }
+            events.send(Event::Message(msg, at)).map_err(|_| Stop::Quiet)?;
         }
+        Ok(())
     }
 }
 

@@ -26,24 +26,7 @@ impl Firmware {
     fn handle<B: Board>(&mut self, msg: HostMessage, now: u64, board: &mut B) -> Result<(), RefuseReason> {
         let shut = self.shutdown.is_some();
         match msg {
-            HostMessage::Identify { protocol_version } => {
-                if protocol_version != PROTOCOL_VERSION {
-                    self.identified = false;
-                    return Err(RefuseReason::VersionMismatch);
-                }
-                self.identified = true;
-                let cfg = self.cfg;
-                self.reply(McuMessage::Identify {
-                    protocol_version: PROTOCOL_VERSION,
-                    firmware_version: cfg.firmware_version,
-                    clock_hz: cfg.clock_hz,
-                    receive_window: cfg.window() as u8,
-                    heartbeat_timeout_ms: cfg.heartbeat_timeout_ms,
-                    shutdown: self.shutdown,
-                    outputs: board.output_count(),
-                    axes: cfg.axes,
-                });
-            }
+            HostMessage::Identify { protocol_version } => self.identify(protocol_version, board)?,
             HostMessage::GetClock => self.reply(McuMessage::Clock { clock: now }),
             HostMessage::Heartbeat => {}
             _ if !self.identified => return Err(RefuseReason::NotIdentified),
@@ -66,6 +49,35 @@ impl Firmware {
             HostMessage::Schedule { clock, action } => self.schedule(clock, action, now, board)?,
             HostMessage::CancelAction { action } => self.actions.cancel(action),
             _ if shut => return Err(RefuseReason::ShutDown),
+            _ => self.handle_motion(msg, now, board)?,
+        }
+        Ok(())
+    }
+
+    /// `Identify`: the handshake's answer, or `VersionMismatch` (and not identified).
+    fn identify<B: Board>(&mut self, protocol_version: u16, board: &B) -> Result<(), RefuseReason> {
+        if protocol_version != PROTOCOL_VERSION {
+            self.identified = false;
+            return Err(RefuseReason::VersionMismatch);
+        }
+        self.identified = true;
+        let cfg = self.cfg;
+        self.reply(McuMessage::Identify {
+            protocol_version: PROTOCOL_VERSION,
+            firmware_version: cfg.firmware_version,
+            clock_hz: cfg.clock_hz,
+            receive_window: cfg.window() as u8,
+            heartbeat_timeout_ms: cfg.heartbeat_timeout_ms,
+            shutdown: self.shutdown,
+            outputs: board.output_count(),
+            axes: cfg.axes,
+        });
+        Ok(())
+    }
+
+    /// The messages that move an axis, once identified and not shut down.
+    fn handle_motion<B: Board>(&mut self, msg: HostMessage, now: u64, board: &mut B) -> Result<(), RefuseReason> {
+        match msg {
             HostMessage::ResetStepClock { axis, clock } => {
                 let a = &mut self.axes[axis as usize];
                 if !self.cfg.axes[axis as usize].present {
@@ -120,6 +132,8 @@ impl Firmware {
                     self.shut_down(reason, now, board);
                 }
             }
+            // Every other message is handled by `handle` before it gets here.
+            _ => {}
         }
         Ok(())
     }

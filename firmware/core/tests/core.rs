@@ -673,7 +673,10 @@ fn replace_after_keeps_exactly_the_steps_at_or_before_the_cut_and_the_next_segme
         assert_eq!(r.fw.position(Axis::Reel), p - 5);
         assert_eq!(r.fw.shutdown_reason(), None, "cut {cut}");
     }
-    // Less than 1 ms ahead: refused, the plan runs on.
+}
+
+#[test]
+fn replace_after_less_than_a_millisecond_ahead_is_refused_and_the_plan_runs_on() {
     let mut r = Rig::ready();
     r.send(HostMessage::ResetStepClock {
         axis: Axis::Reel,
