@@ -128,8 +128,14 @@ fn qemu_command(extra: &[&str]) -> Command {
 fn tee_output(child: &mut Child, log: &std::fs::File) -> anyhow::Result<std::sync::mpsc::Receiver<String>> {
     let (tx, rx) = std::sync::mpsc::channel();
     let pipes = [
-        child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
-        child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+        child
+            .stdout
+            .take()
+            .map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+        child
+            .stderr
+            .take()
+            .map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
     ];
     for pipe in pipes.into_iter().flatten() {
         let (tx, mut log) = (tx.clone(), log.try_clone()?);

@@ -238,8 +238,8 @@ pub struct InProcessCamera {
     pub model: Model,
     /// The true state.
     pub truth: TruthSource,
-    /// Main-shaft steps per revolution and the MCU clock [Hz]: where a fixed camera sees the table.
-    pub shaft: (f64, f64),
+    /// The main shaft's scale and the MCU clock [Hz]: where a fixed camera sees the table.
+    pub shaft: (tetherlab::link::scale::AxisScale, f64),
     /// Frames per second on the MCU clock.
     pub fps: f64,
     /// Frame number next.
@@ -259,7 +259,7 @@ impl FrameSource for InProcessCamera {
             }
             std::thread::sleep(Duration::from_micros(200));
         };
-        let shaft_rad = self.truth.shaft_rad_at(t_s, self.shaft.0, self.shaft.1);
+        let shaft_rad = self.truth.shaft_rad_at(t_s, &self.shaft.0, self.shaft.1);
         let m = crate::stream::markers(&self.model, &state, t_s, shaft_rad);
         let fail = |e: opencv::Error| SourceError::Device {
             device: "in-process camera".into(),

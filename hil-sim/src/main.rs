@@ -14,6 +14,7 @@ use hil_sim::runtime::{Faults, LinkReport, Sim, TruthSource};
 use hil_sim::stream::{serve, StreamOptions};
 use std::os::unix::net::UnixListener;
 use tetherlab::dynamics::{Model, ModelParams};
+use tetherlab::link::scale::AxisScale;
 use tetherlab::sim_options::SimFaults;
 use tetherlab::vision::Calibration;
 
@@ -176,11 +177,15 @@ fn firmware_config(a: &Args) -> anyhow::Result<(FirmwareConfig, [Option<i32>; 3]
             max_position: spm as i32,
         };
         if let (Some(home), Some(start)) = (a.slider_home_r_m, a.slider_start_r_m) {
-            switches[2] = Some(((home - start) * f64::from(spm)).round() as i32);
+            switches[2] = Some(AxisScale::linear(f64::from(spm), start).steps(home).round() as i32);
         }
     }
     if let (Some(home), Some(start)) = (a.reel_home_l1_m, a.l1_start_m) {
-        switches[0] = Some(((home - start) * f64::from(a.reel_steps_per_m)).round() as i32);
+        switches[0] = Some(
+            AxisScale::linear(f64::from(a.reel_steps_per_m), start)
+                .steps(home)
+                .round() as i32,
+        );
     }
     Ok((cfg, switches))
 }
@@ -199,7 +204,14 @@ fn rig_model(a: &Args) -> anyhow::Result<Model> {
 }
 
 /// The synthetic camera, streaming the rig's truth on the Unix socket `path`.
-fn serve_camera(a: &Args, path: &std::path::Path, rig: &Rig, model: Model, seed: u64, clock_hz: f64) -> anyhow::Result<()> {
+fn serve_camera(
+    a: &Args,
+    path: &std::path::Path,
+    rig: &Rig,
+    model: Model,
+    seed: u64,
+    clock_hz: f64,
+) -> anyhow::Result<()> {
     anyhow::ensure!(
         a.l1_start_m.is_some(),
         "--camera-socket needs --l1-start-m (the physics)"
@@ -214,7 +226,7 @@ fn serve_camera(a: &Args, path: &std::path::Path, rig: &Rig, model: Model, seed:
         jpeg_quality: a.jpeg_quality,
         seed,
         clock_hz,
-        shaft_steps_per_rev: f64::from(a.shaft_steps_per_rev),
+        shaft: tetherlab::link::scale::AxisScale::rotary(f64::from(a.shaft_steps_per_rev)),
         from_zero: a.lockstep.is_some(),
     };
     serve(

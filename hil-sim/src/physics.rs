@@ -14,6 +14,7 @@
 
 use nalgebra::Vector3;
 use tetherlab::dynamics::{Model, State};
+use tetherlab::link::scale::AxisScale;
 
 /// Half-width of the step window used to reconstruct L1(t) [s].
 const WINDOW_S: f64 = 0.02;
@@ -37,8 +38,8 @@ pub struct Truth {
 #[derive(Debug, Clone)]
 pub struct Physics {
     model: Model,
-    l1_at_zero_m: f64,
-    steps_per_m: f64,
+    /// The reel: L1 [m] at its true position 0, and its steps per metre.
+    reel: AxisScale,
     started_s: Option<f64>,
     t_s: f64,
     angles: [f64; 4],
@@ -49,7 +50,7 @@ pub struct Physics {
     every_s: f64,
     next_sample_s: f64,
     /// The slider: R [m] at its true position 0, and its steps per metre.
-    slider: Option<(f64, f64)>,
+    slider: Option<AxisScale>,
 }
 
 impl Physics {
@@ -57,8 +58,7 @@ impl Physics {
     pub fn new(model: Model, l1_at_zero_m: f64, steps_per_m: f64) -> Self {
         Self {
             model,
-            l1_at_zero_m,
-            steps_per_m,
+            reel: AxisScale::linear(steps_per_m, l1_at_zero_m),
             started_s: None,
             t_s: 0.0,
             angles: [0.0; 4],
@@ -79,7 +79,7 @@ impl Physics {
 
     /// With a slider that sets R: `r_at_zero_m` at its true position 0.
     pub fn with_slider(mut self, r_at_zero_m: f64, steps_per_m: f64) -> Self {
-        self.slider = Some((r_at_zero_m, steps_per_m));
+        self.slider = Some(AxisScale::linear(steps_per_m, r_at_zero_m));
         self.model.r_m = r_at_zero_m;
         self
     }
@@ -92,8 +92,8 @@ impl Physics {
     /// Executed slider steps `(clock, position after)`: R follows them until
     /// the clamp releases (the slider is set before a transit, then stays).
     pub fn move_slider(&mut self, slider_steps: &[(u64, i32)]) {
-        if let (Some((r0, spm)), Some(&(_, p)), None) = (self.slider, slider_steps.last(), self.started_s) {
-            self.model.r_m = r0 + f64::from(p) / spm;
+        if let (Some(slider), Some(&(_, p)), None) = (self.slider, slider_steps.last(), self.started_s) {
+            self.model.r_m = slider.value(f64::from(p));
         }
     }
 
@@ -228,8 +228,8 @@ impl Physics {
         }
         let v = 1.0 / dtdu;
         let a = -2.0 * c[2] * v * v * v;
-        let k_m = 1.0 / self.steps_per_m;
-        Some((self.l1_at_zero_m + (f64::from(p_ref) + u) * k_m, v * k_m, a * k_m))
+        let r = &self.reel;
+        Some((r.value(f64::from(p_ref) + u), r.units_of(v), r.units_of(a)))
     }
 
     /// L1, L1dot, L1ddot at `t` from a least-squares quadratic through the
@@ -241,7 +241,7 @@ impl Physics {
         let last_pos = self.steps[..lo].last().map_or(0, |s| s.1);
         if window.len() < 3 {
             let pos = self.steps[..hi].last().map_or(last_pos, |s| s.1);
-            return (self.l1_at_zero_m + f64::from(pos) / self.steps_per_m, 0.0, 0.0);
+            return (self.reel.value(f64::from(pos)), 0.0, 0.0);
         }
         // Fit pos(t) = c0 + c1 dt + c2 dt^2 by least squares, dt = t_i - t.
         let mut m = nalgebra::Matrix3::<f64>::zeros();
@@ -253,8 +253,8 @@ impl Physics {
             r += x * f64::from(p);
         }
         let c = m.lu().solve(&r).unwrap_or_default();
-        let k = 1.0 / self.steps_per_m;
-        (self.l1_at_zero_m + c[0] * k, c[1] * k, 2.0 * c[2] * k)
+        let r = &self.reel;
+        (r.value(c[0]), r.units_of(c[1]), r.units_of(2.0 * c[2]))
     }
 }
 

@@ -280,8 +280,8 @@ impl TruthSource {
 
     /// The main shaft's true angle at MCU time `t_s` [rad]: its executed
     /// steps, linear between two (the rotor moves between them), for a
-    /// motor of `steps_per_rev` on a `clock_hz` MCU clock.
-    pub fn shaft_rad_at(&self, t_s: f64, steps_per_rev: f64, clock_hz: f64) -> f64 {
+    /// motor of scale `shaft` on a `clock_hz` MCU clock.
+    pub fn shaft_rad_at(&self, t_s: f64, shaft: &tetherlab::link::scale::AxisScale, clock_hz: f64) -> f64 {
         let Ok(r) = self.0.lock() else { return 0.0 };
         let steps = &r.steps[1];
         let c = t_s * clock_hz;
@@ -291,7 +291,7 @@ impl TruthSource {
             (Some(a), None) => f64::from(a.1),
             (None, _) => 0.0,
         };
-        position / steps_per_rev * std::f64::consts::TAU
+        shaft.value(position)
     }
 
     /// The MCU clock now [ticks].

@@ -33,7 +33,7 @@ pub struct StreamOptions {
     /// MCU clock rate [Hz].
     pub clock_hz: f64,
     /// Main-shaft steps per revolution (where a fixed camera sees the table).
-    pub shaft_steps_per_rev: f64,
+    pub shaft: tetherlab::link::scale::AxisScale,
     /// Frames from MCU time 0 whenever a client connects (a lockstep run:
     /// the same frames in every run), instead of from the clock now.
     pub from_zero: bool,
@@ -83,7 +83,7 @@ pub fn serve(
                 if !opts.from_zero && behind_s > LATE_FRAME_S {
                     continue;
                 }
-                let shaft_rad = truth.shaft_rad_at(t_s, opts.shaft_steps_per_rev, opts.clock_hz);
+                let shaft_rad = truth.shaft_rad_at(t_s, &opts.shaft, opts.clock_hz);
                 let markers = markers(&model, &state, t_s, shaft_rad);
                 let Ok(jpeg) = render_jpeg(&camera, &markers, index, opts.jpeg_quality) else {
                     break;

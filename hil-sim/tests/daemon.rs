@@ -45,7 +45,7 @@ fn a_whole_run_goes_through_the_in_process_rig_on_a_manual_clock() {
     let sim = InProcessRig::start(FirmwareConfig::paper_rig(), model.clone(), profile.at(0.0).l1_m);
     let (cal, truth, fps) = (rig.calibration.clone(), sim.truth(), rig.config.camera.fps);
     let shaft = (
-        rig.config.main_shaft.steps_per_rev,
+        tetherlab::link::scale::AxisScale::rotary(rig.config.main_shaft.steps_per_rev),
         f64::from(FirmwareConfig::paper_rig().clock_hz),
     );
     let endpoints = Endpoints {

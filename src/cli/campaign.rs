@@ -1,13 +1,14 @@
 //! `tetherlab campaign`: the Monte Carlo of four strategies over the simulated rig.
 
+use std::fs::File;
 use std::io::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{bail, Context};
 use clap::Args;
 
-use tetherlab::campaign::{self, Campaign, Case, Mismatch};
+use tetherlab::campaign::{self, Campaign, Case, Mismatch, Outcome, Summary};
 use tetherlab::closed_loop::LoopConfig;
 use tetherlab::dynamics::{ModelParams, RigParams};
 
@@ -33,31 +34,14 @@ pub struct CampaignArgs {
     out: PathBuf,
 }
 
+/// Runs the campaign into `--out`: campaign.csv (sorted), campaign.md,
+/// campaign.png and campaign.json, then one line per finding.
 pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
-    let nominal: RigParams = match &a.params {
-        Some(p) => match ModelParams::load(p)? {
-            ModelParams::Rig(r) => r,
-            ModelParams::Orbit(_) => bail!("{}: expected a rig model (model = \"rig\")", p.display()),
-        },
-        None => RigParams::default(),
-    };
+    let nominal = nominal(a.params.as_deref())?;
     if a.draws == 0 {
         bail!("--draws 0: expected at least 1 draw per case");
     }
-    let all = Case::paper();
-    let cases = if a.cases.is_empty() {
-        all
-    } else {
-        a.cases
-            .iter()
-            .map(|c| {
-                all.iter().find(|k| &k.label() == c).copied().with_context(|| {
-                    let names: Vec<String> = all.iter().map(Case::label).collect();
-                    format!("--case {c}: no such case; the cases are {}", names.join(", "))
-                })
-            })
-            .collect::<anyhow::Result<Vec<_>>>()?
-    };
+    let cases = cases(&a.cases)?;
     if let Some(n) = a.threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n.max(1))
@@ -73,21 +57,12 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         mismatch: Mismatch::default(),
         loop_cfg: LoopConfig::default(),
     };
-    // Each draw's rows are appended and flushed as it finishes: an interrupted
-    // campaign keeps what it ran (in completion order; campaign.csv is sorted).
-    let partial_path = a.out.join("campaign.partial.csv");
-    let partial =
-        std::fs::File::create(&partial_path).with_context(|| format!("cannot create {}", partial_path.display()))?;
-    let writer = Mutex::new(csv::Writer::from_writer(partial));
+    let partial = Partial::create(&a.out)?;
     let total = c.cases.len() * c.draws;
     let bar = indicatif::ProgressBar::new(total as u64);
     let started = std::time::Instant::now();
     let outcomes = campaign::run(&c, &|o| {
-        let mut w = writer.lock().unwrap_or_else(|e| e.into_inner());
-        for row in o {
-            let _ = w.serialize(row);
-        }
-        let _ = w.flush();
+        partial.append(o);
         bar.inc(1);
     })?;
     bar.finish_and_clear();
@@ -97,11 +72,78 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         w.serialize(o)?;
     }
     w.flush()?;
-    drop(writer);
-    std::fs::remove_file(&partial_path).ok();
+    partial.remove();
     let summary = campaign::summarise(&outcomes);
     campaign::write_table(&summary, &a.out.join("campaign.md"))?;
     campaign::write_figure(&summary, &a.out.join("campaign.png"))?;
+    write_json(&c, wall_s, &summary, &a.out.join("campaign.json"))?;
+    print_findings(&summary, total, wall_s, &a.out);
+    Ok(())
+}
+
+/// The nominal rig model: `--params` (which must be a rig's), else the paper's rig.
+fn nominal(params: Option<&Path>) -> anyhow::Result<RigParams> {
+    Ok(match params {
+        Some(p) => match ModelParams::load(p)? {
+            ModelParams::Rig(r) => r,
+            ModelParams::Orbit(_) => bail!("{}: expected a rig model (model = \"rig\")", p.display()),
+        },
+        None => RigParams::default(),
+    })
+}
+
+/// The cases named by `--case` (in the order given), or the paper's six.
+fn cases(names: &[String]) -> anyhow::Result<Vec<Case>> {
+    let all = Case::paper();
+    if names.is_empty() {
+        return Ok(all);
+    }
+    names
+        .iter()
+        .map(|c| {
+            all.iter().find(|k| &k.label() == c).copied().with_context(|| {
+                let names: Vec<String> = all.iter().map(Case::label).collect();
+                format!("--case {c}: no such case; the cases are {}", names.join(", "))
+            })
+        })
+        .collect()
+}
+
+/// campaign.partial.csv: each draw's rows are appended and flushed as it
+/// finishes, so an interrupted campaign keeps what it ran (in completion
+/// order; campaign.csv is sorted). Removed once campaign.csv is written.
+struct Partial {
+    path: PathBuf,
+    writer: Mutex<csv::Writer<File>>,
+}
+
+impl Partial {
+    fn create(out: &Path) -> anyhow::Result<Self> {
+        let path = out.join("campaign.partial.csv");
+        let file = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+        Ok(Self {
+            path,
+            writer: Mutex::new(csv::Writer::from_writer(file)),
+        })
+    }
+
+    /// Appends one draw's rows; a failed write loses only them, not the campaign.
+    fn append(&self, rows: &[Outcome]) {
+        let mut w = self.writer.lock().unwrap_or_else(|e| e.into_inner());
+        for row in rows {
+            let _ = w.serialize(row);
+        }
+        let _ = w.flush();
+    }
+
+    fn remove(self) {
+        drop(self.writer);
+        std::fs::remove_file(&self.path).ok();
+    }
+}
+
+/// campaign.json: the settings (threads, wall time [s]) and the summary.
+fn write_json(c: &Campaign, wall_s: f64, summary: &Summary, path: &Path) -> anyhow::Result<()> {
     let json = serde_json::json!({
         "draws_per_case": c.draws,
         "seed": c.seed,
@@ -112,8 +154,14 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         "accepted": summary.accepted(),
         "summary": summary,
     });
-    let mut f = std::fs::File::create(a.out.join("campaign.json"))?;
+    let mut f = File::create(path)?;
     f.write_all(serde_json::to_string_pretty(&json)?.as_bytes())?;
+    Ok(())
+}
+
+/// Closed loop against open loop per case, the strategies that violated or
+/// aborted, the totals (`total` draws in `wall_s` [s]) and the acceptance.
+fn print_findings(summary: &Summary, total: usize, wall_s: f64, out: &Path) {
     for (case, r) in &summary.closed_over_open {
         println!(
             "{case}: closed-loop median residual {:.0} % (th1) and {:.0} % (th2) of open-loop optimal's",
@@ -128,11 +176,10 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         "{} draws x 4 strategies in {wall_s:.0} s on {} threads; table {}, figure {}",
         total,
         rayon::current_num_threads(),
-        a.out.join("campaign.md").display(),
-        a.out.join("campaign.png").display()
+        out.join("campaign.md").display(),
+        out.join("campaign.png").display()
     );
     if !summary.accepted() {
         println!("acceptance NOT met: closed loop's medians must be at most 50 % of open loop's, with no run violating a limit or aborting");
     }
-    Ok(())
 }

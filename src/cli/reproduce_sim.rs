@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
+use tetherlab::daemon::summary::Summary;
 use tetherlab::daemon::RunOutcome;
 use tetherlab::dynamics::{Model, ModelParams};
 use tetherlab::plan::write_profile_csv;
@@ -80,10 +81,7 @@ fn run_one_case(setup: &Setup, direction: Direction, tf: f64, table: &mut Table1
                 .failed
                 .push(format!("{name}: {}", s.reason.as_deref().unwrap_or("aborted")));
         }
-        let status = match &s.abort {
-            None => s.status.to_string(),
-            Some(why) => format!("aborted: {why}"),
-        };
+        let status = status(s);
         let row = Row {
             dir: &dir,
             tf,
@@ -116,6 +114,14 @@ fn run_one_case(setup: &Setup, direction: Direction, tf: f64, table: &mut Table1
         &series,
     )?;
     Ok(())
+}
+
+/// The run's status, or why it aborted.
+fn status(s: &Summary) -> String {
+    match &s.abort {
+        None => s.status.to_string(),
+        Some(why) => format!("aborted: {why}"),
+    }
 }
 
 /// Writes `traj` as `profiles/<name>.csv` and dry-runs it (8x real time

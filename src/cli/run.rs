@@ -197,9 +197,9 @@ fn validate(args: &DryRunArgs) -> anyhow::Result<()> {
 /// The simulated rig of one dry-run: `tetherlab-sim` (and QEMU with --mcu
 /// qemu), its camera socket and, on virtual time, the lockstep socket.
 ///
-/// The fields are dropped in this order (the processes first): on an
-/// error the processes are killed and the sockets left; [`SimRig::finish`]
-/// removes them after a run.
+/// Its fields drop in the order they are declared: the simulator, the
+/// lockstep socket, QEMU. On an error that is all (the socket files stay);
+/// after a run [`SimRig::finish`] stops the processes and removes the files.
 #[derive(Debug)]
 struct SimRig {
     sim: SimProcess,

@@ -1,6 +1,7 @@
 //! The parts of an experiment before any motion: the profile and limit
 //! checks (state 2), `run.toml` and `commanded.csv`.
 
+use crate::link::scale::AxisScale;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -111,13 +112,11 @@ pub fn write_commanded(
     dir: &RunDir,
     profile: &dyn Profile,
     cfg: &StreamConfig,
-    steps_per_m: f64,
-    reel_zero_l1_m: f64,
+    reel: &AxisScale,
 ) -> anyhow::Result<()> {
     let tf = profile.duration_s();
     let shaft = shaft_motion(cfg, tf);
     let t0 = -(shaft.ramp_s + cfg.settle_s);
-    let l0 = reel_zero_l1_m;
     let mut out = String::from("t_s,L1_m,L1dot_mps,reel_steps,shaft_rad,shaft_radps\n");
     let n = ((shaft.duration_s()) / 0.01).ceil() as usize;
     for k in 0..=n {
@@ -128,7 +127,7 @@ pub fn write_commanded(
             out,
             "{t:.4},{},{v},{},{},{}",
             p.l1_m,
-            (p.l1_m - l0) * steps_per_m,
+            reel.steps(p.l1_m),
             shaft.angle_rad(t - t0),
             shaft.rate_radps(t - t0)
         );

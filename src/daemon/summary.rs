@@ -3,6 +3,7 @@
 //! the same profile, the simulator's truth in a dry-run, reel accuracy and
 //! timing health), `summary.json` and the plots.
 
+use crate::link::scale::AxisScale;
 use serde::Serialize;
 
 use super::capture::{CaptureReport, CaptureRow};
@@ -182,11 +183,9 @@ pub struct Inputs<'a> {
     pub profile: &'a dyn Profile,
     /// With the closed loop: the plan it started from (drawn beside the realised one).
     pub original: Option<&'a dyn Profile>,
-    /// Reel steps per metre (the MCU's).
-    pub steps_per_m: f64,
-    /// L1 at reel position 0 [m]: the profile's start (placed by hand) or
-    /// the home switch's (homed).
-    pub reel_zero_l1_m: f64,
+    /// The reel's scale: the MCU's steps per metre, and L1 at position 0
+    /// (the profile's start, placed by hand, or the home switch's, homed).
+    pub reel: AxisScale,
     /// Observation [s].
     pub observe_s: f64,
     /// What was logged.
@@ -282,14 +281,13 @@ pub fn finish(inp: &Inputs, s: &mut Summary) -> anyhow::Result<()> {
 
 fn reel_check(inp: &Inputs) -> ReelCheck {
     let tf = inp.profile.duration_s();
-    let l0 = inp.reel_zero_l1_m;
     let mut out = ReelCheck::default();
     for (t, tel) in &inp.logged.telemetry {
-        out.final_l1_m = Some(l0 + f64::from(tel.position[0]) / inp.steps_per_m);
+        out.final_l1_m = Some(inp.reel.value(f64::from(tel.position[0])));
         if *t < 0.0 {
             continue;
         }
-        let want = (inp.profile.at(t.min(tf)).l1_m - l0) * inp.steps_per_m;
+        let want = inp.reel.steps(inp.profile.at(t.min(tf)).l1_m);
         let err = (f64::from(tel.position[0]) - want).abs();
         out.max_error_steps = Some(out.max_error_steps.map_or(err, |e: f64| e.max(err)));
         out.samples += 1;
@@ -353,7 +351,6 @@ fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyho
         series.push(truth);
     }
     series.push(Series::from_trajectory("rig model", traj, l, period).with_dash(Dash::DashDot));
-    let l0 = inp.reel_zero_l1_m;
     let mut reel = Series {
         label: "reel (telemetry)".into(),
         dash: Some(Dash::Solid),
@@ -361,8 +358,7 @@ fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyho
     };
     for (t, tel) in inp.logged.telemetry.iter().filter(|x| shown(x.0)) {
         reel.t_orbits.push(t / period);
-        reel.l1_over_l
-            .push((l0 + f64::from(tel.position[0]) / inp.steps_per_m) / l);
+        reel.l1_over_l.push(inp.reel.value(f64::from(tel.position[0])) / l);
         reel.theta1_deg.push(f64::NAN);
         reel.theta2_deg.push(f64::NAN);
     }

@@ -25,6 +25,7 @@ use super::summary::{self, Summary};
 use super::tasks::{estimate, event_handler, timing, Plan};
 use super::{Endpoints, RunRequest};
 use crate::dynamics::Model;
+use crate::link::scale::{AxisScale, RigScale};
 use crate::link::session::{Rig, StreamEnd, StreamReport, StreamStats};
 use crate::link::MotionLink;
 use crate::profile::Profile;
@@ -39,10 +40,8 @@ const LOG_CAPACITY: usize = 1 << 16;
 struct Prepared<L> {
     rig: Rig<L>,
     plan: StreamReport,
-    /// L1 at reel position 0 [m].
-    l0_m: f64,
-    /// Reel steps per metre.
-    reel_steps_per_m: f64,
+    /// The axes' scales, the reel's origin from the placement.
+    scale: RigScale,
     closed: Option<ClosedLoop>,
 }
 
@@ -135,7 +134,7 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
             return Err(e);
         }
     };
-    let (l0_m, reel_steps_per_m) = (prepared.l0_m, prepared.reel_steps_per_m);
+    let reel = prepared.scale.reel;
     let rig_s = prepared.plan.motion.duration_s();
     let tap = prepared.closed.as_ref().map(ClosedLoop::frames);
     let estimator = tokio::spawn(estimate(live_rx, workers.status.clone(), prepared.rig.clock(), tap));
@@ -145,7 +144,7 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
         closed_loop,
         estimator,
         rig_s,
-        reel: (l0_m, reel_steps_per_m),
+        reel,
     };
     record(req, dir, summary, done, workers).await
 }
@@ -157,13 +156,19 @@ struct Done<L> {
     estimator: tokio::task::JoinHandle<Vec<f64>>,
     /// The experiment on the rig's clock, spin-up to rest [s].
     rig_s: f64,
-    /// L1 at reel position 0 [m], reel steps per metre.
-    reel: (f64, f64),
+    /// The reel's scale, its origin from the placement.
+    reel: AxisScale,
 }
 
 /// Closes the workers, then writes the summary: the one place a run that
 /// moved writes its final `summary.json`.
-async fn record<L>(req: &RunRequest, dir: &RunDir, mut summary: Summary, done: Done<L>, workers: Workers) -> anyhow::Result<Summary> {
+async fn record<L>(
+    req: &RunRequest,
+    dir: &RunDir,
+    mut summary: Summary,
+    done: Done<L>,
+    workers: Workers,
+) -> anyhow::Result<Summary> {
     let Done {
         motion,
         closed_loop,
@@ -203,19 +208,11 @@ async fn record<L>(req: &RunRequest, dir: &RunDir, mut summary: Summary, done: D
     let _ = view.await;
 
     summary.timing = timing(rig_s, &motion.stats, motion.wall_s, &latency, clock_hz, status);
-    analyse(
-        req,
-        dir,
-        &mut summary,
-        executed.as_ref(),
-        reel,
-        (&logged, &cap_report),
-    );
+    analyse(req, dir, &mut summary, executed.as_ref(), reel, (&logged, &cap_report));
     write_summary(dir, &summary)?;
     info!(status = %summary.status, "run ends");
     Ok(summary)
 }
-
 
 /// The run's figures against the model and the truth, into `summary`
 /// (what is missing is said in its `reason`, never an error).
@@ -224,7 +221,7 @@ fn analyse(
     dir: &RunDir,
     summary: &mut Summary,
     executed: Option<&crate::closed_loop::Executed>,
-    (l0_m, reel_steps_per_m): (f64, f64),
+    reel: AxisScale,
     (logged, capture): (&Logged, &CaptureReport),
 ) {
     let model = Model::new(&req.rig.params);
@@ -240,8 +237,7 @@ fn analyse(
         // What the reel was commanded: with the closed loop, the re-plans from their cuts.
         profile: executed.map_or(&req.profile as &dyn Profile, |e| e as &dyn Profile),
         original: executed.map(|_| &req.profile as &dyn Profile),
-        steps_per_m: reel_steps_per_m,
-        reel_zero_l1_m: l0_m,
+        reel,
         observe_s: req.rig.observe_s(),
         logged,
         capture,
@@ -317,16 +313,13 @@ async fn stream<L: MotionLink + Send + 'static>(
     let Prepared {
         mut rig,
         plan,
-        l0_m,
-        reel_steps_per_m,
+        scale,
         closed,
     } = p;
     let cfg = req.rig.stream_config();
     let (estop_tx, estop_rx) = oneshot::channel::<AbortReason>();
     let units = Plan {
-        l0_m,
-        reel_steps_per_m,
-        shaft_steps_per_rev: f64::from(rig.info.axes[1].steps_per_unit),
+        scale,
         release_lead_s: cfg.release_lead_s,
     };
     let mut on_event = event_handler(shared.clone(), log_tx, status_tx.clone(), units, rig.clock());
@@ -430,7 +423,6 @@ async fn before_motion<L: MotionLink>(
     verify(&req.rig, &rig.info, &req.profile_path, &req.profile).map_err(refused)?;
     let cfg = req.rig.stream_config();
     let plan = rig.plan(&req.profile, &cfg, 0).map_err(|e| refused(e.into()))?;
-    let spm = f64::from(rig.info.axes[0].steps_per_unit);
     let mut rig = rig;
     let closed = match req.closed_loop {
         Some(loop_cfg) => {
@@ -448,13 +440,13 @@ async fn before_motion<L: MotionLink>(
     };
     phase(status, Phase::Slider, None);
     let l0 = place_or_stop(&mut rig, req, stop).await?;
-    write_commanded(dir, &req.profile, &cfg, spm, l0)?;
+    let scale = RigScale::new(&rig.info.axes, l0);
+    write_commanded(dir, &req.profile, &cfg, &scale.reel)?;
     anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
     Ok(Prepared {
         rig,
         plan,
-        l0_m: l0,
-        reel_steps_per_m: spm,
+        scale,
         closed,
     })
 }
@@ -493,14 +485,16 @@ async fn place<L: MotionLink>(rig: &mut Rig<L>, req: &RunRequest) -> anyhow::Res
     let l_start = req.profile.at(0.0).l1_m;
     if c.slider.enabled {
         let s = &c.slider;
-        let spm = f64::from(rig.info.axes[2].steps_per_unit);
+        // Homed, position 0 is R at the switch.
+        let slider = RigScale::new(&rig.info.axes, 0.0).slider.with_origin(s.home_switch_r_m);
+        let speed = slider.steps_of(s.speed_mps);
         let h = rig
-            .home(Axis::Slider, Direction::Backward, s.speed_mps * spm, (0.5 * spm) as u32)
+            .home(Axis::Slider, Direction::Backward, speed, slider.steps_of(0.5) as u32)
             .await
             .context("homing the slider")?;
         info!(steps = h.steps, switch_r_m = s.home_switch_r_m, "slider homed");
-        let steps = ((s.r_m - s.home_switch_r_m) * spm).round() as i64;
-        rig.move_axis(Axis::Slider, steps, s.speed_mps * spm, s.accel_mps2 * spm)
+        let steps = slider.steps(s.r_m).round() as i64;
+        rig.move_axis(Axis::Slider, steps, speed, slider.steps_of(s.accel_mps2))
             .await
             .context("moving the slider to R")?;
         info!(r_m = s.r_m, steps, "slider at R");
@@ -514,10 +508,16 @@ async fn place<L: MotionLink>(rig: &mut Rig<L>, req: &RunRequest) -> anyhow::Res
         );
         return Ok(l_start);
     };
-    let spm = f64::from(rig.info.axes[0].steps_per_unit);
-    let v = c.reel.home_speed_mps * spm;
+    // Homed, position 0 is L1 at the switch.
+    let reel = RigScale::new(&rig.info.axes, switch_l1).reel;
+    let v = reel.steps_of(c.reel.home_speed_mps);
     let h = rig
-        .home(Axis::Reel, Direction::Backward, v, ((req.rig.l_m() + 0.1) * spm) as u32)
+        .home(
+            Axis::Reel,
+            Direction::Backward,
+            v,
+            reel.steps_of(req.rig.l_m() + 0.1) as u32,
+        )
         .await
         .context("homing the reel")?;
     info!(
@@ -525,8 +525,8 @@ async fn place<L: MotionLink>(rig: &mut Rig<L>, req: &RunRequest) -> anyhow::Res
         switch_l1_m = switch_l1,
         "reel homed: position 0 is L1 at the switch"
     );
-    let steps = ((l_start - switch_l1) * spm).round() as i64;
-    rig.move_axis(Axis::Reel, steps, v, c.reel.max_accel_mps2 * spm)
+    let steps = reel.steps(l_start).round() as i64;
+    rig.move_axis(Axis::Reel, steps, v, reel.steps_of(c.reel.max_accel_mps2))
         .await
         .context("driving the climber to the profile's start")?;
     info!(l1_m = l_start, steps, "climber at the profile's start");

@@ -14,19 +14,18 @@ use super::phases::phase;
 use super::phases::{self, Event, Phase, Schedule};
 use super::rundir::LogMsg;
 use super::summary::Timing;
+use firmware_protocol::message::Axis;
+
 use crate::clock::Clock;
 use crate::filter::LiveEstimator;
+use crate::link::scale::RigScale;
 use crate::link::session::{StreamEvent, StreamReport, StreamStats};
 
 /// What the event handler needs to turn telemetry into units and phases.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Plan {
-    /// L1 at reel position 0 [m].
-    pub l0_m: f64,
-    /// Reel steps per metre.
-    pub reel_steps_per_m: f64,
-    /// Main-shaft steps per revolution.
-    pub shaft_steps_per_rev: f64,
+    /// The axes' scales, the reel's origin from the placement.
+    pub scale: RigScale,
     /// The clamp releases this long before the transit [s].
     pub release_lead_s: f64,
 }
@@ -39,12 +38,7 @@ pub(super) fn event_handler(
     units: Plan,
     clock: Clock,
 ) -> impl FnMut(StreamEvent) + Send {
-    let Plan {
-        l0_m: l0,
-        reel_steps_per_m: spm,
-        shaft_steps_per_rev: spr,
-        release_lead_s,
-    } = units;
+    let Plan { scale, release_lead_s } = units;
     let mut report: Option<StreamReport> = None;
     let mut plan: Option<(Schedule, Phase)> = None;
     move |e| match e {
@@ -110,8 +104,8 @@ pub(super) fn event_handler(
             on_phase(&status, &report, &mut plan, Event::Clock(t.clock as f64));
             let Some(r) = &report else { return };
             let t_run = r.run_time_s(t.clock as f64);
-            let l1 = l0 + f64::from(t.position[0]) / spm;
-            let shaft = f64::from(t.position[1]) / spr * std::f64::consts::TAU;
+            let l1 = scale.reel.value(f64::from(t.position[Axis::Reel as usize]));
+            let shaft = scale.shaft.value(f64::from(t.position[Axis::MainShaft as usize]));
             shared.shaft.send(t_run, shaft);
             if let Err(mpsc::error::TrySendError::Full(_)) = log.try_send(LogMsg::Telemetry(t, t_run, l1, shaft)) {
                 shared.raise(AbortReason::Logger {

@@ -3,10 +3,10 @@
 //! before anything moves.
 
 use std::collections::VecDeque;
-use std::f64::consts::TAU;
 
 use firmware_protocol::message::{Axis, AxisCaps, Direction, HostMessage};
 
+use super::scale::AxisScale;
 use super::steps::{segments, step_times, StepPlan};
 use super::LinkError;
 
@@ -66,12 +66,12 @@ impl ShaftMotion {
 pub(crate) fn spin_down_plan(
     rate_radps: f64,
     decel_radps2: f64,
-    steps_per_rev: f64,
+    shaft: &AxisScale,
     from_clock: u64,
     hz: f64,
 ) -> StepPlan {
     let dur = (rate_radps / decel_radps2).max(0.0);
-    let n = |t: f64| (rate_radps * t - 0.5 * decel_radps2 * t * t) / TAU * steps_per_rev;
+    let n = |t: f64| shaft.steps_of(rate_radps * t - 0.5 * decel_radps2 * t * t);
     segments(&step_times(n, dur, STEP_DT_S), from_clock, hz)
 }
 

@@ -10,6 +10,7 @@ pub mod axes;
 pub mod clock;
 pub mod events;
 pub mod pace;
+pub mod scale;
 pub mod serial;
 pub mod session;
 pub mod steps;

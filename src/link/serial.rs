@@ -381,7 +381,9 @@ impl IoThread {
         };
         let at = clock.now_s();
         for k in 0..n {
-            let Some(Ok(f)) = self.decoder.push(self.read_buf[k]) else { continue };
+            let Some(Ok(f)) = self.decoder.push(self.read_buf[k]) else {
+                continue;
+            };
             let now = self.now_us();
             let payload: &[u8] = match self.link.receive(&f, now) {
                 Received::Data(p) => p,

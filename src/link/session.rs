@@ -11,6 +11,7 @@ use firmware_protocol::PROTOCOL_VERSION;
 use super::axes::{check_limits, AxisStream, ShaftMotion, STEP_DT_S};
 pub use super::events::{Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
 use super::pace::{pacer, Pacer};
+use super::scale::AxisScale;
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
 use crate::clock::{Clock, ClockFit};
@@ -279,11 +280,11 @@ pub fn plan(
     let [reel_caps, shaft_caps, _] = info.axes;
     let tf = profile.duration_s();
     let l0 = profile.at(0.0).l1_m;
-    let spm = f64::from(reel_caps.steps_per_unit);
-    let reel_n = |t: f64| (profile.at(t.clamp(0.0, tf)).l1_m - l0) * spm;
-    let spr = f64::from(shaft_caps.steps_per_unit);
+    let reel_scale = AxisScale::of(Axis::Reel, &reel_caps, l0);
+    let reel_n = |t: f64| reel_scale.steps(profile.at(t.clamp(0.0, tf)).l1_m);
+    let shaft_scale = AxisScale::of(Axis::MainShaft, &shaft_caps, 0.0);
     let shaft = shaft_motion(cfg, tf);
-    let shaft_n = |t: f64| shaft.angle_rad(t) / std::f64::consts::TAU * spr;
+    let shaft_n = |t: f64| shaft_scale.steps(shaft.angle_rad(t));
     let reel_start = start_clock + ((shaft.ramp_s + cfg.settle_s) * hz) as u64;
     let report = StreamReport {
         shaft: segments(&step_times(shaft_n, shaft.duration_s(), STEP_DT_S), start_clock, hz),

@@ -20,6 +20,7 @@ use super::{refused, shutdown, Release, Replacement, StreamConfig, StreamEnd, St
 use crate::clock::{ClockFit, McuHz};
 use crate::link::axes::{spin_down_plan, AxisStream};
 use crate::link::events::Telemetry;
+use crate::link::scale::AxisScale;
 use crate::link::LinkError;
 
 /// Where the stream is.
@@ -336,9 +337,9 @@ impl StreamCore {
             let t = hz.secs(self.shaft.last_sent_end as f64 - self.report.shaft.start_clock as f64);
             let rate = self.report.motion.rate_radps(t);
             let decel = self.cfg.omega_radps / self.report.motion.ramp_s;
-            let spr = f64::from(caps(&self.axes, Axis::MainShaft).steps_per_unit);
             let last = self.shaft.last_sent_end;
-            self.shaft.append(&spin_down_plan(rate, decel, spr, last, hz.0));
+            self.shaft
+                .append(&spin_down_plan(rate, decel, &self.shaft_scale(), last, hz.0));
         }
         out.events.push(StreamEvent::Stopping { clock: now as u64 });
     }
@@ -464,8 +465,7 @@ impl StreamCore {
         if now < steady_from {
             return Ok(None);
         }
-        let spr = f64::from(caps(&self.axes, Axis::MainShaft).steps_per_unit);
-        match shaft_rate(&self.shaft_log, steady_from, self.hz, spr) {
+        match shaft_rate(&self.shaft_log, steady_from, self.hz, &self.shaft_scale()) {
             Some(r) if (r / self.cfg.omega_radps - 1.0).abs() <= tol => Ok(Some(r)),
             Some(r) => Err(LinkError::Fault(format!(
                 "the main shaft is not at a steady {:.4} rad/s before release (measured {r:.4} rad/s)",
@@ -473,6 +473,13 @@ impl StreamCore {
             ))),
             None => Ok(None),
         }
+    }
+}
+
+impl StreamCore {
+    /// The table angle of the shaft's position.
+    fn shaft_scale(&self) -> AxisScale {
+        AxisScale::of(Axis::MainShaft, caps(&self.axes, Axis::MainShaft), 0.0)
     }
 }
 
@@ -507,13 +514,13 @@ fn schedule(clock: u64, action: Action) -> HostMessage {
 
 /// Table rate [rad/s] from shaft telemetry after `from_clock` (the end of the
 /// spin-up), over at least 0.2 s; `None` if telemetry does not cover that yet.
-fn shaft_rate(log: &VecDeque<(u64, i32)>, from_clock: f64, hz: McuHz, steps_per_rev: f64) -> Option<f64> {
+fn shaft_rate(log: &VecDeque<(u64, i32)>, from_clock: f64, hz: McuHz, shaft: &AxisScale) -> Option<f64> {
     let &(c1, p1) = log.back()?;
     let &(c0, p0) = log.iter().find(|s| s.0 as f64 >= from_clock)?;
     if ((c1 - c0) as f64) < hz.ticks_f(0.2) {
         return None;
     }
-    Some(f64::from(p1 - p0) / steps_per_rev * std::f64::consts::TAU / hz.secs((c1 - c0) as f64))
+    Some(shaft.units_of(f64::from(p1 - p0)) / hz.secs((c1 - c0) as f64))
 }
 
 #[cfg(test)]

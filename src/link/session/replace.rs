@@ -5,10 +5,12 @@
 //! `Refused(TooLate)` leaves the plan running. Either way the re-planner
 //! hears whether its profile took.
 
+use firmware_protocol::message::Axis;
 use tokio::sync::mpsc;
 
 use super::{Rig, StreamReport, STEP_DT_S};
 use crate::link::axes::{check_limits, AxisStream};
+use crate::link::scale::AxisScale;
 use crate::link::steps::{segments, step_times_from};
 use crate::link::{LinkError, MotionLink};
 use crate::profile::{Profile, SampledProfile};
@@ -68,10 +70,10 @@ pub(super) fn replaced_plan(
     caps: &firmware_protocol::message::AxisCaps,
 ) -> Result<usize, LinkError> {
     let hz = f64::from(report.clock_hz);
-    let spm = f64::from(caps.steps_per_unit);
     let (l0, p0) = origin;
+    let scale = AxisScale::of(Axis::Reel, caps, l0);
     let tf = f.profile.duration_s();
-    let n = |t: f64| (f.profile.at(t.clamp(0.0, tf)).l1_m - l0) * spm;
+    let n = |t: f64| scale.steps(f.profile.at(t.clamp(0.0, tf)).l1_m);
     let from = i64::from(position) - i64::from(p0);
     let lag_s = (f.cut_clock as f64 - last_step_clock as f64) / hz;
     // The kept position may be a step off the new profile at the cut (the
