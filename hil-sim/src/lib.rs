@@ -14,6 +14,7 @@ pub mod external;
 pub mod inprocess;
 pub mod inprocess_link;
 pub mod lateness;
+mod mcu_loop;
 pub mod physics;
 pub mod runtime;
 pub mod stream;

@@ -1,26 +1,21 @@
 //! The simulated rig behind a real pseudo-terminal: a thread runs the
-//! firmware core on the emulated board ([`SimBoard`]) on a wall-clock (or
+//! firmware core on the emulated board ([`crate::board::SimBoard`]) on a wall-clock (or
 //! scaled) MCU clock, moves bytes between it and the pty master, injects
 //! faults on the way, and feeds the executed steps and the clamp pin to the
 //! physics.
 
-use std::collections::VecDeque;
 use std::fs::File;
-use std::io::{ErrorKind, Read, Write};
 use std::os::fd::OwnedFd;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
 
-use firmware_core::{Firmware, FirmwareConfig, Stats};
+use firmware_core::{FirmwareConfig, Stats};
 use firmware_protocol::message::ShutdownReason;
 use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
-use crate::board::{Rng, SimBoard};
-use crate::lateness::PassTimer;
 use crate::physics::{Physics, Truth};
 use tetherlab::lockstep::SimEnd;
 
@@ -186,7 +181,7 @@ impl Sim {
     }
 
     /// As [`Sim::start_lockstep`], with home switches at the low end of the
-    /// axes ([`SimBoard::home_switch_at`], true positions in steps).
+    /// axes ([`crate::board::SimBoard::home_switch_at`], true positions in steps).
     pub fn start_rig(
         cfg: FirmwareConfig,
         faults: Faults,
@@ -205,9 +200,16 @@ impl Sim {
         let stop = Arc::new(AtomicBool::new(false));
         let master = File::from(pty.master);
         let (r, s) = (record.clone(), stop.clone());
-        let thread = std::thread::Builder::new()
-            .name("hil-sim".into())
-            .spawn(move || run(master, cfg, faults, physics, lockstep, home_switch_at, &r, &s))?;
+        let thread = std::thread::Builder::new().name("hil-sim".into()).spawn(move || {
+            let parts = crate::mcu_loop::Parts {
+                cfg,
+                faults,
+                physics,
+                lockstep,
+                home_switch_at,
+            };
+            crate::mcu_loop::McuLoop::new(master, parts).run(&r, &s)
+        })?;
         // The slave stays open here so the master never sees EIO while the host reconnects.
         Ok(Self {
             device,
@@ -312,199 +314,4 @@ pub(crate) fn link_report_of(record: &Mutex<Record>, clock_hz: f64) -> LinkRepor
         ..Record::default()
     });
     light.map(|r| r.link_report(clock_hz)).unwrap_or_default()
-}
-
-/// One direction of the faulty wire: frames waiting for their delivery time.
-struct Wire {
-    partial: Vec<u8>,
-    queue: VecDeque<(u64, Vec<u8>)>,
-}
-
-impl Wire {
-    fn new() -> Self {
-        Self {
-            partial: Vec::new(),
-            queue: VecDeque::new(),
-        }
-    }
-
-    /// Cuts bytes into frames at delimiters, then drops, corrupts and delays each.
-    fn push(&mut self, bytes: &[u8], now_us: u64, f: &Faults, rng: &mut Rng) {
-        for &b in bytes {
-            self.partial.push(b);
-            if b != 0 {
-                continue;
-            }
-            let mut frame = std::mem::take(&mut self.partial);
-            if rng.uniform() < f.drop_rate {
-                continue;
-            }
-            for x in frame.iter_mut() {
-                if rng.uniform() < f.corrupt_rate {
-                    *x ^= 1 << ((rng.uniform() * 8.0) as u32 & 7);
-                }
-            }
-            let delay_us = ((f.latency_ms + f.jitter_ms * rng.uniform()) * 1000.0) as u64;
-            let at = (now_us + delay_us).max(self.queue.back().map_or(0, |q| q.0));
-            self.queue.push_back((at, frame));
-        }
-    }
-
-    fn due(&mut self, now_us: u64) -> Vec<u8> {
-        let mut out = Vec::new();
-        while self.queue.front().is_some_and(|q| q.0 <= now_us) {
-            out.extend(self.queue.pop_front().map(|q| q.1).unwrap_or_default());
-        }
-        out
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
-fn run(
-    master: File,
-    mut cfg: FirmwareConfig,
-    faults: Faults,
-    mut physics: Option<Physics>,
-    mut lockstep: Option<SimEnd>,
-    home_switch_at: [Option<i32>; 3],
-    record: &Mutex<Record>,
-    stop: &AtomicBool,
-) {
-    let start = Instant::now();
-    let scale = faults.time_scale.unwrap_or(1.0).max(1e-3);
-    let hz = f64::from(cfg.clock_hz);
-    let ticks = |t: Duration| (t.as_secs_f64() * hz * scale) as u64;
-    // The watchdog stays in wall time when the MCU clock runs faster.
-    cfg.watchdog_ticks = Some((f64::from(cfg.heartbeat_timeout_ms) * 1e-3 * hz * scale) as u64);
-    let mut master = Some(master);
-    let mut fw = Firmware::boot(cfg, 0);
-    let mut board = SimBoard::default();
-    board.home_switch_at = home_switch_at;
-    board.stall_rate = faults.stall_rate;
-    board.seed_stalls(faults.seed);
-    let mut rng = Rng(faults.seed.max(1));
-    let (mut to_fw, mut to_host) = (Wire::new(), Wire::new());
-    let mut buf = [0u8; 4096];
-    let mut reset_done = false;
-    let (mut prev_us, mut prev_frame) = (0u64, None::<u64>);
-    let mut pending = Record::default();
-    let mut unsent: Vec<u8> = Vec::new();
-    if let tetherlab::realtime::Priority::Normal(why) = tetherlab::realtime::raise_current_thread() {
-        eprintln!("tetherlab-sim: the MCU thread runs at normal priority (SCHED_FIFO not allowed: {why}); a busy PC delays it as it would not a real MCU");
-    }
-    // With a lockstep, the MCU clock advances at the time scale but never past the horizon.
-    let (mut virtual_now, mut prev_free) = (0u64, 0u64);
-    let report_ticks = (100e-6 * hz) as u64;
-    let mut pass = PassTimer::start();
-    // The simulator's own stalls since the last host frame [ticks].
-    let mut stalled = 0u64;
-    while !stop.load(Ordering::SeqCst) {
-        let last = std::mem::replace(&mut pass, PassTimer::start());
-        let elapsed = start.elapsed();
-        let free = ticks(elapsed);
-        let now = match lockstep.as_mut() {
-            Some(l) => {
-                virtual_now = (virtual_now + (free - prev_free)).min(l.horizon()).max(virtual_now);
-                l.report(virtual_now, report_ticks);
-                virtual_now
-            }
-            None => free,
-        };
-        prev_free = free;
-        let now_us = elapsed.as_micros() as u64;
-        let loop_gap_us = now_us - prev_us;
-        prev_us = now_us;
-        if loop_gap_us > STALL_US {
-            stalled += ticks(Duration::from_micros(loop_gap_us));
-        }
-        if loop_gap_us > 50_000 {
-            eprintln!(
-                "tetherlab-sim: the simulator loop ran {:.1} ms late at MCU time {:.3} s: {}",
-                loop_gap_us as f64 * 1e-3,
-                now as f64 / hz,
-                last.explain()
-            );
-        }
-        let t_s = now as f64 / hz;
-        if faults.disconnect_at_s.is_some_and(|d| t_s >= d) && master.is_some() {
-            master = None;
-            if let Ok(mut r) = record.lock() {
-                r.disconnected = true;
-            }
-        }
-        if !reset_done && faults.reset_at_s.is_some_and(|r| t_s >= r) {
-            // A reboot: the core starts over; the motors stay where they are.
-            reset_done = true;
-            fw = Firmware::boot(cfg, now);
-            board.drivers_on = false;
-            board.clamp_hold = true;
-            if let Ok(mut r) = record.lock() {
-                r.resets += 1;
-            }
-        }
-        board.estop = faults.estop_at_s.is_some_and(|e| t_s >= e);
-        pass.mark();
-        if let Some(m) = master.as_mut() {
-            match m.read(&mut buf) {
-                Ok(n) if n > 0 => to_fw.push(&buf[..n], now_us, &faults, &mut rng),
-                Ok(_) => {}
-                // Nothing to read. (EIO, "no slave open", cannot happen: this side keeps the slave open.)
-                Err(e) if e.kind() == ErrorKind::WouldBlock || e.kind() == ErrorKind::Interrupted => {}
-                Err(_) => {}
-            }
-        }
-        pass.mark();
-        let incoming = to_fw.due(now_us);
-        if !incoming.is_empty() {
-            fw.receive(&incoming, now, &mut board);
-        }
-        crate::board::advance_due(&mut fw, now, &mut board);
-        let out = board.take_output();
-        to_host.push(&out, now_us, &faults, &mut rng);
-        unsent.extend(to_host.due(now_us));
-        pass.mark();
-        if let Some(m) = master.as_mut() {
-            // Non-blocking: what the pty cannot take now waits here, never dropped.
-            match m.write(&unsent) {
-                Ok(n) => drop(unsent.drain(..n)),
-                Err(e) if e.kind() == ErrorKind::WouldBlock || e.kind() == ErrorKind::Interrupted => {}
-                Err(_) => unsent.clear(),
-            }
-        }
-        pass.mark();
-        let (steps, release) = board.take_motion();
-        let new_truth = physics
-            .as_mut()
-            .map(|ph| {
-                ph.move_slider(&steps[2]);
-                ph.feed(&steps[0], release, now, hz)
-            })
-            .unwrap_or_default();
-        pass.mark();
-        let frame_at = fw.last_host_frame();
-        if let Some(p) = prev_frame.filter(|&p| p != frame_at) {
-            pending.host_gaps.push(frame_at - p);
-            pending.host_gaps_awake.push((frame_at - p).saturating_sub(stalled));
-        }
-        if frame_at != prev_frame.unwrap_or(u64::MAX) {
-            stalled = 0;
-        }
-        if prev_frame.is_none_or(|p| p != frame_at) {
-            prev_frame = fw.in_session().then_some(frame_at);
-        }
-        pending.longest_loop_gap_us = pending.longest_loop_gap_us.max(loop_gap_us);
-        pending.add(new_truth, &steps, release);
-        // The MCU never waits for a reader of the record (the camera, the
-        // status loop): what the lock cannot take now goes in on a later pass.
-        if let Ok(mut r) = record.try_lock() {
-            r.merge(&mut pending);
-            r.now = now;
-            r.last_host_frame = fw.last_host_frame();
-            r.shutdowns.clone_from(&board.shutdowns);
-            r.stats = fw.stats();
-        }
-        pass.mark();
-        std::thread::sleep(Duration::from_micros(100));
-        pass.mark();
-    }
 }
