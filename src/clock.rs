@@ -54,6 +54,40 @@ impl HostClock for WallClock {
     }
 }
 
+/// Wall time elapsed since a start: how long something took (a solve, a
+/// stall, a wait), never a point on the run's time axes (those come from a
+/// [`HostClock`]). With [`WallClock`] the only reader of `Instant::now`
+/// outside the serial I/O thread.
+#[derive(Debug, Clone, Copy)]
+pub struct Stopwatch(Instant);
+
+impl Stopwatch {
+    /// Started now.
+    pub fn start() -> Self {
+        Self(Instant::now())
+    }
+
+    /// Since the start.
+    pub fn elapsed(&self) -> std::time::Duration {
+        self.0.elapsed()
+    }
+
+    /// Since the start [s].
+    pub fn elapsed_s(&self) -> f64 {
+        self.0.elapsed().as_secs_f64()
+    }
+
+    /// What is left of `d` after the start (zero once past).
+    pub fn left(&self, d: std::time::Duration) -> std::time::Duration {
+        d.saturating_sub(self.0.elapsed())
+    }
+}
+
+/// Now in UTC, RFC 3339 to the second: the stamp of a run directory and its `run.toml`.
+pub fn utc_now_rfc3339() -> String {
+    humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string()
+}
+
 /// A clock that moves only when told to [ns].
 #[derive(Debug, Default)]
 pub struct ManualClock {

@@ -18,9 +18,9 @@ use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use crate::clock::HostClock;
+use crate::clock::{HostClock, Stopwatch};
 
 /// The horizon granted before the run is planned [s of MCU time]: the
 /// simulator runs freely up to here (connect, handshake, camera), then waits.
@@ -56,15 +56,15 @@ impl Lockstep {
         let weak = Arc::downgrade(&me);
         std::thread::Builder::new().name("lockstep".into()).spawn(move || {
             let mut buf = [0u8; 8];
-            let mut sent = Instant::now() - Duration::from_secs(1);
+            let mut sent: Option<Stopwatch> = None;
             while let Some(l) = weak.upgrade() {
                 if let Ok(8) = l.sock.recv(&mut buf) {
                     l.mcu.fetch_max(u64::from_le_bytes(buf), Ordering::SeqCst);
                 }
                 // The simulator may bind after us, and a datagram may be lost: repeat the horizon.
-                if sent.elapsed() > Duration::from_millis(10) {
+                if sent.is_none_or(|s| s.elapsed() > Duration::from_millis(10)) {
                     l.send_horizon();
-                    sent = Instant::now();
+                    sent = Some(Stopwatch::start());
                 }
             }
         })?;
@@ -110,9 +110,9 @@ impl Lockstep {
     /// Waits (polling) until the MCU has reached the horizon; `false` if it
     /// did not within `patience` of wall time (the simulator stopped).
     pub async fn wait_paused(&self, patience: Duration) -> bool {
-        let until = Instant::now() + patience;
+        let waiting = Stopwatch::start();
         while !self.paused() {
-            if Instant::now() > until {
+            if waiting.elapsed() > patience {
                 return false;
             }
             tokio::time::sleep(Duration::from_micros(200)).await;

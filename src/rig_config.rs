@@ -258,95 +258,128 @@ impl RigConfig {
             path: origin.into(),
             message: e.to_string(),
         })?;
-        let bad = |field: &'static str, value: f64, expected: &'static str| {
-            Err(RigConfigError::Invalid {
+        let checks = [
+            Self::check_ranges,
+            Self::check_filter,
+            Self::check_slider,
+            Self::check_reel_home,
+            Self::check_io,
+        ];
+        for check in checks {
+            check(&cfg).map_err(|(field, value, expected)| RigConfigError::Invalid {
                 path: origin.into(),
                 field,
                 value: value.to_string(),
                 expected,
-            })
-        };
-        let positive = [
-            ("reel.steps_per_m", cfg.reel.steps_per_m),
-            ("reel.max_speed_mps", cfg.reel.max_speed_mps),
-            ("reel.max_accel_mps2", cfg.reel.max_accel_mps2),
-            ("main_shaft.steps_per_rev", cfg.main_shaft.steps_per_rev),
-            ("main_shaft.omega_radps", cfg.main_shaft.omega_radps),
-            ("main_shaft.spin_up_s", cfg.main_shaft.spin_up_s),
-            ("camera.fps", cfg.camera.fps),
-            ("filter.cutoff_hz", cfg.filter.cutoff_hz),
-            ("safety.reel_margin_m", cfg.safety.reel_margin_m),
-        ];
-        for (field, v) in positive {
-            if !(v > 0.0 && v.is_finite()) {
-                return bad(field, v, "a finite number > 0");
-            }
-        }
-        let non_negative = [
-            ("main_shaft.settle_s", cfg.main_shaft.settle_s),
-            ("clamp.release_lead_s", cfg.clamp.release_lead_s),
-            ("safety.observe_orbits", cfg.safety.observe_orbits),
-            ("safety.min_tension_n", cfg.safety.min_tension_n),
-        ];
-        for (field, v) in non_negative {
-            if !(v >= 0.0 && v.is_finite()) {
-                return bad(field, v, "a finite number >= 0");
-            }
-        }
-        if cfg.filter.cutoff_hz >= 0.5 * cfg.camera.fps {
-            return bad(
-                "filter.cutoff_hz",
-                cfg.filter.cutoff_hz,
-                "below half the camera's fps (the Nyquist frequency)",
-            );
-        }
-        if !(1..=12).contains(&cfg.filter.order) {
-            return bad("filter.order", cfg.filter.order as f64, "an order from 1 to 12");
-        }
-        if cfg.slider.enabled {
-            for (field, v) in [
-                ("slider.steps_per_m", cfg.slider.steps_per_m),
-                ("slider.r_m", cfg.slider.r_m),
-                ("slider.speed_mps", cfg.slider.speed_mps),
-                ("slider.accel_mps2", cfg.slider.accel_mps2),
-            ] {
-                if !(v > 0.0 && v.is_finite()) {
-                    return bad(field, v, "a finite number > 0 when the slider is enabled");
-                }
-            }
-            if !(cfg.slider.home_switch_r_m > 0.0 && cfg.slider.home_switch_r_m < cfg.slider.r_m) {
-                return bad(
-                    "slider.home_switch_r_m",
-                    cfg.slider.home_switch_r_m,
-                    "the R of the slider's home switch, > 0 and below slider.r_m",
-                );
-            }
-        }
-        if let Some(l) = cfg.reel.home_switch_l1_m {
-            if !(l >= 0.0 && l.is_finite()) {
-                return bad("reel.home_switch_l1_m", l, "L1 >= 0 where the reel's home switch opens");
-            }
-            if !(cfg.reel.home_speed_mps > 0.0 && cfg.reel.home_speed_mps <= cfg.reel.max_speed_mps) {
-                return bad(
-                    "reel.home_speed_mps",
-                    cfg.reel.home_speed_mps,
-                    "a speed > 0 and at most reel.max_speed_mps",
-                );
-            }
-        }
-        if !(1_200..=4_000_000).contains(&cfg.serial.baud) {
-            return bad(
-                "serial.baud",
-                f64::from(cfg.serial.baud),
-                "a baud rate from 1200 to 4000000",
-            );
-        }
-        if cfg.camera.width_px == 0 || cfg.camera.height_px == 0 {
-            return bad("camera.width_px", f64::from(cfg.camera.width_px), "an image size > 0");
+            })?;
         }
         Ok(cfg)
     }
+
+    /// The numbers that must be > 0, and those that must be >= 0.
+    fn check_ranges(&self) -> Result<(), Bad> {
+        let positive = [
+            ("reel.steps_per_m", self.reel.steps_per_m),
+            ("reel.max_speed_mps", self.reel.max_speed_mps),
+            ("reel.max_accel_mps2", self.reel.max_accel_mps2),
+            ("main_shaft.steps_per_rev", self.main_shaft.steps_per_rev),
+            ("main_shaft.omega_radps", self.main_shaft.omega_radps),
+            ("main_shaft.spin_up_s", self.main_shaft.spin_up_s),
+            ("camera.fps", self.camera.fps),
+            ("filter.cutoff_hz", self.filter.cutoff_hz),
+            ("safety.reel_margin_m", self.safety.reel_margin_m),
+        ];
+        for (field, v) in positive {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err((field, v, "a finite number > 0"));
+            }
+        }
+        let non_negative = [
+            ("main_shaft.settle_s", self.main_shaft.settle_s),
+            ("clamp.release_lead_s", self.clamp.release_lead_s),
+            ("safety.observe_orbits", self.safety.observe_orbits),
+            ("safety.min_tension_n", self.safety.min_tension_n),
+        ];
+        for (field, v) in non_negative {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err((field, v, "a finite number >= 0"));
+            }
+        }
+        Ok(())
+    }
+
+    fn check_filter(&self) -> Result<(), Bad> {
+        if self.filter.cutoff_hz >= 0.5 * self.camera.fps {
+            return Err((
+                "filter.cutoff_hz",
+                self.filter.cutoff_hz,
+                "below half the camera's fps (the Nyquist frequency)",
+            ));
+        }
+        if !(1..=12).contains(&self.filter.order) {
+            return Err(("filter.order", self.filter.order as f64, "an order from 1 to 12"));
+        }
+        Ok(())
+    }
+
+    fn check_slider(&self) -> Result<(), Bad> {
+        if !self.slider.enabled {
+            return Ok(());
+        }
+        for (field, v) in [
+            ("slider.steps_per_m", self.slider.steps_per_m),
+            ("slider.r_m", self.slider.r_m),
+            ("slider.speed_mps", self.slider.speed_mps),
+            ("slider.accel_mps2", self.slider.accel_mps2),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err((field, v, "a finite number > 0 when the slider is enabled"));
+            }
+        }
+        if !(self.slider.home_switch_r_m > 0.0 && self.slider.home_switch_r_m < self.slider.r_m) {
+            return Err((
+                "slider.home_switch_r_m",
+                self.slider.home_switch_r_m,
+                "the R of the slider's home switch, > 0 and below slider.r_m",
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_reel_home(&self) -> Result<(), Bad> {
+        let Some(l) = self.reel.home_switch_l1_m else {
+            return Ok(());
+        };
+        if !(l >= 0.0 && l.is_finite()) {
+            return Err(("reel.home_switch_l1_m", l, "L1 >= 0 where the reel's home switch opens"));
+        }
+        if !(self.reel.home_speed_mps > 0.0 && self.reel.home_speed_mps <= self.reel.max_speed_mps) {
+            return Err((
+                "reel.home_speed_mps",
+                self.reel.home_speed_mps,
+                "a speed > 0 and at most reel.max_speed_mps",
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_io(&self) -> Result<(), Bad> {
+        if !(1_200..=4_000_000).contains(&self.serial.baud) {
+            return Err((
+                "serial.baud",
+                f64::from(self.serial.baud),
+                "a baud rate from 1200 to 4000000",
+            ));
+        }
+        if self.camera.width_px == 0 || self.camera.height_px == 0 {
+            return Err(("camera.width_px", f64::from(self.camera.width_px), "an image size > 0"));
+        }
+        Ok(())
+    }
 }
+
+/// A field out of range: its name, its value, and what was expected.
+type Bad = (&'static str, f64, &'static str);
 
 /// `p` relative to `base` unless it is absolute.
 fn beside(base: &Path, p: &Path) -> PathBuf {

@@ -14,7 +14,9 @@
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use tetherlab::clock::Stopwatch;
 
 use firmware_core::{Firmware, FirmwareConfig};
 use firmware_protocol::frame::{encode_reset, Decoder};
@@ -53,7 +55,7 @@ pub struct InProcessRig {
     clock: Arc<ManualClock>,
     /// Wall time [ns since `start`] the daemon last waited on the link.
     polled_ns: Arc<AtomicU64>,
-    start: Instant,
+    start: Stopwatch,
     stop: Arc<AtomicBool>,
 }
 
@@ -84,7 +86,7 @@ impl InProcessRig {
             record: Arc::new(Mutex::new(Record::default())),
             clock: ManualClock::new(),
             polled_ns: Arc::new(AtomicU64::new(0)),
-            start: Instant::now(),
+            start: Stopwatch::start(),
             stop: Arc::new(AtomicBool::new(false)),
         };
         let driver = rig.clone();
@@ -249,7 +251,7 @@ pub struct InProcessCamera {
 impl FrameSource for InProcessCamera {
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
         let t_s = self.next as f64 / self.fps;
-        let waited = Instant::now();
+        let waited = Stopwatch::start();
         let state = loop {
             if let Some(s) = self.truth.at(t_s) {
                 break s;

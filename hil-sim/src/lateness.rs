@@ -7,7 +7,9 @@
 //! that blocked (voluntary switches, page faults) means it waited on the
 //! kernel or a lock shared with other threads.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use tetherlab::clock::Stopwatch;
 
 use nix::sys::resource::{getrusage, UsageWho};
 
@@ -25,7 +27,7 @@ pub const SECTIONS: [&str; 7] = [
 /// Times one pass of the loop, section by section.
 #[derive(Debug)]
 pub struct PassTimer {
-    start: Instant,
+    start: Stopwatch,
     marks: [Duration; SECTIONS.len()],
     at: usize,
     usage: Usage,
@@ -48,7 +50,7 @@ impl PassTimer {
     /// Starts timing a pass now.
     pub fn start() -> Self {
         Self {
-            start: Instant::now(),
+            start: Stopwatch::start(),
             marks: [Duration::ZERO; SECTIONS.len()],
             at: 0,
             usage: Usage::now(),

@@ -242,10 +242,10 @@ fn serve_camera(
 /// Runs until killed or `--seconds`: shutdowns on stderr as they come, the
 /// link report (silences on the watchdog's `hz`) rewritten every 0.2 s.
 fn report_until_done(a: &Args, rig: &Rig, hz: f64) -> anyhow::Result<()> {
-    let start = std::time::Instant::now();
+    let start = tetherlab::clock::Stopwatch::start();
     let mut reported = 0;
     let mut written = start;
-    while a.seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
+    while a.seconds.is_none_or(|s| start.elapsed_s() < s) {
         std::thread::sleep(std::time::Duration::from_millis(50));
         let rep = rig.link_report(hz);
         for (reason, clock) in rep.shutdowns.iter().skip(reported) {
@@ -253,8 +253,8 @@ fn report_until_done(a: &Args, rig: &Rig, hz: f64) -> anyhow::Result<()> {
         }
         reported = rep.shutdowns.len();
         if let Some(path) = &a.report {
-            if written.elapsed().as_secs_f64() >= 0.2 {
-                written = std::time::Instant::now();
+            if written.elapsed_s() >= 0.2 {
+                written = tetherlab::clock::Stopwatch::start();
                 write_report(path, &rep)?;
             }
         }

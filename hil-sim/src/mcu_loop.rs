@@ -10,7 +10,7 @@ use std::fs::File;
 use std::io::{ErrorKind, Read, Write};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use firmware_core::{Firmware, FirmwareConfig};
 
@@ -18,6 +18,7 @@ use crate::board::{Rng, SimBoard};
 use crate::lateness::PassTimer;
 use crate::physics::Physics;
 use crate::runtime::{Faults, Record, STALL_US};
+use tetherlab::clock::Stopwatch;
 use tetherlab::lockstep::SimEnd;
 
 /// What the thread is started with.
@@ -36,7 +37,7 @@ pub(crate) struct McuLoop {
     faults: Faults,
     physics: Option<Physics>,
     lockstep: Option<SimEnd>,
-    start: Instant,
+    start: Stopwatch,
     /// MCU ticks per second of wall time (the clock rate times the time scale).
     ticks_per_s: f64,
     hz: f64,
@@ -87,7 +88,7 @@ impl McuLoop {
             faults: p.faults,
             physics: p.physics,
             lockstep: p.lockstep,
-            start: Instant::now(),
+            start: Stopwatch::start(),
             ticks_per_s: hz * scale,
             hz,
             fw: Firmware::boot(cfg, 0),

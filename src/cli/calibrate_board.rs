@@ -209,10 +209,10 @@ pub fn grab(a: GrabArgs) -> anyhow::Result<()> {
         bail!("cannot open camera {}", a.device);
     }
     let mut frame = Mat::default();
-    let mut next = std::time::Instant::now();
+    let grabbing = tetherlab::clock::Stopwatch::start();
+    let every = std::time::Duration::from_secs_f64(a.every_s.max(0.0));
     for k in 0..a.count {
-        std::thread::sleep(next.saturating_duration_since(std::time::Instant::now()));
-        next += std::time::Duration::from_secs_f64(a.every_s.max(0.0));
+        std::thread::sleep(grabbing.left(every * k));
         if !cap.read(&mut frame)? || frame.empty() {
             bail!("camera {} gave no frame {} of {}", a.device, k + 1, a.count);
         }

@@ -60,7 +60,7 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
     let partial = Partial::create(&a.out)?;
     let total = c.cases.len() * c.draws;
     let bar = indicatif::ProgressBar::new(total as u64);
-    let started = std::time::Instant::now();
+    let started = tetherlab::clock::Stopwatch::start();
     let outcomes = campaign::run(&c, &|o| {
         partial.append(o);
         bar.inc(1);

@@ -150,9 +150,10 @@ async fn expect(
     what: &str,
     pred: impl Fn(&McuMessage) -> bool,
 ) -> anyhow::Result<McuMessage> {
-    let until = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+    let waiting = tetherlab::clock::Stopwatch::start();
+    let patience = Duration::from_secs_f64(secs);
     loop {
-        let (m, _) = tokio::time::timeout_at(until, mcu.link_mut().recv())
+        let (m, _) = tokio::time::timeout(waiting.left(patience), mcu.link_mut().recv())
             .await
             .with_context(|| format!("no {what} within {secs} s"))??;
         match m {

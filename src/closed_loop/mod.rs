@@ -31,8 +31,6 @@ pub use figure::draw_realised;
 pub use observer::fit_window;
 pub use sim::{run_closed_loop, Camera, LinkFaults};
 
-use std::time::Instant;
-
 use serde::Serialize;
 
 use crate::check::{check_profile_from, Limits, CHECK_SAMPLES};
@@ -191,7 +189,7 @@ impl<'a> Controller<'a> {
         deliver: impl FnOnce(f64, &SampledProfile) -> bool,
     ) -> &ReplanRecord {
         self.next_s = now_s + self.cfg.replan_period_s;
-        let started = Instant::now();
+        let started = crate::clock::Stopwatch::start();
         let cut_s = now_s + self.cfg.cut_lead_s;
         let mut record = ReplanRecord {
             at_s: now_s,
@@ -273,7 +271,7 @@ impl<'a> Controller<'a> {
             ..self.req.clone()
         };
         let (piece_cut, piece) = self.executed.piece_at(cut_s);
-        let t = Instant::now();
+        let t = crate::clock::Stopwatch::start();
         let warm = Some((piece as &dyn Profile, cut_s - piece_cut));
         // Late in a transit the four angles may not be reachable within the
         // reel's limits (the QP is infeasible): the plan in force runs on. (A

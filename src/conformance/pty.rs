@@ -3,7 +3,9 @@
 
 use std::io::{ErrorKind, Read, Write};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use crate::clock::Stopwatch;
 
 use super::stalls::StallWatch;
 use super::Transport;
@@ -12,7 +14,7 @@ use super::Transport;
 #[derive(Debug)]
 pub struct SerialTransport {
     port: Box<dyn serialport::SerialPort>,
-    start: Instant,
+    start: Stopwatch,
     stalls: StallWatch,
     jitter_s: f64,
 }
@@ -35,7 +37,7 @@ impl SerialTransport {
         let port = serialport::new(path.display().to_string(), baud)
             .timeout(Duration::from_millis(1))
             .open()?;
-        let start = Instant::now();
+        let start = Stopwatch::start();
         Ok(Self {
             port,
             start,
@@ -57,7 +59,7 @@ impl Transport for SerialTransport {
     }
 
     fn read(&mut self, out: &mut Vec<u8>, wait: Duration) -> std::io::Result<()> {
-        let until = Instant::now() + wait;
+        let reading = Stopwatch::start();
         let mut buf = [0u8; 1024];
         loop {
             match self.port.read(&mut buf) {
@@ -73,14 +75,14 @@ impl Transport for SerialTransport {
                     ) => {}
                 Err(e) => return Err(e),
             }
-            if Instant::now() >= until {
+            if reading.elapsed() >= wait {
                 return Ok(());
             }
         }
     }
 
     fn now_s(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
+        self.start.elapsed_s()
     }
 
     fn jitter_s(&self) -> f64 {

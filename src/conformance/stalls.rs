@@ -11,7 +11,9 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use crate::clock::Stopwatch;
 
 /// A sleep this much longer than asked counts as a freeze [s].
 const FREEZE_MIN_S: f64 = 0.003;
@@ -28,7 +30,7 @@ pub struct StallWatch {
 impl StallWatch {
     /// Starts the watching thread, at real-time priority where allowed; times
     /// count from `epoch`.
-    pub fn start(epoch: Instant) -> Self {
+    pub fn start(epoch: Stopwatch) -> Self {
         let freezes = Arc::new(Mutex::new(Vec::new()));
         let stop = Arc::new(AtomicBool::new(false));
         let (f, s) = (freezes.clone(), stop.clone());
@@ -36,10 +38,10 @@ impl StallWatch {
             .name("stall-watch".into())
             .spawn(move || {
                 crate::realtime::raise_current_thread();
-                let mut last = epoch.elapsed().as_secs_f64();
+                let mut last = epoch.elapsed_s();
                 while !s.load(Ordering::Relaxed) {
                     std::thread::sleep(TICK);
-                    let now = epoch.elapsed().as_secs_f64();
+                    let now = epoch.elapsed_s();
                     if now - last > TICK.as_secs_f64() + FREEZE_MIN_S {
                         f.lock().unwrap_or_else(|e| e.into_inner()).push((last, now));
                     }
@@ -75,7 +77,7 @@ mod tests {
 
     #[test]
     fn overlap_is_clipped_to_the_interval() {
-        let w = StallWatch::start(Instant::now());
+        let w = StallWatch::start(Stopwatch::start());
         w.freezes.lock().unwrap().extend([(1.0, 1.05), (2.0, 2.02)]);
         assert!((w.frozen_s(0.0, 3.0) - 0.07).abs() < 1e-9);
         assert!((w.frozen_s(1.04, 2.01) - 0.02).abs() < 1e-9);

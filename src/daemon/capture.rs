@@ -100,12 +100,12 @@ impl Shaft {
 
     /// The shaft angle at run time `t_s`, once telemetry has passed it.
     fn at(&mut self, t_s: f64) -> Option<f64> {
-        let deadline = std::time::Instant::now() + SHAFT_WAIT;
+        let waiting = crate::clock::Stopwatch::start();
         while let Some(rx) = &self.rx {
             if self.angles.last_s().is_some_and(|l| l >= t_s) {
                 break;
             }
-            match rx.recv_timeout(deadline.saturating_duration_since(std::time::Instant::now())) {
+            match rx.recv_timeout(waiting.left(SHAFT_WAIT)) {
                 Ok((t, a)) => self.angles.push(t, a),
                 Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
                     self.extrapolated += 1;

@@ -247,7 +247,7 @@ pub fn write_run_toml(
         run: RunSection {
             name: meta.name,
             kind: meta.kind,
-            started_utc: humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string(),
+            started_utc: crate::clock::utc_now_rfc3339(),
             tetherlab_version: env!("CARGO_PKG_VERSION"),
             protocol_version: firmware_protocol::PROTOCOL_VERSION,
             firmware_version: info.firmware_version,

@@ -29,9 +29,7 @@ impl RunDir {
             !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)),
             "--name {name:?}: expected letters, digits, '-', '_' or '.'"
         );
-        let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now())
-            .to_string()
-            .replace([':', '-'], "");
+        let stamp = crate::clock::utc_now_rfc3339().replace([':', '-'], "");
         let mut path = runs_dir.join(format!("{stamp}-{name}"));
         let mut k = 1;
         while path.exists() {

@@ -3,13 +3,13 @@
 //! the same profile, the simulator's truth in a dry-run, reel accuracy and
 //! timing health), `summary.json` and the plots.
 
-use crate::link::scale::AxisScale;
 use serde::Serialize;
 
 use super::capture::{CaptureReport, CaptureRow};
 use super::outcome::{AbortReason, RunStatus};
 use super::rundir::{Logged, RunDir};
 use crate::dynamics::Model;
+use crate::link::scale::AxisScale;
 use crate::plot::{plot_panels, Dash, Series};
 use crate::profile::Profile;
 use crate::reproduce::Metrics;
@@ -207,19 +207,7 @@ pub fn finish(inp: &Inputs, s: &mut Summary) -> anyhow::Result<()> {
     s.camera.frames_shed = inp.capture.shed;
     s.camera.error.clone_from(&inp.capture.error);
     let frames = &inp.logged.frames;
-    let rows = if frames.len() > 3 * inp.filter.order + 3 {
-        let tracks = frames.iter().map(|r| r.track).collect();
-        let (rows, rs) = filter_tracks(tracks, inp.cal, &inp.filter)?;
-        s.camera.climber_found_pct = rs.climber_found_pct;
-        s.camera.sub_found_pct = rs.sub_found_pct;
-        s.camera.sample_rate_hz = rs.sample_rate_hz;
-        let mut buf = Vec::new();
-        write_tracking_csv(&mut buf, &rows)?;
-        inp.dir.replace("tracking.csv", &String::from_utf8_lossy(&buf))?;
-        rows
-    } else {
-        Vec::new()
-    };
+    let rows = filtered_rows(inp, s)?;
     let near = |t: f64| {
         rows.iter()
             .filter(|r| (r.track.t_s - t).abs() < 1.5 / s.camera.sample_rate_hz.max(1.0))
@@ -235,6 +223,31 @@ pub fn finish(inp: &Inputs, s: &mut Summary) -> anyhow::Result<()> {
     };
     s.residual_amplitude_rad = [after(0), after(1)];
     s.truth = truth_comparison(frames, &rows);
+    compare_with_model(inp, s, &rows)
+}
+
+/// The frames' angles filtered (zero phase), `tracking.csv` rewritten with
+/// them, and the camera's found rates; none with too few frames to filter.
+fn filtered_rows(inp: &Inputs, s: &mut Summary) -> anyhow::Result<Vec<Row>> {
+    let frames = &inp.logged.frames;
+    if frames.len() <= 3 * inp.filter.order + 3 {
+        return Ok(Vec::new());
+    }
+    let tracks = frames.iter().map(|r| r.track).collect();
+    let (rows, rs) = filter_tracks(tracks, inp.cal, &inp.filter)?;
+    s.camera.climber_found_pct = rs.climber_found_pct;
+    s.camera.sub_found_pct = rs.sub_found_pct;
+    s.camera.sample_rate_hz = rs.sample_rate_hz;
+    let mut buf = Vec::new();
+    write_tracking_csv(&mut buf, &rows)?;
+    inp.dir.replace("tracking.csv", &String::from_utf8_lossy(&buf))?;
+    Ok(rows)
+}
+
+/// The rig model's run of the same profile against the camera and the
+/// truth, and `angles.png` of all of them.
+fn compare_with_model(inp: &Inputs, s: &mut Summary, rows: &[Row]) -> anyhow::Result<()> {
+    let (tf, frames) = (inp.profile.duration_s(), &inp.logged.frames);
     let traj = simulate(
         inp.model,
         inp.profile,
@@ -275,7 +288,7 @@ pub fn finish(inp: &Inputs, s: &mut Summary) -> anyhow::Result<()> {
         residual_amplitude_rad: [m.residual_theta1_rad, m.residual_theta2_rad],
         rms_measured_minus_model_rad: [rms_vs_model(0), rms_vs_model(1)],
     });
-    plot(inp, &rows, &traj)?;
+    plot(inp, rows, &traj)?;
     Ok(())
 }
 

@@ -6,7 +6,7 @@
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context;
 use firmware_protocol::message::{Axis, Direction, HostMessage};
@@ -24,6 +24,7 @@ use super::rundir::{logger, LogMsg, Logged, RunDir};
 use super::summary::{self, Summary};
 use super::tasks::{estimate, event_handler, timing, Plan};
 use super::{Endpoints, RunRequest};
+use crate::clock::Stopwatch;
 use crate::dynamics::Model;
 use crate::link::scale::{AxisScale, RigScale};
 use crate::link::session::{Rig, StreamEnd, StreamReport, StreamStats};
@@ -323,7 +324,7 @@ async fn stream<L: MotionLink + Send + 'static>(
         release_lead_s: cfg.release_lead_s,
     };
     let mut on_event = event_handler(shared.clone(), log_tx, status_tx.clone(), units, rig.clock());
-    let wall_start = Instant::now();
+    let wall_start = Stopwatch::start();
     let streamer = tokio::spawn(async move {
         let result = tokio::select! {
             r = rig.stream_planned(plan, &cfg, stop_rx, &mut on_event) => r.map_err(|e| AbortReason::from_link(&e)),
@@ -341,7 +342,7 @@ async fn stream<L: MotionLink + Send + 'static>(
         (rig, result)
     });
     let (rig, result) = supervise(streamer, estop_tx, shared).await?;
-    let wall_s = wall_start.elapsed().as_secs_f64();
+    let wall_s = wall_start.elapsed_s();
     let mcu_end = rig.mcu_now();
     let (abort, stats) = match result {
         Ok((_, StreamEnd::Completed, s)) => (None, s),

@@ -38,87 +38,129 @@ pub(super) fn event_handler(
     units: Plan,
     clock: Clock,
 ) -> impl FnMut(StreamEvent) + Send {
-    let Plan { scale, release_lead_s } = units;
-    let mut report: Option<StreamReport> = None;
-    let mut plan: Option<(Schedule, Phase)> = None;
-    move |e| match e {
-        StreamEvent::Planned(r) => {
-            let hz = f64::from(r.clock_hz);
-            let from = r.run_time_s(r.shaft.start_clock as f64);
-            let until = r.run_time_s(r.shaft.start_clock as f64 + r.motion.duration_s() * hz);
-            shared.set_from(from);
-            shared.set_until(until);
-            info!(
-                spin_up_from_s = from,
-                rest_at_s = until,
-                "motion planned (run time: seconds from the transit start)"
-            );
-            let sched = Schedule::of(&r, release_lead_s);
-            plan = Some((sched, Phase::SpinUp));
-            phase(&status, Phase::SpinUp, Some(r.run_time_s(sched.spin_up)));
-            report = Some(r);
-        }
-        StreamEvent::ClockFit(fit) => {
-            if let (Some(r), Ok(mut g)) = (&report, shared.run_clock.lock()) {
-                *g = Some(RunClock {
-                    transit_start_clock: r.reel.start_clock as f64,
-                    clock_hz: f64::from(r.clock_hz),
-                    fit,
-                });
+    let mut h = Handler {
+        shared,
+        log,
+        status,
+        units,
+        clock,
+        report: None,
+        plan: None,
+    };
+    move |e| h.handle(e)
+}
+
+/// What the event handler keeps between events.
+struct Handler {
+    shared: Arc<Shared>,
+    log: mpsc::Sender<LogMsg>,
+    status: watch::Sender<Status>,
+    units: Plan,
+    clock: Clock,
+    /// The placed plan, once streamed.
+    report: Option<StreamReport>,
+    /// Its schedule and the phase it is in.
+    plan: Option<(Schedule, Phase)>,
+}
+
+impl Handler {
+    fn handle(&mut self, e: StreamEvent) {
+        match e {
+            StreamEvent::Planned(r) => self.planned(r),
+            StreamEvent::ClockFit(fit) => {
+                if let (Some(r), Ok(mut g)) = (&self.report, self.shared.run_clock.lock()) {
+                    *g = Some(RunClock {
+                        transit_start_clock: r.reel.start_clock as f64,
+                        clock_hz: f64::from(r.clock_hz),
+                        fit,
+                    });
+                }
             }
-        }
-        StreamEvent::Stopping { clock } => {
-            on_phase(&status, &report, &mut plan, Event::Clock(clock as f64));
-            on_phase(&status, &report, &mut plan, Event::OperatorStop);
-        }
-        StreamEvent::Steady { measured_radps } => info!(measured_radps, "table at a steady rate"),
-        StreamEvent::Replaced {
-            cut_clock,
-            last_step_clock,
-            position,
-            segments,
-        } => {
-            let at = |c: u64| report.as_ref().map_or(f64::NAN, |r| r.run_time_s(c as f64));
-            info!(
-                cut_s = at(cut_clock),
-                last_kept_step_s = at(last_step_clock),
+            StreamEvent::Stopping { clock } => {
+                self.phase_event(Event::Clock(clock as f64));
+                self.phase_event(Event::OperatorStop);
+            }
+            StreamEvent::Steady { measured_radps } => info!(measured_radps, "table at a steady rate"),
+            StreamEvent::Replaced {
+                cut_clock,
+                last_step_clock,
+                position,
+                segments,
+            } => info!(
+                cut_s = self.run_s(cut_clock),
+                last_kept_step_s = self.run_s(last_step_clock),
                 position,
                 segments,
                 "a closed-loop re-plan took over the reel"
-            );
-        }
-        StreamEvent::ReplaceRefused { cut_clock } => {
-            let cut_s = report.as_ref().map_or(f64::NAN, |r| r.run_time_s(cut_clock as f64));
-            warn!(cut_s, "the MCU refused a re-plan as too late: the plan runs on");
-        }
-        StreamEvent::ActionRan {
-            action,
-            scheduled,
-            clock,
-        } => {
-            let late_ms = (scheduled > 0).then(|| (clock as f64 - scheduled as f64) / report_hz(&report) * 1e3);
-            info!(?action, scheduled, clock, late_ms, "the MCU ran a timed action");
-            on_phase(&status, &report, &mut plan, Event::Clock(clock as f64));
-        }
-        StreamEvent::Telemetry(t) => {
-            on_phase(&status, &report, &mut plan, Event::Clock(t.clock as f64));
-            let Some(r) = &report else { return };
-            let t_run = r.run_time_s(t.clock as f64);
-            let l1 = scale.reel.value(f64::from(t.position[Axis::Reel as usize]));
-            let shaft = scale.shaft.value(f64::from(t.position[Axis::MainShaft as usize]));
-            shared.shaft.send(t_run, shaft);
-            if let Err(mpsc::error::TrySendError::Full(_)) = log.try_send(LogMsg::Telemetry(t, t_run, l1, shaft)) {
-                shared.raise(AbortReason::Logger {
-                    detail: "it cannot keep up with telemetry: stopping rather than losing data".into(),
-                });
+            ),
+            StreamEvent::ReplaceRefused { cut_clock } => {
+                warn!(
+                    cut_s = self.run_s(cut_clock),
+                    "the MCU refused a re-plan as too late: the plan runs on"
+                );
             }
-            let age = clock.now_s() - t.host_s;
-            status.send_modify(|s| {
-                s.t_s = t_run;
-                s.l1_m = l1;
-                s.telemetry_age_s = age;
+            StreamEvent::ActionRan {
+                action,
+                scheduled,
+                clock,
+            } => {
+                let hz = report_hz(&self.report);
+                let late_ms = (scheduled > 0).then(|| (clock as f64 - scheduled as f64) / hz * 1e3);
+                info!(?action, scheduled, clock, late_ms, "the MCU ran a timed action");
+                self.phase_event(Event::Clock(clock as f64));
+            }
+            StreamEvent::Telemetry(t) => self.telemetry(t),
+        }
+    }
+
+    /// Run time of MCU clock `c` [s], once the plan is placed.
+    fn run_s(&self, c: u64) -> f64 {
+        self.report.as_ref().map_or(f64::NAN, |r| r.run_time_s(c as f64))
+    }
+
+    fn phase_event(&mut self, ev: Event) {
+        on_phase(&self.status, &self.report, &mut self.plan, ev);
+    }
+
+    /// The plan is placed: the capture's window, the schedule, phase SpinUp.
+    fn planned(&mut self, r: StreamReport) {
+        let hz = f64::from(r.clock_hz);
+        let from = r.run_time_s(r.shaft.start_clock as f64);
+        let until = r.run_time_s(r.shaft.start_clock as f64 + r.motion.duration_s() * hz);
+        self.shared.set_from(from);
+        self.shared.set_until(until);
+        info!(
+            spin_up_from_s = from,
+            rest_at_s = until,
+            "motion planned (run time: seconds from the transit start)"
+        );
+        let sched = Schedule::of(&r, self.units.release_lead_s);
+        self.plan = Some((sched, Phase::SpinUp));
+        phase(&self.status, Phase::SpinUp, Some(r.run_time_s(sched.spin_up)));
+        self.report = Some(r);
+    }
+
+    /// A telemetry sample: the phase, the shaft feed, the logger (a full
+    /// logger is a fault: nothing acquired is dropped), the view.
+    fn telemetry(&mut self, t: crate::link::session::Telemetry) {
+        self.phase_event(Event::Clock(t.clock as f64));
+        let Some(r) = &self.report else { return };
+        let t_run = r.run_time_s(t.clock as f64);
+        let scale = self.units.scale;
+        let l1 = scale.reel.value(f64::from(t.position[Axis::Reel as usize]));
+        let shaft = scale.shaft.value(f64::from(t.position[Axis::MainShaft as usize]));
+        self.shared.shaft.send(t_run, shaft);
+        if let Err(mpsc::error::TrySendError::Full(_)) = self.log.try_send(LogMsg::Telemetry(t, t_run, l1, shaft)) {
+            self.shared.raise(AbortReason::Logger {
+                detail: "it cannot keep up with telemetry: stopping rather than losing data".into(),
             });
         }
+        let age = self.clock.now_s() - t.host_s;
+        self.status.send_modify(|s| {
+            s.t_s = t_run;
+            s.l1_m = l1;
+            s.telemetry_age_s = age;
+        });
     }
 }
 

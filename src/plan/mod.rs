@@ -18,8 +18,6 @@ pub use output::{write_profile_csv, PlanReport, TerminalState, PROFILE_HEADER};
 pub use problem::orbit_equivalent_scales;
 pub use replan::{replan, replan_rti, Spliced};
 
-use std::time::Instant;
-
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
@@ -197,7 +195,7 @@ impl Plan {
 /// Plans an optimal transit of `model` for `req`.
 pub fn plan(model: &Model, req: &PlanRequest) -> Result<Plan, PlanError> {
     validate(model, req)?;
-    let start = Instant::now();
+    let start = crate::clock::Stopwatch::start();
     let mut intervals = req.initial_intervals;
     let mut p = initial_guess(req, intervals);
     let mut refinements = Vec::new();

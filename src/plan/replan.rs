@@ -58,7 +58,7 @@ fn replan_with(
     warm: Option<(&dyn Profile, f64)>,
     solve: GridSolve,
 ) -> Result<Plan, PlanError> {
-    let start = std::time::Instant::now();
+    let start = crate::clock::Stopwatch::start();
     let (problem, p0) = setup(model, req, x0, intervals, warm)?;
     let sol = solve(&problem, p0)?;
     Ok(finish(problem, sol, start))
@@ -99,7 +99,7 @@ fn setup<'a>(
     Ok((problem, p0))
 }
 
-fn finish(problem: Problem<'_>, sol: sqp::GridSolution, start: std::time::Instant) -> Plan {
+fn finish(problem: Problem<'_>, sol: sqp::GridSolution, start: crate::clock::Stopwatch) -> Plan {
     Plan {
         u_mps2: problem.controls(&sol.p),
         nodes: sol.lin.eval.nodes.clone(),

@@ -120,6 +120,35 @@ pub fn chain_rule(sens: &DMatrix<f64>, g_xu: &[f64; 7], du: &[(usize, f64)]) -> 
     row
 }
 
+/// One stage's sensitivity to the control nodes, `ks = d f(xs, u(s)) / d u`,
+/// from the stage state's `dxs`; the control is `(1 - s) u_k + s u_{k+1}`
+/// in interval `k`.
+fn stage_sens(
+    model: &Model,
+    ks: &mut DMatrix<f64>,
+    dxs: &DMatrix<f64>,
+    (xs, us): (&X, f64),
+    (k, s): (usize, f64),
+    scale: &[f64; 7],
+) {
+    // Rows 0, 1: d(th_dot); rows 4: d(L1dot); row 5: du/dp (hat functions).
+    ks.row_mut(0).copy_from(&dxs.row(2));
+    ks.row_mut(1).copy_from(&dxs.row(3));
+    ks.row_mut(4).copy_from(&dxs.row(5));
+    ks.row_mut(5).fill(0.0);
+    ks[(5, k)] = 1.0 - s;
+    ks[(5, k + 1)] = s;
+    let accel = |x: &X, u: f64| {
+        let f = rhs(model, x, u);
+        SVector::<f64, 2>::new(f[2], f[3])
+    };
+    let jac = jacobian_xu(accel, xs, us, scale);
+    for (row, g) in jac.iter().enumerate() {
+        ks.row_mut(2 + row)
+            .copy_from(&chain_rule(dxs, g, &[(k, 1.0 - s), (k + 1, s)]));
+    }
+}
+
 /// Integrates from `x0` with control nodes `u` (N + 1 values), returning node
 /// states and (`with_sens`) `dx/du`; `keep_node_sens` keeps it at every node.
 pub fn evaluate(
@@ -166,23 +195,7 @@ pub fn evaluate(
                 if !with_sens {
                     continue;
                 }
-                let ks = &mut k_sens[st];
-                // Rows 0, 1: d(th_dot); rows 4: d(L1dot); row 5: du/dp (hat functions).
-                ks.row_mut(0).copy_from(&dxs.row(2));
-                ks.row_mut(1).copy_from(&dxs.row(3));
-                ks.row_mut(4).copy_from(&dxs.row(5));
-                ks.row_mut(5).fill(0.0);
-                ks[(5, k)] = 1.0 - s;
-                ks[(5, k + 1)] = s;
-                let accel = |x: &X, u: f64| {
-                    let f = rhs(model, x, u);
-                    SVector::<f64, 2>::new(f[2], f[3])
-                };
-                let jac = jacobian_xu(accel, &xs, us, scale);
-                for (row, g) in jac.iter().enumerate() {
-                    ks.row_mut(2 + row)
-                        .copy_from(&chain_rule(&dxs, g, &[(k, 1.0 - s), (k + 1, s)]));
-                }
+                stage_sens(model, &mut k_sens[st], &dxs, (&xs, us), (k, s), scale);
             }
             for st in 0..N_STAGES {
                 if B[st] != 0.0 {

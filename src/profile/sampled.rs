@@ -66,24 +66,7 @@ impl SampledProfile {
             .comment(Some(b'#'))
             .from_reader(reader);
         let header = rdr.headers().map_err(|e| bad(1, e.to_string()))?.clone();
-        let column = |name: &str| header.iter().position(|h| h == name);
-        let need = |name: &str| {
-            column(name).ok_or_else(|| {
-                bad(
-                    1,
-                    format!(
-                        "missing column `{name}` (header is `{}`)",
-                        header.iter().collect::<Vec<_>>().join(",")
-                    ),
-                )
-            })
-        };
-        let (i_t, i_l1) = (need("t_s")?, need("L1_m")?);
-        let (i_v, i_a) = (column("L1dot_mps"), column("L1ddot_mps2"));
-        if i_a.is_some() && i_v.is_none() {
-            return Err(bad(1, "column `L1ddot_mps2` needs `L1dot_mps` too".into()));
-        }
-
+        let cols = Columns::of(&header).map_err(|reason| bad(1, reason))?;
         let (mut t, mut l1, mut v, mut a) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut last_line = 1;
         for record in rdr.records() {
@@ -93,43 +76,16 @@ impl SampledProfile {
             })?;
             let line = record.position().map_or(last_line + 1, |p| p.line());
             last_line = line;
-            let field = |i: usize, name: &str| -> Result<f64, ProfileError> {
-                let text = record.get(i).unwrap_or("");
-                let x: f64 = text
-                    .parse()
-                    .map_err(|_| bad(line, format!("column `{name}`: `{text}` is not a number")))?;
-                if x.is_finite() {
-                    Ok(x)
-                } else {
-                    Err(bad(line, format!("column `{name}`: {text} is not a finite number")))
-                }
-            };
-            let ti = field(i_t, "t_s")?;
-            let li = field(i_l1, "L1_m")?;
-            match t.last() {
-                None if ti.abs() > 1e-12 => {
-                    return Err(bad(
-                        line,
-                        format!("the first t_s must be 0 (the transit starts at t = 0), got {ti}"),
-                    ))
-                }
-                Some(&prev) if ti <= prev => {
-                    return Err(bad(
-                        line,
-                        format!("t_s = {ti} does not increase (previous row has {prev})"),
-                    ))
-                }
-                _ => {}
-            }
-            if !(li > 0.0 && li < l_m) {
-                return Err(bad(line, format!("L1_m = {li} is outside (0, L) = (0, {l_m}) m")));
-            }
+            let field = |i: usize, name: &str| number(&record, i, name).map_err(|reason| bad(line, reason));
+            let ti = field(cols.t, "t_s")?;
+            let li = field(cols.l1, "L1_m")?;
+            check_knot(t.last().copied(), ti, li, l_m).map_err(|reason| bad(line, reason))?;
             t.push(ti);
             l1.push(li);
-            if let Some(i) = i_v {
+            if let Some(i) = cols.v {
                 v.push(field(i, "L1dot_mps")?);
             }
-            if let Some(i) = i_a {
+            if let Some(i) = cols.a {
                 a.push(field(i, "L1ddot_mps2")?);
             }
         }
@@ -139,8 +95,8 @@ impl SampledProfile {
                 format!("a profile needs at least 2 rows, found {}", t.len()),
             ));
         }
-        let v = if i_v.is_some() { Some(v) } else { None };
-        let a = if i_a.is_some() { Some(a) } else { None };
+        let v = cols.v.map(|_| v);
+        let a = cols.a.map(|_| a);
         Ok(Self::from_knots(t, l1, v, a))
     }
 
@@ -249,6 +205,65 @@ fn natural_spline_derivatives(x: &[f64], y: &[f64]) -> (Vec<f64>, Vec<f64>) {
         .collect();
     d1.push(slope[n - 2] + h[n - 2] * (m[n - 2] + 2.0 * m[n - 1]) / 6.0);
     (d1, m)
+}
+
+/// Where a profile CSV's columns are.
+struct Columns {
+    t: usize,
+    l1: usize,
+    v: Option<usize>,
+    a: Option<usize>,
+}
+
+impl Columns {
+    /// `t_s` and `L1_m` are required; `L1ddot_mps2` needs `L1dot_mps`.
+    fn of(header: &csv::StringRecord) -> Result<Self, String> {
+        let column = |name: &str| header.iter().position(|h| h == name);
+        let need = |name: &str| {
+            column(name).ok_or_else(|| {
+                format!(
+                    "missing column `{name}` (header is `{}`)",
+                    header.iter().collect::<Vec<_>>().join(",")
+                )
+            })
+        };
+        let (t, l1) = (need("t_s")?, need("L1_m")?);
+        let (v, a) = (column("L1dot_mps"), column("L1ddot_mps2"));
+        if a.is_some() && v.is_none() {
+            return Err("column `L1ddot_mps2` needs `L1dot_mps` too".into());
+        }
+        Ok(Self { t, l1, v, a })
+    }
+}
+
+/// Field `i` (column `name`) of `record` as a finite number.
+fn number(record: &csv::StringRecord, i: usize, name: &str) -> Result<f64, String> {
+    let text = record.get(i).unwrap_or("");
+    let x: f64 = text
+        .parse()
+        .map_err(|_| format!("column `{name}`: `{text}` is not a number"))?;
+    if x.is_finite() {
+        Ok(x)
+    } else {
+        Err(format!("column `{name}`: {text} is not a finite number"))
+    }
+}
+
+/// A knot after `prev` (the previous row's t): t starts at 0 and increases, L1 inside (0, L).
+fn check_knot(prev: Option<f64>, ti: f64, li: f64, l_m: f64) -> Result<(), String> {
+    match prev {
+        None if ti.abs() > 1e-12 => {
+            return Err(format!(
+                "the first t_s must be 0 (the transit starts at t = 0), got {ti}"
+            ));
+        }
+        Some(prev) if ti <= prev => return Err(format!("t_s = {ti} does not increase (previous row has {prev})")),
+        _ => {}
+    }
+    if !(li > 0.0 && li < l_m) {
+        return Err(format!("L1_m = {li} is outside (0, L) = (0, {l_m}) m"));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -81,6 +81,33 @@ pub fn find_board(image: &Path, corners: (i32, i32)) -> Result<Option<Vec<[f64; 
     Ok(find_board_in(&gray, corners)?.map(|v| v.iter().map(|p| [f64::from(p.x), f64::from(p.y)]).collect()))
 }
 
+/// Every view's corners: where they are in the world frame (the table at the
+/// view's angle; the pose's own rvec and tvec are not used) and in the image.
+fn correspondences(
+    pose: &FixedPose,
+    board: &BoardPlacement,
+    views: &[BoardView],
+) -> Result<(Vector<Point3d>, Vector<core::Point2d>), CalibrateError> {
+    let on_table = board.corners_m();
+    let mut world: Vector<Point3d> = Vector::new();
+    let mut pixels: Vector<core::Point2d> = Vector::new();
+    for v in views {
+        if v.corners_px.len() != on_table.len() {
+            return Err(CalibrateError::Data(format!(
+                "a view has {} corners, the board {}",
+                v.corners_px.len(),
+                on_table.len()
+            )));
+        }
+        for (p, px) in on_table.iter().zip(&v.corners_px) {
+            let w = pose.world(*p, v.shaft_rad);
+            world.push(Point3d::new(w.x, w.y, w.z));
+            pixels.push(core::Point2d::new(px[0], px[1]));
+        }
+    }
+    Ok((world, pixels))
+}
+
 /// Fits a fixed camera's pose to views of a board lying on the table at
 /// several table angles, through the calibration's intrinsics; the table
 /// is inclined by `inclination_deg`. The views must turn the table: one
@@ -112,23 +139,7 @@ pub fn fit_pose(
         psi0_deg: 0.0,
         fiducial: cal.fixed.as_ref().and_then(|f| f.fiducial.clone()),
     };
-    let on_table = board.corners_m();
-    let mut world: Vector<Point3d> = Vector::new();
-    let mut pixels: Vector<core::Point2d> = Vector::new();
-    for v in views {
-        if v.corners_px.len() != on_table.len() {
-            return Err(CalibrateError::Data(format!(
-                "a view has {} corners, the board {}",
-                v.corners_px.len(),
-                on_table.len()
-            )));
-        }
-        for (p, px) in on_table.iter().zip(&v.corners_px) {
-            let w = pose.world(*p, v.shaft_rad);
-            world.push(Point3d::new(w.x, w.y, w.z));
-            pixels.push(core::Point2d::new(px[0], px[1]));
-        }
-    }
+    let (world, pixels) = correspondences(&pose, board, views)?;
     let k = Mat::from_slice_2d(&[[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])?;
     let d = Mat::from_slice(&cal.camera.dist)?.try_clone()?;
     let (mut rv, mut tv) = (Mat::default(), Mat::default());

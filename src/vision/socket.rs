@@ -16,7 +16,7 @@ use std::io::{ErrorKind, Read};
 use std::os::unix::net::UnixStream;
 use std::path::Path;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use super::jpeg::JpegDecoder;
 use super::source::{EncodedFrame, Fetched, Frame, FrameClock, FrameSource, SourceError};
@@ -86,7 +86,7 @@ impl SocketCamera {
     /// (the simulator may still be starting).
     pub fn connect(path: &Path, wait: Duration) -> Result<Self, SourceError> {
         let name = path.display().to_string();
-        let start = Instant::now();
+        let start = crate::clock::Stopwatch::start();
         loop {
             match UnixStream::connect(path) {
                 Ok(conn) => {

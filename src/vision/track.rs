@@ -189,6 +189,24 @@ impl Tracker {
     }
 
     fn track_mapped(&mut self, bgr: &Mat, t_s: f64, frame: u64) -> opencv::Result<FrameTrack> {
+        let chosen = self.choose(bgr, t_s)?;
+        let mut obs = [None, None];
+        for (i, c) in chosen.into_iter().enumerate() {
+            obs[i] = self.update(i, c, t_s)?;
+        }
+        Ok(FrameTrack {
+            t_s,
+            frame,
+            climber: obs[0],
+            sub: obs[1],
+            psi_rad: None,
+        })
+    }
+
+    /// Each marker's blob: searched near its prediction, then in the whole
+    /// frame for one lost (re-acquired only if the chain agrees with the
+    /// other marker still tracked), never one blob for both.
+    fn choose(&mut self, bgr: &Mat, t_s: f64) -> opencv::Result<[Option<Blob>; 2]> {
         let mut chosen: [Option<Blob>; 2] = [None, None];
         for (slot, state) in chosen.iter_mut().zip(self.state) {
             if let Some(s) = state {
@@ -227,50 +245,43 @@ impl Tracker {
                 chosen[1] = None;
             }
         }
-        let mut obs = [None, None];
-        for i in 0..2 {
-            match chosen[i] {
-                Some(b) => {
-                    let [x, y] = self.to_table(b.u_px, b.v_px)?;
-                    obs[i] = Some(Observation {
-                        u_px: b.u_px,
-                        v_px: b.v_px,
-                        x_m: x,
-                        y_m: y,
-                        area_px: b.area_px,
-                    });
-                    let (du, dv) = self.state[i].map_or((0.0, 0.0), |s| {
-                        let dt = t_s - s.t_s;
-                        if dt > 0.0 {
-                            ((b.u_px - s.u) / dt, (b.v_px - s.v) / dt)
-                        } else {
-                            (0.0, 0.0)
-                        }
-                    });
-                    self.state[i] = Some(State {
-                        t_s,
-                        u: b.u_px,
-                        v: b.v_px,
-                        du,
-                        dv,
-                        area: b.area_px,
-                    });
-                }
-                None => {
-                    // Lost: forget the velocity after half a second so the search re-centres.
-                    if self.state[i].is_some_and(|s| t_s - s.t_s > 0.5) {
-                        self.state[i] = None;
-                    }
-                }
+        Ok(chosen)
+    }
+
+    /// Marker `i`'s observation from its blob, and its track state (position,
+    /// image velocity); a marker lost for half a second forgets its velocity
+    /// so the search re-centres.
+    fn update(&mut self, i: usize, chosen: Option<Blob>, t_s: f64) -> opencv::Result<Option<Observation>> {
+        let Some(b) = chosen else {
+            if self.state[i].is_some_and(|s| t_s - s.t_s > 0.5) {
+                self.state[i] = None;
             }
-        }
-        Ok(FrameTrack {
+            return Ok(None);
+        };
+        let [x, y] = self.to_table(b.u_px, b.v_px)?;
+        let (du, dv) = self.state[i].map_or((0.0, 0.0), |s| {
+            let dt = t_s - s.t_s;
+            if dt > 0.0 {
+                ((b.u_px - s.u) / dt, (b.v_px - s.v) / dt)
+            } else {
+                (0.0, 0.0)
+            }
+        });
+        self.state[i] = Some(State {
             t_s,
-            frame,
-            climber: obs[0],
-            sub: obs[1],
-            psi_rad: None,
-        })
+            u: b.u_px,
+            v: b.v_px,
+            du,
+            dv,
+            area: b.area_px,
+        });
+        Ok(Some(Observation {
+            u_px: b.u_px,
+            v_px: b.v_px,
+            x_m: x,
+            y_m: y,
+            area_px: b.area_px,
+        }))
     }
 
     /// Picks climber and subsatellite among full-frame blobs: the pair whose

@@ -173,12 +173,55 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
     let id = ready(p)?;
     let reel = id.axes[0];
     let min_iv = u64::from(id.clock_hz).div_ceil(u64::from(reel.max_step_rate_hz.max(1))) as u32;
-    type Case = (
-        &'static str,
-        ShutdownReason,
-        fn(&Identity, u64, u32) -> Vec<HostMessage>,
-    );
-    let cases: [Case; 9] = [
+    let cases = fail_safe_cases();
+    let mut done = Vec::new();
+    for (name, want, msgs) in cases {
+        if want == ShutdownReason::AxisAbsent && id.axes[2].present {
+            continue;
+        }
+        ready(p)?;
+        let c = p.mcu_clock()?;
+        for m in msgs(&id, c, min_iv) {
+            p.send(m)?;
+        }
+        p.expect(name, 1.5, |m| is_shutdown(m, want))
+            .map_err(|e| format!("{name}: {e}"))?;
+        done.push(name);
+    }
+    exact_rate_allowed(p, &id, min_iv)?;
+    pass(format!("{}; exactly max_step_rate_hz accepted", done.join(", ")))
+}
+
+/// A segment at exactly `max_step_rate_hz` (interval `min_iv`) runs without a shutdown.
+fn exact_rate_allowed(p: &mut Probe, id: &Identity, min_iv: u32) -> Result<(), String> {
+    let reel = id.axes[0];
+    ready(p)?;
+    let c = p.mcu_clock()?;
+    p.send(reset_clock(Axis::Reel, c + lead(id)))?;
+    p.send(step(Axis::Reel, true, min_iv, 20, 0, false))?;
+    if let Ok(McuMessage::Shutdown { reason, clock }) =
+        p.expect("", LEAD_S + 0.1, |m| matches!(m, McuMessage::Shutdown { .. }))
+    {
+        let late_ms = (clock as f64 - (c + lead(id)) as f64) / f64::from(id.clock_hz) * 1e3;
+        return Err(format!(
+            "a segment at exactly {} steps/s shut down ({reason:?} at {late_ms:+.1} ms from its start)",
+            reel.max_step_rate_hz
+        ));
+    }
+    Ok(())
+}
+
+/// A fail-safe case: its name, the shutdown it must cause, and what to send
+/// for it (given the MCU's identity, its clock and the shortest step interval).
+type Case = (
+    &'static str,
+    ShutdownReason,
+    fn(&Identity, u64, u32) -> Vec<HostMessage>,
+);
+
+/// Every fail-safe the spec lists (section 5), one message sequence each.
+fn fail_safe_cases() -> [Case; 9] {
+    [
         ("segment in the past", ShutdownReason::SegmentInPast, |id, c, _| {
             vec![
                 reset_clock(Axis::Reel, c - ms(id, 50.0)),
@@ -243,34 +286,5 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
                 reset_clock(Axis::Slider, c),
             ]
         }),
-    ];
-    let mut done = Vec::new();
-    for (name, want, msgs) in cases {
-        if want == ShutdownReason::AxisAbsent && id.axes[2].present {
-            continue;
-        }
-        ready(p)?;
-        let c = p.mcu_clock()?;
-        for m in msgs(&id, c, min_iv) {
-            p.send(m)?;
-        }
-        p.expect(name, 1.5, |m| is_shutdown(m, want))
-            .map_err(|e| format!("{name}: {e}"))?;
-        done.push(name);
-    }
-    // Exactly max_step_rate_hz is allowed.
-    ready(p)?;
-    let c = p.mcu_clock()?;
-    p.send(reset_clock(Axis::Reel, c + lead(&id)))?;
-    p.send(step(Axis::Reel, true, min_iv, 20, 0, false))?;
-    if let Ok(McuMessage::Shutdown { reason, clock }) =
-        p.expect("", LEAD_S + 0.1, |m| matches!(m, McuMessage::Shutdown { .. }))
-    {
-        let late_ms = (clock as f64 - (c + lead(&id)) as f64) / f64::from(id.clock_hz) * 1e3;
-        return Err(format!(
-            "a segment at exactly {} steps/s shut down ({reason:?} at {late_ms:+.1} ms from its start)",
-            reel.max_step_rate_hz
-        ));
-    }
-    pass(format!("{}; exactly max_step_rate_hz accepted", done.join(", ")))
+    ]
 }
