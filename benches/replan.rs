@@ -16,7 +16,7 @@ use tetherlab::campaign::{request, Case};
 use tetherlab::check::Limits;
 use tetherlab::closed_loop::{run_closed_loop, Camera, Controller, Deadline, LinkFaults, LoopConfig};
 use tetherlab::dynamics::{Model, ModelParams, RigParams};
-use tetherlab::plan::{plan, replan};
+use tetherlab::plan::{plan, replan, Solve};
 
 const BUDGET_MS: f64 = 10.0;
 
@@ -66,7 +66,13 @@ fn main() {
                 };
                 let (cut, piece) = ctl.executed().piece_at(r.cut_s);
                 let t = Instant::now();
-                match replan(&model, &rest, r.x0, cfg.intervals, Some((piece, r.cut_s - cut))) {
+                match replan(
+                    &model,
+                    &rest,
+                    (r.x0, cfg.intervals),
+                    Some((piece, r.cut_s - cut)),
+                    Solve::Converged,
+                ) {
                     Ok(_) => full_ms.push(t.elapsed().as_secs_f64() * 1e3),
                     Err(_) => full_failed += 1,
                 }

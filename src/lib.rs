@@ -30,6 +30,7 @@ pub mod quantile;
 pub mod realtime;
 pub mod reproduce;
 pub mod rig_config;
+pub mod sim_child;
 pub mod sim_options;
 pub mod simulate;
 pub mod vision;

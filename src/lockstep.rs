@@ -50,7 +50,7 @@ impl Lockstep {
             peer: sim_path(path),
             clock_hz,
             mcu: AtomicU64::new(0),
-            horizon: AtomicU64::new((HOLD_S * clock_hz) as u64),
+            horizon: AtomicU64::new(crate::clock::McuHz(clock_hz).ticks(HOLD_S)),
         });
         // The reader holds only a weak handle: it ends with the last user of the lockstep.
         let weak = Arc::downgrade(&me);
@@ -99,7 +99,7 @@ impl Lockstep {
 
     /// Grants one [`STEP_S`] beyond the current horizon.
     pub fn step(&self) {
-        self.grant(self.horizon() + (STEP_S * self.clock_hz) as u64);
+        self.grant(self.horizon() + crate::clock::McuHz(self.clock_hz).ticks(STEP_S));
     }
 
     /// No horizon any more: the MCU runs at its time scale (after the motion).

@@ -1,8 +1,9 @@
-//! The simulated rig's fault options, defined once: `tetherlab dry-run`
-//! and `tetherlab-sim` both flatten [`SimFaults`] into their command lines,
-//! and a dry-run hands them to the simulator through [`SimFaults::args`],
-//! which derives every flag from the field names by clap's own rule, so no
-//! list of flags is kept by hand anywhere.
+//! The simulated rig's options, defined once: `tetherlab-sim` parses
+//! [`SimOptions`] (its rig, camera and pacing, and the [`SimFaults`] that
+//! `tetherlab dry-run` also takes on its own command line), and a dry-run
+//! hands them to the simulator through [`SimOptions::args`], which derives
+//! every flag from the field names by clap's own rule, so no list of flags
+//! is kept by hand anywhere.
 
 use serde::{Deserialize, Serialize};
 
@@ -51,20 +52,131 @@ pub struct SimFaults {
     pub sim_params: Option<std::path::PathBuf>,
 }
 
+/// `tetherlab-sim`'s options: the simulated rig, its camera and its pacing.
+#[derive(Debug, Clone, PartialEq, clap::Args, Serialize, Deserialize)]
+pub struct SimOptions {
+    /// Link faults and model error.
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub faults: SimFaults,
+    /// Data frames the MCU buffers (its advertised receive window, 1 to 16).
+    #[arg(long, default_value_t = 16)]
+    pub receive_window: u8,
+    /// The MCU is external (the firmware in QEMU): read its pin events from
+    /// this serial device instead of running the core here; no pty of its own.
+    #[arg(long)]
+    pub mcu_events: Option<std::path::PathBuf>,
+    /// With --mcu-events: the external MCU's clock [Hz] (QEMU's mps2-an386 board: 25 MHz).
+    #[arg(long, default_value_t = 25_000_000)]
+    pub mcu_clock_hz: u32,
+    /// Fast mode: run the MCU clock this many times faster than real time.
+    #[arg(long)]
+    pub sim_time_scale: Option<f64>,
+    /// Stop after this many seconds (default: run until killed).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Where the operator placed the climber: L1 at reel position 0 [m]. Turns the physics on.
+    #[arg(long)]
+    pub l1_start_m: Option<f64>,
+    /// Rig model parameters (a `tetherlab simulate --params` TOML); default: the paper's rig.
+    #[arg(long)]
+    pub params: Option<std::path::PathBuf>,
+    /// Reel steps per metre of the emulated MCU.
+    #[arg(long, default_value_t = 40_000.0)]
+    pub reel_steps_per_m: f32,
+    /// Main-shaft steps per revolution of the emulated MCU.
+    #[arg(long, default_value_t = 32_000.0)]
+    pub shaft_steps_per_rev: f32,
+    /// The reel's home switch: closed at L1 at or below this [m] (needs --l1-start-m).
+    #[arg(long)]
+    pub reel_home_l1_m: Option<f64>,
+    /// Fit a slider axis of this many steps per metre (it sets the physics' R).
+    #[arg(long)]
+    pub slider_steps_per_m: Option<f32>,
+    /// R where the slider is when the simulator starts [m] (with --slider-steps-per-m).
+    #[arg(long, requires = "slider_steps_per_m")]
+    pub slider_start_r_m: Option<f64>,
+    /// The slider's home switch: closed at R at or below this [m].
+    #[arg(long, requires = "slider_steps_per_m")]
+    pub slider_home_r_m: Option<f64>,
+    /// Serve the synthetic camera on this Unix socket (needs --l1-start-m and --calibration).
+    #[arg(long)]
+    pub camera_socket: Option<std::path::PathBuf>,
+    /// Calibration the camera renders through (schema: calibration/README.md).
+    #[arg(long)]
+    pub calibration: Option<std::path::PathBuf>,
+    /// Camera frames per second (MCU clock).
+    #[arg(long, default_value_t = 30.0)]
+    pub camera_fps: f64,
+    /// JPEG quality of the streamed frames.
+    #[arg(long, default_value_t = 90)]
+    pub jpeg_quality: i32,
+    /// Lockstep with the host on this socket path (`tetherlab::lockstep`): the
+    /// MCU clock runs at --sim-time-scale but never past the horizon the host grants.
+    #[arg(long, requires = "sim_time_scale")]
+    pub lockstep: Option<std::path::PathBuf>,
+    /// Keep the MCU's view of the link (host silences, shutdowns) in this JSON file, rewritten every 0.2 s.
+    #[arg(long)]
+    pub report: Option<std::path::PathBuf>,
+}
+
+/// The same defaults as the command line's.
+impl Default for SimOptions {
+    fn default() -> Self {
+        Self {
+            faults: SimFaults::default(),
+            receive_window: 16,
+            mcu_events: None,
+            mcu_clock_hz: 25_000_000,
+            sim_time_scale: None,
+            seconds: None,
+            l1_start_m: None,
+            params: None,
+            reel_steps_per_m: 40_000.0,
+            shaft_steps_per_rev: 32_000.0,
+            reel_home_l1_m: None,
+            slider_steps_per_m: None,
+            slider_start_r_m: None,
+            slider_home_r_m: None,
+            camera_socket: None,
+            calibration: None,
+            camera_fps: 30.0,
+            jpeg_quality: 90,
+            lockstep: None,
+            report: None,
+        }
+    }
+}
+
+impl SimOptions {
+    /// `tetherlab-sim` flags `[--flag, value]` for the options that differ from their defaults.
+    pub fn args(&self) -> Vec<[String; 2]> {
+        flags(self, &Self::default())
+    }
+}
+
+/// `[--flag, value]` for every field of `options` that is set and differs
+/// from `defaults`, named by clap's rule (`field_name` is `--field-name`).
+fn flags<T: Serialize>(options: &T, defaults: &T) -> Vec<[String; 2]> {
+    let (Ok(serde_json::Value::Object(fields)), Ok(serde_json::Value::Object(base))) =
+        (serde_json::to_value(options), serde_json::to_value(defaults))
+    else {
+        return Vec::new();
+    };
+    fields
+        .into_iter()
+        .filter(|(k, v)| !v.is_null() && base.get(k) != Some(v))
+        .map(|(k, v)| {
+            let value = v.as_str().map_or_else(|| v.to_string(), str::to_string);
+            [format!("--{}", k.replace('_', "-")), value]
+        })
+        .collect()
+}
+
 impl SimFaults {
     /// `tetherlab-sim` flags `[--flag, value]` for the options that are set.
     pub fn args(&self) -> Vec<[String; 2]> {
-        let Ok(serde_json::Value::Object(fields)) = serde_json::to_value(self) else {
-            return Vec::new();
-        };
-        fields
-            .into_iter()
-            .filter(|(_, v)| !v.is_null())
-            .map(|(k, v)| {
-                let value = v.as_str().map_or_else(|| v.to_string(), str::to_string);
-                [format!("--{}", k.replace('_', "-")), value]
-            })
-            .collect()
+        flags(self, &Self::default())
     }
 
     /// None set.

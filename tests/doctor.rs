@@ -3,44 +3,21 @@
 
 mod common;
 
-use std::io::BufRead;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 
 use common::tetherlab;
+use tetherlab::sim_child::SimChild;
+use tetherlab::sim_options::SimOptions;
 
 fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
 }
 
-/// `tetherlab-sim` beside the tetherlab binary; killed on drop.
-struct Sim(Child, String);
-
-impl Sim {
-    fn start() -> Self {
-        let bin = Path::new(env!("CARGO_BIN_EXE_tetherlab")).with_file_name("tetherlab-sim");
-        let mut child = Command::new(&bin)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| {
-                panic!(
-                    "{}: {e}: run the tests with `cargo test --workspace --release`",
-                    bin.display()
-                )
-            });
-        let mut line = String::new();
-        let out = child.stdout.take().expect("stdout");
-        std::io::BufReader::new(out).read_line(&mut line).expect("pty path");
-        Self(child, line.trim().to_string())
-    }
-}
-
-impl Drop for Sim {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
+/// `tetherlab-sim` beside the tetherlab binary, with its defaults; killed on drop.
+fn start_sim() -> SimChild {
+    let bin = Path::new(env!("CARGO_BIN_EXE_tetherlab")).with_file_name("tetherlab-sim");
+    SimChild::start(&bin, &SimOptions::default(), None)
+        .unwrap_or_else(|e| panic!("{e:#}: run the tests with `cargo test --workspace --release`"))
 }
 
 fn stdout(o: &std::process::Output) -> String {
@@ -49,8 +26,16 @@ fn stdout(o: &std::process::Output) -> String {
 
 #[test]
 fn doctor_describes_the_simulated_rig_toggles_the_clamp_and_jogs() {
-    let sim = Sim::start();
-    let o = tetherlab(&["doctor", "--port", &sim.1, "--jog", "reel:+100", "--jog", "shaft:-40"]);
+    let sim = start_sim();
+    let o = tetherlab(&[
+        "doctor",
+        "--port",
+        sim.device.to_str().expect("utf-8"),
+        "--jog",
+        "reel:+100",
+        "--jog",
+        "shaft:-40",
+    ]);
     let out = stdout(&o);
     assert!(o.status.success(), "{out}\n{}", String::from_utf8_lossy(&o.stderr));
     for want in [
@@ -71,7 +56,7 @@ fn doctor_describes_the_simulated_rig_toggles_the_clamp_and_jogs() {
 
 #[test]
 fn doctor_names_a_config_that_disagrees_with_the_controller() {
-    let sim = Sim::start();
+    let sim = start_sim();
     let tmp = tempfile::tempdir().expect("tmp");
     let text = std::fs::read_to_string(repo("calibration/paper-rig.toml")).expect("paper rig");
     let cal = repo("calibration/paper-camera.toml");
@@ -81,14 +66,26 @@ fn doctor_names_a_config_that_disagrees_with_the_controller() {
     );
     let cfg = tmp.path().join("rig.toml");
     std::fs::write(&cfg, text).expect("write");
-    let o = tetherlab(&["doctor", "--port", &sim.1, "--config", cfg.to_str().expect("utf8")]);
+    let o = tetherlab(&[
+        "doctor",
+        "--port",
+        sim.device.to_str().expect("utf-8"),
+        "--config",
+        cfg.to_str().expect("utf8"),
+    ]);
     assert!(!o.status.success());
     let out = stdout(&o);
     assert!(
         out.contains("config: FAIL `reel.steps_per_m` = 20000, the controller has 40000"),
         "{out}"
     );
-    let bad = tetherlab(&["doctor", "--port", &sim.1, "--jog", "elevator:5"]);
+    let bad = tetherlab(&[
+        "doctor",
+        "--port",
+        sim.device.to_str().expect("utf-8"),
+        "--jog",
+        "elevator:5",
+    ]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown axis `elevator`"));
 }
 

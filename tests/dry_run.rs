@@ -12,6 +12,8 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use tetherlab::daemon::outcome::AbortReason;
+use tetherlab::sim_child::SimChild;
+use tetherlab::sim_options::SimOptions;
 
 use common::{descent, run_dir, short_config, summary, tetherlab};
 
@@ -447,7 +449,6 @@ fn bad_config_and_profile_fields_are_named_before_anything_moves() {
 
 #[test]
 fn run_operates_a_rig_given_its_serial_port_and_camera() {
-    use std::io::BufRead;
     let _one = serial();
     let tmp = tempfile::tempdir().expect("tmp");
     let cfg = short_config(tmp.path(), 0.5);
@@ -455,20 +456,15 @@ fn run_operates_a_rig_given_its_serial_port_and_camera() {
     let sock = tmp.path().join("cam.sock");
     // The simulated rig started by hand, as a device would be plugged in.
     let sim = Path::new(env!("CARGO_BIN_EXE_tetherlab")).with_file_name("tetherlab-sim");
-    let mut child = Command::new(sim)
-        .args(["--l1-start-m", "0.04", "--sim-time-scale", "8"])
-        .args(["--camera-socket", sock.to_str().expect("utf8")])
-        .args([
-            "--calibration",
-            repo("calibration/paper-camera.toml").to_str().expect("utf8"),
-        ])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("tetherlab-sim starts");
-    let mut line = String::new();
-    std::io::BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("pty path");
+    let options = SimOptions {
+        l1_start_m: Some(0.04),
+        sim_time_scale: Some(8.0),
+        camera_socket: Some(sock.clone()),
+        calibration: Some(repo("calibration/paper-camera.toml")),
+        ..SimOptions::default()
+    };
+    let child = SimChild::start(&sim, &options, None).expect("tetherlab-sim starts");
+    let line = child.device.display().to_string();
     let camera = format!("unix:{}", sock.display());
     let runs = tmp.path().join("runs");
     let o = tetherlab(&[
@@ -486,8 +482,7 @@ fn run_operates_a_rig_given_its_serial_port_and_camera() {
         "--name",
         "bench-rig",
     ]);
-    let _ = child.kill();
-    let _ = child.wait();
+    drop(child);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let dir = run_dir(&o);
     assert!(dir

@@ -6,7 +6,7 @@
 //!   (an independent integration), where the open-loop plan misses them.
 
 use tetherlab::dynamics::{Model, ModelParams};
-use tetherlab::plan::{plan, replan, PlanRequest, Spliced};
+use tetherlab::plan::{plan, replan, PlanRequest, Solve, Spliced};
 use tetherlab::profile::{Direction, Profile};
 use tetherlab::simulate::{simulate, SimOptions};
 
@@ -29,7 +29,7 @@ fn from_the_plans_own_state_the_replan_is_the_rest_of_the_plan() {
         tf_s: tf - t0,
         ..req.clone()
     };
-    let re = replan(&model, &rest, x0, 25, Some((&profile, t0))).expect("replan");
+    let re = replan(&model, &rest, (x0, 25), Some((&profile, t0)), Solve::Converged).expect("replan");
     let rp = re.profile();
     let worst = (0..=200)
         .map(|i| {
@@ -71,7 +71,7 @@ fn a_replan_from_a_misaligned_release_meets_the_terminal_conditions_again() {
         tf_s: tf - t0,
         ..req.clone()
     };
-    let re = replan(&model, &rest, x0, 25, Some((&profile, t0))).expect("replan");
+    let re = replan(&model, &rest, (x0, 25), Some((&profile, t0)), Solve::Converged).expect("replan");
     let after = re.profile();
     let spliced = Spliced {
         before: &profile,

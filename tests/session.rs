@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use tetherlab::clock::{Clock, WallClock};
 
-use firmware_protocol::message::{Action, AxisCaps, HostMessage, McuMessage, RefuseReason, ShutdownReason};
+use firmware_protocol::message::{Action, AxisCaps, HostMessage, McuMessage, PerAxis, RefuseReason, ShutdownReason};
 use tetherlab::link::session::{Rig, StreamConfig};
 use tetherlab::link::{LinkError, MotionLink};
 use tetherlab::profile::ConstantSpeed;
@@ -19,7 +19,7 @@ struct FakeMcu {
     host: Clock,
     sent: Arc<Mutex<Vec<(u64, HostMessage)>>>,
     replies: std::collections::VecDeque<McuMessage>,
-    caps: [AxisCaps; 3],
+    caps: PerAxis<AxisCaps>,
     /// How late the double reports the clamp release [ticks].
     release_late: u64,
     /// Refuse every message with this wire index.
@@ -28,7 +28,7 @@ struct FakeMcu {
 }
 
 impl FakeMcu {
-    fn new(sent: Arc<Mutex<Vec<(u64, HostMessage)>>>, caps: [AxisCaps; 3]) -> Self {
+    fn new(sent: Arc<Mutex<Vec<(u64, HostMessage)>>>, caps: PerAxis<AxisCaps>) -> Self {
         Self {
             start: Instant::now(),
             host: WallClock::shared(),
@@ -104,7 +104,7 @@ impl MotionLink for FakeMcu {
     }
 }
 
-fn caps(queue: u16, reel_max: i32) -> [AxisCaps; 3] {
+fn caps(queue: u16, reel_max: i32) -> PerAxis<AxisCaps> {
     let reel = AxisCaps {
         present: true,
         steps_per_unit: 40_000.0,
@@ -119,7 +119,7 @@ fn caps(queue: u16, reel_max: i32) -> [AxisCaps; 3] {
         max_position: i32::MAX,
         ..reel
     };
-    [reel, shaft, AxisCaps { present: false, ..reel }]
+    PerAxis([reel, shaft, AxisCaps { present: false, ..reel }])
 }
 
 fn quick() -> StreamConfig {

@@ -11,6 +11,74 @@ use crate::MAX_PAYLOAD;
 /// Number of axes the protocol knows.
 pub const AXES: usize = 3;
 
+/// One value per axis, indexed by [`Axis`]. On the wire it is the three
+/// values in axis order (reel, main shaft, slider), as an array would be.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct PerAxis<T>(pub [T; AXES]);
+
+impl<T> PerAxis<T> {
+    /// The values in axis order.
+    pub fn iter(&self) -> core::slice::Iter<'_, T> {
+        self.0.iter()
+    }
+
+    /// Each value mapped by `f`.
+    pub fn map<U>(self, f: impl FnMut(T) -> U) -> PerAxis<U> {
+        PerAxis(self.0.map(f))
+    }
+
+    /// `f` of each axis.
+    pub fn from_fn(mut f: impl FnMut(Axis) -> T) -> Self {
+        Self(core::array::from_fn(|i| f(Axis::ALL[i])))
+    }
+}
+
+impl<T> core::ops::Index<Axis> for PerAxis<T> {
+    type Output = T;
+    fn index(&self, axis: Axis) -> &T {
+        &self.0[axis.index()]
+    }
+}
+
+impl<T> core::ops::IndexMut<Axis> for PerAxis<T> {
+    fn index_mut(&mut self, axis: Axis) -> &mut T {
+        &mut self.0[axis.index()]
+    }
+}
+
+impl<T> IntoIterator for PerAxis<T> {
+    type Item = T;
+    type IntoIter = core::array::IntoIter<T, AXES>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.into_iter()
+    }
+}
+
+impl<'a, T> IntoIterator for &'a PerAxis<T> {
+    type Item = &'a T;
+    type IntoIter = core::slice::Iter<'a, T>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.iter()
+    }
+}
+
+impl<T> From<[T; AXES]> for PerAxis<T> {
+    fn from(a: [T; AXES]) -> Self {
+        Self(a)
+    }
+}
+
+impl Axis {
+    /// Every axis, in wire order.
+    pub const ALL: [Axis; AXES] = [Axis::Reel, Axis::MainShaft, Axis::Slider];
+
+    /// The axis's index on the wire (0 reel, 1 main shaft, 2 slider).
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+}
+
 /// One motion axis.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Axis {
@@ -228,7 +296,7 @@ pub enum McuMessage {
         /// General-purpose outputs fitted.
         outputs: u8,
         /// Per-axis capabilities, indexed as [`Axis`].
-        axes: [AxisCaps; AXES],
+        axes: PerAxis<AxisCaps>,
     },
     /// The MCU clock when the frame was built [ticks].
     Clock {
@@ -240,9 +308,9 @@ pub enum McuMessage {
         /// MCU clock of the sample [ticks].
         clock: u64,
         /// Executed position per axis [steps].
-        position: [i32; AXES],
+        position: PerAxis<i32>,
         /// Segments queued per axis, the executing one included.
-        queue_depth: [u16; AXES],
+        queue_depth: PerAxis<u16>,
         /// [`FaultFlags`] bits.
         faults: u8,
         /// Limit switches, bit i = axis i.

@@ -2,7 +2,7 @@
 
 use firmware_protocol::frame::{encode, encode_reset, Decoder, Frame, FrameError, RESET_FLAG};
 use firmware_protocol::message::{
-    self, Action, Axis, AxisCaps, Direction, HostMessage, McuMessage, RefuseReason, ShutdownReason,
+    self, Action, Axis, AxisCaps, Direction, HostMessage, McuMessage, PerAxis, RefuseReason, ShutdownReason,
 };
 use firmware_protocol::{CRC, MAX_FRAME, MAX_PAYLOAD};
 use proptest::prelude::*;
@@ -232,13 +232,13 @@ fn every_message_round_trips() {
             heartbeat_timeout_ms: 250,
             shutdown: Some(ShutdownReason::Reset),
             outputs: 2,
-            axes: [caps; 3],
+            axes: PerAxis([caps; 3]),
         },
         McuMessage::Clock { clock: 42 },
         McuMessage::Telemetry {
             clock: u64::MAX,
-            position: [i32::MIN, 0, i32::MAX],
-            queue_depth: [u16::MAX, 0, 1],
+            position: PerAxis([i32::MIN, 0, i32::MAX]),
+            queue_depth: PerAxis([u16::MAX, 0, 1]),
             faults: 7,
             limit_switches: 2,
             clamp_hold: true,

@@ -21,7 +21,7 @@ use tetherlab::clock::Stopwatch;
 use firmware_core::{Firmware, FirmwareConfig};
 use firmware_protocol::frame::{encode_reset, Decoder};
 use firmware_protocol::link::{Link, Received};
-use firmware_protocol::message::{self, HostMessage, McuMessage};
+use firmware_protocol::message::{self, Axis, HostMessage, McuMessage};
 use firmware_protocol::MAX_FRAME;
 use tetherlab::clock::{Clock, ManualClock};
 use tetherlab::dynamics::Model;
@@ -68,7 +68,7 @@ impl InProcessRig {
             board: SimBoard::default(),
             now: 0,
             hz: f64::from(cfg.clock_hz),
-            physics: Physics::new(model, l1_start_m, f64::from(cfg.axes[0].steps_per_unit)),
+            physics: Physics::new(model, l1_start_m, f64::from(cfg.axes[Axis::Reel].steps_per_unit)),
             host: Link::new(),
             decoder: Decoder::new(),
             inbox: VecDeque::new(),

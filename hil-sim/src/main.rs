@@ -7,6 +7,7 @@
 use anyhow::Context;
 use clap::Parser;
 use firmware_core::FirmwareConfig;
+use firmware_protocol::message::Axis;
 use hil_sim::camera::{Camera, CameraOptions};
 use hil_sim::external::External;
 use hil_sim::physics::Physics;
@@ -15,78 +16,22 @@ use hil_sim::stream::{serve, StreamOptions};
 use std::os::unix::net::UnixListener;
 use tetherlab::dynamics::{Model, ModelParams};
 use tetherlab::link::scale::AxisScale;
-use tetherlab::sim_options::SimFaults;
+use tetherlab::sim_options::SimOptions;
 use tetherlab::vision::Calibration;
 
 /// Simulated rig firmware behind a pseudo-terminal.
 #[derive(Debug, Parser)]
 #[command(name = "tetherlab-sim", version, about)]
-struct Args {
+struct Cli {
     #[command(flatten)]
-    faults: SimFaults,
-    /// Data frames the MCU buffers (its advertised receive window, 1 to 16).
-    #[arg(long, default_value_t = 16)]
-    receive_window: u8,
-    /// The MCU is external (the firmware in QEMU): read its pin events from
-    /// this serial device instead of running the core here; no pty of its own.
-    #[arg(long)]
-    mcu_events: Option<std::path::PathBuf>,
-    /// With --mcu-events: the external MCU's clock [Hz] (QEMU's mps2-an386 board: 25 MHz).
-    #[arg(long, default_value_t = 25_000_000)]
-    mcu_clock_hz: u32,
-    /// Fast mode: run the MCU clock this many times faster than real time.
-    #[arg(long)]
-    sim_time_scale: Option<f64>,
-    /// Stop after this many seconds (default: run until killed).
-    #[arg(long)]
-    seconds: Option<f64>,
-    /// Where the operator placed the climber: L1 at reel position 0 [m]. Turns the physics on.
-    #[arg(long)]
-    l1_start_m: Option<f64>,
-    /// Rig model parameters (a `tetherlab simulate --params` TOML); default: the paper's rig.
-    #[arg(long)]
-    params: Option<std::path::PathBuf>,
-    /// Reel steps per metre of the emulated MCU.
-    #[arg(long, default_value_t = 40_000.0)]
-    reel_steps_per_m: f32,
-    /// Main-shaft steps per revolution of the emulated MCU.
-    #[arg(long, default_value_t = 32_000.0)]
-    shaft_steps_per_rev: f32,
-    /// The reel's home switch: closed at L1 at or below this [m] (needs --l1-start-m).
-    #[arg(long)]
-    reel_home_l1_m: Option<f64>,
-    /// Fit a slider axis of this many steps per metre (it sets the physics' R).
-    #[arg(long)]
-    slider_steps_per_m: Option<f32>,
-    /// R where the slider is when the simulator starts [m] (with --slider-steps-per-m).
-    #[arg(long, requires = "slider_steps_per_m")]
-    slider_start_r_m: Option<f64>,
-    /// The slider's home switch: closed at R at or below this [m].
-    #[arg(long, requires = "slider_steps_per_m")]
-    slider_home_r_m: Option<f64>,
-    /// Serve the synthetic camera on this Unix socket (needs --l1-start-m and --calibration).
-    #[arg(long)]
-    camera_socket: Option<std::path::PathBuf>,
-    /// Calibration the camera renders through (schema: calibration/README.md).
-    #[arg(long)]
-    calibration: Option<std::path::PathBuf>,
-    /// Camera frames per second (MCU clock).
-    #[arg(long, default_value_t = 30.0)]
-    camera_fps: f64,
-    /// JPEG quality of the streamed frames.
-    #[arg(long, default_value_t = 90)]
-    jpeg_quality: i32,
-    /// Lockstep with the host on this socket path (`tetherlab::lockstep`): the
-    /// MCU clock runs at --sim-time-scale but never past the horizon the host grants.
-    #[arg(long, requires = "sim_time_scale")]
-    lockstep: Option<std::path::PathBuf>,
-    /// Keep the MCU's view of the link (host silences, shutdowns) in this JSON file, rewritten every 0.2 s.
-    #[arg(long)]
-    report: Option<std::path::PathBuf>,
+    options: SimOptions,
 }
 
+/// The options, as the rest of this file reads them.
+type Args = SimOptions;
+
 fn main() -> anyhow::Result<()> {
-    let a = Args::parse();
+    let a = Cli::parse().options;
     validate(&a)?;
     let faults = Faults::from_options(&a.faults, a.sim_time_scale);
     let (mut cfg, switches) = firmware_config(&a)?;
@@ -163,12 +108,12 @@ fn validate(a: &Args) -> anyhow::Result<()> {
 fn firmware_config(a: &Args) -> anyhow::Result<(FirmwareConfig, [Option<i32>; 3])> {
     let mut cfg = FirmwareConfig::paper_rig();
     cfg.receive_window = a.receive_window;
-    cfg.axes[0].steps_per_unit = a.reel_steps_per_m;
-    cfg.axes[1].steps_per_unit = a.shaft_steps_per_rev;
+    cfg.axes[Axis::Reel].steps_per_unit = a.reel_steps_per_m;
+    cfg.axes[Axis::MainShaft].steps_per_unit = a.shaft_steps_per_rev;
     let mut switches = [None; 3];
     if let Some(spm) = a.slider_steps_per_m {
         anyhow::ensure!(spm > 0.0, "--slider-steps-per-m must be > 0, got {spm}");
-        cfg.axes[2] = firmware_protocol::message::AxisCaps {
+        cfg.axes[Axis::Slider] = firmware_protocol::message::AxisCaps {
             present: true,
             steps_per_unit: spm,
             max_step_rate_hz: 20_000,

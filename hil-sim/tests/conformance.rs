@@ -2,12 +2,14 @@
 //! on a manual clock and (b) `tetherlab-sim` over its pty. One line per
 //! check is printed (`--nocapture` shows them).
 
-use std::io::BufRead;
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 
 use firmware_core::FirmwareConfig;
 use hil_sim::inprocess::InProcess;
 use tetherlab::conformance::{self, pty, pty::SerialTransport, Outcome};
+use tetherlab::sim_child::SimChild;
+use tetherlab::sim_options::SimOptions;
 
 /// The targets behind a pty measure host-time intervals: one at a time, with
 /// no CPU-bound in-process run beside them.
@@ -52,36 +54,16 @@ fn the_core_advertising_a_window_of_2_conforms() {
     assert_eq!(t.stats().rx_overruns, 0);
 }
 
-/// `tetherlab-sim` as a user starts it; killed on drop.
-struct SimProcess(Child, String);
-
-impl SimProcess {
-    fn start(args: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_tetherlab-sim"))
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("tetherlab-sim starts");
-        let mut line = String::new();
-        let out = child.stdout.take().expect("stdout");
-        std::io::BufReader::new(out).read_line(&mut line).expect("pty path");
-        Self(child, line.trim().to_string())
-    }
-}
-
-impl Drop for SimProcess {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn tetherlab_sim_over_its_pty_conforms() {
     let _one = serial();
-    let sim = SimProcess::start(&[]);
-    let mut t = SerialTransport::open(std::path::Path::new(&sim.1), 250_000).expect("open the pty");
+    let sim = SimChild::start(
+        Path::new(env!("CARGO_BIN_EXE_tetherlab-sim")),
+        &SimOptions::default(),
+        None,
+    )
+    .expect("tetherlab-sim starts");
+    let mut t = SerialTransport::open(&sim.device, 250_000).expect("open the pty");
     let results = conformance::run(&mut t, &[]);
     assert_all_pass("tetherlab-sim", &results);
 }

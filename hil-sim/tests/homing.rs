@@ -60,7 +60,11 @@ fn homing_finds_the_switch_leaves_it_and_sets_zero_without_a_shutdown() {
     else {
         unreachable!()
     };
-    assert_eq!(position[0], 0, "the position where the switch opened is 0");
+    assert_eq!(
+        position[firmware_protocol::message::Axis::Reel],
+        0,
+        "the position where the switch opened is 0"
+    );
     assert_eq!(limit_switches & 1, 0, "the axis rests off its switch");
     // Back onto the switch with a segment: that is a limit-switch shutdown again.
     let c = p.mcu_clock().expect("clock");

@@ -2,7 +2,7 @@
 //! through the serialport crate: clean and lossy runs, disconnect, reset, limits.
 
 use firmware_core::FirmwareConfig;
-use firmware_protocol::message::ShutdownReason;
+use firmware_protocol::message::{Axis, ShutdownReason};
 use hil_sim::runtime::{Faults, Record, Sim};
 use tetherlab::link::serial::SerialLink;
 use tetherlab::link::session::{Rig, StreamConfig, StreamReport};
@@ -16,10 +16,14 @@ const SHAFT_STEPS_PER_REV: f32 = 32_000.0;
 /// The paper rig's emulated firmware with the reel limited to +-`reel_max` steps.
 fn config(reel_max: i32) -> FirmwareConfig {
     let mut cfg = FirmwareConfig::paper_rig();
-    cfg.axes[0].min_position = -reel_max;
-    cfg.axes[0].max_position = reel_max;
+    cfg.axes[Axis::Reel].min_position = -reel_max;
+    cfg.axes[Axis::Reel].max_position = reel_max;
     assert_eq!(
-        (cfg.clock_hz, cfg.axes[0].steps_per_unit, cfg.axes[1].steps_per_unit),
+        (
+            cfg.clock_hz,
+            cfg.axes[Axis::Reel].steps_per_unit,
+            cfg.axes[Axis::MainShaft].steps_per_unit
+        ),
         (HZ, REEL_STEPS_PER_M, SHAFT_STEPS_PER_REV)
     );
     cfg

@@ -11,6 +11,7 @@ use anyhow::{bail, Context};
 use clap::Args;
 use firmware_protocol::message::{Action, Axis, Direction, FaultFlags, HostMessage, McuMessage};
 
+use tetherlab::clock::McuHz;
 use tetherlab::daemon::experiment::steps_per_unit;
 use tetherlab::daemon::ResolvedRig;
 use tetherlab::link::serial::SerialLink;
@@ -133,8 +134,12 @@ fn check_config(mcu: &Link, rig: &ResolvedRig, failed: &mut Vec<String>) {
             println!("config: ok `{field}` = {configured}");
         }
     }
-    if cfg.slider.enabled != axes[2].present {
-        let want = if axes[2].present { "fitted" } else { "not fitted" };
+    if cfg.slider.enabled != axes[Axis::Slider].present {
+        let want = if axes[Axis::Slider].present {
+            "fitted"
+        } else {
+            "not fitted"
+        };
         println!(
             "config: FAIL `slider.enabled` = {}, the controller's slider is {want}",
             cfg.slider.enabled
@@ -172,7 +177,7 @@ async fn clamp(mcu: &mut Link, failed: &mut Vec<String>) -> anyhow::Result<()> {
     let hz = f64::from(mcu.info.clock_hz);
     let mut report = Vec::new();
     for (hold, delay_s) in [(false, 0.1), (true, 0.6)] {
-        let at = (mcu.mcu_now() + delay_s * hz) as u64;
+        let at = (mcu.mcu_now() + McuHz(hz).ticks_f(delay_s)).round() as u64;
         let action = Action::Clamp { hold };
         mcu.link_mut().send(HostMessage::Schedule { clock: at, action }).await?;
         let m = expect(
@@ -183,7 +188,7 @@ async fn clamp(mcu: &mut Link, failed: &mut Vec<String>) -> anyhow::Result<()> {
         )
         .await?;
         if let McuMessage::ActionRan { clock, .. } = m {
-            let late_ms = (clock as f64 - at as f64) / hz * 1e3;
+            let late_ms = McuHz(hz).secs(clock as f64 - at as f64) * 1e3;
             if late_ms.abs() > 1.0 {
                 failed.push(format!("the clamp moved {late_ms:.3} ms from its schedule"));
             }
@@ -235,7 +240,9 @@ async fn inputs(mcu: &mut Link) -> anyhow::Result<()> {
         println!("inputs: e-stop {estop}; limit switches: {}", sw.join(", "));
         println!(
             "positions: reel {} shaft {} slider {} steps",
-            position[0], position[1], position[2]
+            position[Axis::Reel],
+            position[Axis::MainShaft],
+            position[Axis::Slider]
         );
     }
     Ok(())
@@ -243,13 +250,12 @@ async fn inputs(mcu: &mut Link) -> anyhow::Result<()> {
 
 async fn jog(mcu: &mut Link, axis: Axis, steps: i32, failed: &mut Vec<String>) -> anyhow::Result<()> {
     let hz = f64::from(mcu.info.clock_hz);
-    let i = axis as usize;
-    let period = (0.02 * hz) as u32;
+    let period = McuHz(hz).ticks(0.02) as u32;
     let link = mcu.link_mut();
     link.send(HostMessage::ConfigureTelemetry { period_ticks: period })
         .await?;
     let start = match expect(mcu, 1.0, "telemetry", |m| matches!(m, McuMessage::Telemetry { .. })).await? {
-        McuMessage::Telemetry { position, .. } => position[i],
+        McuMessage::Telemetry { position, .. } => position[axis],
         _ => unreachable!("matched above"),
     };
     let now = mcu.mcu_now();
@@ -261,7 +267,7 @@ async fn jog(mcu: &mut Link, axis: Axis, steps: i32, failed: &mut Vec<String>) -
     .await?;
     link.send(HostMessage::ResetStepClock {
         axis,
-        clock: (now + 0.05 * hz) as u64,
+        clock: (now + McuHz(hz).ticks_f(0.05)).round() as u64,
     })
     .await?;
     let dir = if steps > 0 {
@@ -282,7 +288,7 @@ async fn jog(mcu: &mut Link, axis: Axis, steps: i32, failed: &mut Vec<String>) -
     let secs = f64::from(steps.unsigned_abs()) / 200.0 + 1.0;
     let want = start + steps;
     let got = expect(mcu, secs, "the jog's end", |m| {
-        matches!(m, McuMessage::Telemetry { position, queue_depth, .. } if position[i] == want && queue_depth[i] == 0)
+        matches!(m, McuMessage::Telemetry { position, queue_depth, .. } if position[axis] == want && queue_depth[axis] == 0)
     })
     .await;
     let link = mcu.link_mut();

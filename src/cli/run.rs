@@ -1,10 +1,7 @@
 //! `tetherlab run` (the rig) and `tetherlab dry-run` (the simulated rig, a
 //! `tetherlab-sim` process on a pty with its camera on a Unix socket).
 
-use std::io::BufRead;
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -20,7 +17,9 @@ use tetherlab::lockstep::Lockstep;
 use tetherlab::profile::SampledProfile;
 use tetherlab::qemu::{self, QemuMcu};
 use tetherlab::rig_config::CameraDevice;
+use tetherlab::sim_child::SimChild;
 pub use tetherlab::sim_options::SimFaults;
+use tetherlab::sim_options::SimOptions;
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -202,7 +201,7 @@ fn validate(args: &DryRunArgs) -> anyhow::Result<()> {
 /// after a run [`SimRig::finish`] stops the processes and removes the files.
 #[derive(Debug)]
 struct SimRig {
-    sim: SimProcess,
+    sim: SimChild,
     /// Fast: the simulated MCU's virtual time in lockstep with this host
     /// (taken by the run request).
     pace: Option<Arc<Lockstep>>,
@@ -228,16 +227,16 @@ impl SimRig {
             std::process::id(),
             RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
         ));
-        let mut sim_args = sim_args(args, rig, profile, &socket, dir);
+        let mut options = sim_options(args, rig, profile, &socket, dir);
         let mcu_link = dir.file("mcu_link.json");
         if args.mcu == Mcu::Sim {
-            sim_args.push(["--report".into(), mcu_link.display().to_string()]);
+            options.report = Some(mcu_link.clone());
         }
         let qemu = match args.mcu {
             Mcu::Sim => None,
             Mcu::Qemu => {
                 let q = QemuMcu::start(&args.qemu_firmware, &dir.file("qemu.log"))?;
-                sim_args.push(["--mcu-events".into(), q.events.display().to_string()]);
+                options.mcu_events = Some(q.events.clone());
                 Some(q)
             }
         };
@@ -245,12 +244,13 @@ impl SimRig {
         let pace = if args.fast {
             let l = Lockstep::bind(&lock_path, SIM_CLOCK_HZ)
                 .with_context(|| format!("cannot bind the lockstep socket {}", lock_path.display()))?;
-            sim_args.push(["--lockstep".into(), lock_path.display().to_string()]);
+            options.lockstep = Some(lock_path.clone());
             Some(l)
         } else {
             None
         };
-        let sim = SimProcess::start(&sim_args, &dir.file("sim.log"))?;
+        let sim_args = options.args();
+        let sim = SimChild::start(&sim_binary()?, &options, Some(&dir.file("sim.log")))?;
         Ok(Self {
             sim,
             pace,
@@ -295,49 +295,35 @@ impl SimRig {
     }
 }
 
-/// `tetherlab-sim`'s arguments for the rig as configured: the profile's
+/// `tetherlab-sim`'s options for the rig as configured: the profile's
 /// start, the camera (on `socket`), the steppers, the switches and slider,
 /// the time scale and the faults.
-fn sim_args(
+fn sim_options(
     args: &DryRunArgs,
     rig: &ResolvedRig,
     profile: &SampledProfile,
     socket: &Path,
     dir: &RunDir,
-) -> Vec<[String; 2]> {
-    let mut sim_args: Vec<[String; 2]> = vec![
-        ["--l1-start-m".into(), profile_start(profile).to_string()],
-        ["--camera-socket".into(), socket.display().to_string()],
-        [
-            "--calibration".into(),
-            dir.file("calibration.toml").display().to_string(),
-        ],
-        ["--camera-fps".into(), rig.config.camera.fps.to_string()],
-        ["--reel-steps-per-m".into(), rig.config.reel.steps_per_m.to_string()],
-        [
-            "--shaft-steps-per-rev".into(),
-            rig.config.main_shaft.steps_per_rev.to_string(),
-        ],
-    ];
-    if let Some(p) = &rig.config.model_params {
-        sim_args.push(["--params".into(), p.display().to_string()]);
+) -> SimOptions {
+    let c = &rig.config;
+    // The slider starts 2 cm off its R (the homing and the move must put it right).
+    let slider = c.slider.enabled.then_some(&c.slider);
+    SimOptions {
+        faults: args.faults.clone(),
+        l1_start_m: Some(profile_start(profile)),
+        camera_socket: Some(socket.to_path_buf()),
+        calibration: Some(dir.file("calibration.toml")),
+        camera_fps: c.camera.fps,
+        reel_steps_per_m: c.reel.steps_per_m as f32,
+        shaft_steps_per_rev: c.main_shaft.steps_per_rev as f32,
+        params: c.model_params.clone(),
+        reel_home_l1_m: c.reel.home_switch_l1_m,
+        slider_steps_per_m: slider.map(|s| s.steps_per_m as f32),
+        slider_home_r_m: slider.map(|s| s.home_switch_r_m),
+        slider_start_r_m: slider.map(|s| s.r_m + 0.02),
+        sim_time_scale: args.fast.then_some(args.time_scale),
+        ..SimOptions::default()
     }
-    // The rig's switches and slider as the config describes them; the slider
-    // starts 2 cm off its R (the homing and the move must put it right).
-    if let Some(l) = rig.config.reel.home_switch_l1_m {
-        sim_args.push(["--reel-home-l1-m".into(), l.to_string()]);
-    }
-    let slider = &rig.config.slider;
-    if slider.enabled {
-        sim_args.push(["--slider-steps-per-m".into(), slider.steps_per_m.to_string()]);
-        sim_args.push(["--slider-home-r-m".into(), slider.home_switch_r_m.to_string()]);
-        sim_args.push(["--slider-start-r-m".into(), (slider.r_m + 0.02).to_string()]);
-    }
-    if args.fast {
-        sim_args.push(["--sim-time-scale".into(), args.time_scale.to_string()]);
-    }
-    sim_args.extend(args.faults.args());
-    sim_args
 }
 
 /// The clock of `tetherlab-sim`'s built-in MCU (`FirmwareConfig::paper_rig`) [Hz].
@@ -460,52 +446,6 @@ fn print_timing(s: &Summary) {
             s.camera.frames_missing,
             s.camera.gaps.len()
         );
-    }
-}
-
-/// The simulated rig as a child process; killed when dropped.
-#[derive(Debug)]
-struct SimProcess {
-    child: Child,
-    device: PathBuf,
-}
-
-impl SimProcess {
-    fn start(args: &[[String; 2]], log: &Path) -> anyhow::Result<Self> {
-        let bin = sim_binary()?;
-        let log_file = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
-        // Its own process group: a Ctrl-C at the terminal reaches only the
-        // daemon, which then stops the (simulated) rig in a controlled way.
-        let mut child = Command::new(&bin)
-            .process_group(0)
-            .args(args.iter().flatten())
-            .stdout(Stdio::piped())
-            .stderr(log_file)
-            .spawn()
-            .with_context(|| format!("cannot start the simulated rig {}", bin.display()))?;
-        let stdout = child.stdout.take().context("no stdout")?;
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            let mut line = String::new();
-            let _ = std::io::BufReader::new(stdout).read_line(&mut line);
-            let _ = tx.send(line);
-        });
-        let line = rx.recv_timeout(Duration::from_secs(10)).unwrap_or_default();
-        let device = PathBuf::from(line.trim());
-        if device.as_os_str().is_empty() {
-            let _ = child.kill();
-            let _ = child.wait();
-            let why = std::fs::read_to_string(log).unwrap_or_default();
-            bail!("the simulated rig did not start ({}): {}", bin.display(), why.trim());
-        }
-        Ok(Self { child, device })
-    }
-}
-
-impl Drop for SimProcess {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 

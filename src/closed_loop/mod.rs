@@ -13,7 +13,7 @@
 //! time) is propagated on the model under the profile being executed to the
 //! cut (`cut_lead_s` ahead of now: covers the solve and the link); one SQP
 //! iteration from the profile in force re-solves the remaining horizon
-//! ([`crate::plan::replan_rti`]); the result passes the limit and tension
+//! ([`crate::plan::replan`] with [`crate::plan::Solve::OneIteration`]); the result passes the limit and tension
 //! checks of an offline plan ([`check_profile_from`]) from the predicted
 //! state; then the link replaces everything queued after the cut. A re-plan
 //! that fails, breaks a limit, comes late or is refused leaves the current
@@ -35,7 +35,7 @@ use serde::Serialize;
 
 use crate::check::{check_profile_from, Limits, CHECK_SAMPLES};
 use crate::dynamics::Model;
-use crate::plan::{replan_rti, PlanRequest, ReelBounds, Terminal};
+use crate::plan::{replan, PlanRequest, ReelBounds, Solve, Terminal};
 use crate::profile::{Profile, SampledProfile};
 use crate::simulate::{integrate_segment, Tolerances};
 
@@ -277,8 +277,14 @@ impl<'a> Controller<'a> {
         // reel's limits (the QP is infeasible): the plan in force runs on. (A
         // fallback that penalises the angles instead was tried: with the
         // paper's weights it gave th2 up, and left 3 to 6 times the residual.)
-        let plan =
-            replan_rti(self.model, &rest, record.x0, self.cfg.intervals, warm).map_err(|e| failed(e.to_string()))?;
+        let plan = replan(
+            self.model,
+            &rest,
+            (record.x0, self.cfg.intervals),
+            warm,
+            Solve::OneIteration,
+        )
+        .map_err(|e| failed(e.to_string()))?;
         record.solve_ms = t.elapsed().as_secs_f64() * 1e3;
         record.terminal_residual = plan.constraint_residual;
         let profile = plan.profile();

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use firmware_protocol::frame::{encode, encode_reset, Decoder, Frame};
 use firmware_protocol::link::{Link, Received};
-use firmware_protocol::message::{self, AxisCaps, HostMessage, McuMessage, ShutdownReason, AXES};
+use firmware_protocol::message::{self, AxisCaps, HostMessage, McuMessage, PerAxis, ShutdownReason};
 use firmware_protocol::{MAX_FRAME, PROTOCOL_VERSION};
 
 use super::Transport;
@@ -25,7 +25,33 @@ pub struct Identity {
     /// General-purpose outputs.
     pub outputs: u8,
     /// Axes.
-    pub axes: [AxisCaps; AXES],
+    pub axes: PerAxis<AxisCaps>,
+}
+
+impl Identity {
+    /// The handshake's fields of an `Identify` reply.
+    pub fn of(m: &McuMessage) -> Option<Self> {
+        let &McuMessage::Identify {
+            clock_hz,
+            receive_window,
+            heartbeat_timeout_ms,
+            shutdown,
+            outputs,
+            axes,
+            ..
+        } = m
+        else {
+            return None;
+        };
+        Some(Self {
+            clock_hz,
+            receive_window,
+            heartbeat_timeout_ms,
+            shutdown,
+            outputs,
+            axes,
+        })
+    }
 }
 
 /// The suite's host on one transport.
@@ -136,27 +162,8 @@ impl<'t> Probe<'t> {
             protocol_version: PROTOCOL_VERSION,
         })?;
         let reply = self.expect("Identify", 1.0, |m| matches!(m, McuMessage::Identify { .. }))?;
-        let McuMessage::Identify {
-            clock_hz,
-            receive_window,
-            heartbeat_timeout_ms,
-            shutdown,
-            outputs,
-            axes,
-            ..
-        } = reply
-        else {
-            unreachable!("matched above")
-        };
-        self.link.set_peer_window(receive_window);
-        let id = Identity {
-            clock_hz,
-            receive_window,
-            heartbeat_timeout_ms,
-            shutdown,
-            outputs,
-            axes,
-        };
+        let id = Identity::of(&reply).ok_or("the reply to Identify is not an Identify")?;
+        self.link.set_peer_window(id.receive_window);
         self.id = Some(id);
         Ok(id)
     }

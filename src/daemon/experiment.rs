@@ -1,17 +1,18 @@
 //! The parts of an experiment before any motion: the profile and limit
 //! checks (state 2), `run.toml` and `commanded.csv`.
 
-use crate::link::scale::AxisScale;
 use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::bail;
+use firmware_protocol::message::Axis;
 use serde::Serialize;
 
 use super::rig::ResolvedRig;
 use super::rundir::{sha256_hex, RunDir};
 use crate::check::{check_profile, CHECK_SAMPLES};
 use crate::dynamics::Model;
+use crate::link::scale::AxisScale;
 use crate::link::session::{shaft_motion, McuInfo, StreamConfig};
 use crate::profile::Profile;
 use crate::rig_config::RigConfig;
@@ -47,7 +48,7 @@ pub fn verify(rig: &ResolvedRig, info: &McuInfo, profile_path: &Path, profile: &
     }
     let slider = &rig.config.slider;
     if slider.enabled {
-        let caps = info.axes[2];
+        let caps = info.axes[Axis::Slider];
         if !caps.present {
             bail!(
                 "{}: `slider.enabled` = true: the motion controller has no slider axis (its Identify reply)",
@@ -96,8 +97,12 @@ impl StepsPerUnit {
 pub fn steps_per_unit(rig: &ResolvedRig, info: &McuInfo) -> [StepsPerUnit; 2] {
     let cfg = &rig.config;
     [
-        ("reel.steps_per_m", cfg.reel.steps_per_m, 0usize),
-        ("main_shaft.steps_per_rev", cfg.main_shaft.steps_per_rev, 1),
+        ("reel.steps_per_m", cfg.reel.steps_per_m, Axis::Reel),
+        (
+            "main_shaft.steps_per_rev",
+            cfg.main_shaft.steps_per_rev,
+            Axis::MainShaft,
+        ),
     ]
     .map(|(field, configured, axis)| StepsPerUnit {
         field,

@@ -6,6 +6,7 @@
 
 use serde::Serialize;
 
+use crate::clock::McuHz;
 use crate::link::session::StreamReport;
 
 /// The experiment's states, in order (`Stop` also follows a Ctrl-C).
@@ -57,10 +58,10 @@ impl Schedule {
         let reel_end = report.reel.ideal.last().map_or(transit, |s| s.0 as f64);
         Self {
             spin_up: report.shaft.start_clock as f64,
-            release: transit - release_lead_s * hz,
+            release: transit - McuHz(hz).ticks_f(release_lead_s),
             transit,
             observe: reel_end.max(transit),
-            stop: report.shaft.start_clock as f64 + report.motion.hold_until_s * hz,
+            stop: report.shaft.start_clock as f64 + McuHz(hz).ticks_f(report.motion.hold_until_s),
         }
     }
 

@@ -7,6 +7,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use firmware_protocol::message::Axis;
 use sha2::{Digest, Sha256};
 use tokio::sync::mpsc;
 
@@ -105,13 +106,13 @@ pub fn logger(dir: &RunDir, mut rx: mpsc::Receiver<LogMsg>, truth: bool) -> anyh
                         t.host_s,
                         t.clock,
                         t_run,
-                        t.position[0],
-                        t.position[1],
-                        t.position[2],
+                        t.position[Axis::Reel],
+                        t.position[Axis::MainShaft],
+                        t.position[Axis::Slider],
                         l1,
                         shaft,
-                        t.queue_depth[0],
-                        t.queue_depth[1],
+                        t.queue_depth[Axis::Reel],
+                        t.queue_depth[Axis::MainShaft],
                         t.faults,
                         u8::from(t.clamp_hold)
                     )?;

@@ -3,6 +3,7 @@
 //! the same profile, the simulator's truth in a dry-run, reel accuracy and
 //! timing health), `summary.json` and the plots.
 
+use firmware_protocol::message::Axis;
 use serde::Serialize;
 
 use super::capture::{CaptureReport, CaptureRow};
@@ -296,12 +297,12 @@ fn reel_check(inp: &Inputs) -> ReelCheck {
     let tf = inp.profile.duration_s();
     let mut out = ReelCheck::default();
     for (t, tel) in &inp.logged.telemetry {
-        out.final_l1_m = Some(inp.reel.value(f64::from(tel.position[0])));
+        out.final_l1_m = Some(inp.reel.value(f64::from(tel.position[Axis::Reel])));
         if *t < 0.0 {
             continue;
         }
         let want = inp.reel.steps(inp.profile.at(t.min(tf)).l1_m);
-        let err = (f64::from(tel.position[0]) - want).abs();
+        let err = (f64::from(tel.position[Axis::Reel]) - want).abs();
         out.max_error_steps = Some(out.max_error_steps.map_or(err, |e: f64| e.max(err)));
         out.samples += 1;
     }
@@ -371,7 +372,8 @@ fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyho
     };
     for (t, tel) in inp.logged.telemetry.iter().filter(|x| shown(x.0)) {
         reel.t_orbits.push(t / period);
-        reel.l1_over_l.push(inp.reel.value(f64::from(tel.position[0])) / l);
+        reel.l1_over_l
+            .push(inp.reel.value(f64::from(tel.position[Axis::Reel])) / l);
         reel.theta1_deg.push(f64::NAN);
         reel.theta2_deg.push(f64::NAN);
     }

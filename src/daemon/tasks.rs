@@ -16,7 +16,7 @@ use super::rundir::LogMsg;
 use super::summary::Timing;
 use firmware_protocol::message::Axis;
 
-use crate::clock::Clock;
+use crate::clock::{Clock, McuHz};
 use crate::filter::LiveEstimator;
 use crate::link::scale::RigScale;
 use crate::link::session::{StreamEvent, StreamReport, StreamStats};
@@ -105,7 +105,7 @@ impl Handler {
                 clock,
             } => {
                 let hz = report_hz(&self.report);
-                let late_ms = (scheduled > 0).then(|| (clock as f64 - scheduled as f64) / hz * 1e3);
+                let late_ms = (scheduled > 0).then(|| McuHz(hz).secs(clock as f64 - scheduled as f64) * 1e3);
                 info!(?action, scheduled, clock, late_ms, "the MCU ran a timed action");
                 self.phase_event(Event::Clock(clock as f64));
             }
@@ -126,7 +126,7 @@ impl Handler {
     fn planned(&mut self, r: StreamReport) {
         let hz = f64::from(r.clock_hz);
         let from = r.run_time_s(r.shaft.start_clock as f64);
-        let until = r.run_time_s(r.shaft.start_clock as f64 + r.motion.duration_s() * hz);
+        let until = r.run_time_s(r.shaft.start_clock as f64 + McuHz(hz).ticks_f(r.motion.duration_s()));
         self.shared.set_from(from);
         self.shared.set_until(until);
         info!(
@@ -147,8 +147,8 @@ impl Handler {
         let Some(r) = &self.report else { return };
         let t_run = r.run_time_s(t.clock as f64);
         let scale = self.units.scale;
-        let l1 = scale.reel.value(f64::from(t.position[Axis::Reel as usize]));
-        let shaft = scale.shaft.value(f64::from(t.position[Axis::MainShaft as usize]));
+        let l1 = scale.reel.value(f64::from(t.position[Axis::Reel]));
+        let shaft = scale.shaft.value(f64::from(t.position[Axis::MainShaft]));
         self.shared.shaft.send(t_run, shaft);
         if let Err(mpsc::error::TrySendError::Full(_)) = self.log.try_send(LogMsg::Telemetry(t, t_run, l1, shaft)) {
             self.shared.raise(AbortReason::Logger {

@@ -92,45 +92,42 @@ enum Field {
 impl Model {
     /// Builds the model from validated parameters.
     pub fn new(params: &ModelParams) -> Self {
-        match params {
+        // The bodies and the tether, the same in both systems: [m1, m2, L, e, R].
+        let [m1_kg, m2_kg, l_m, e_m, r_m] = match params {
+            ModelParams::Orbit(p) => [p.m1_kg, p.m2_kg, p.l_m, p.e_m, p.r_m],
+            ModelParams::Rig(p) => [p.m1_kg, p.m2_kg, p.l_m, p.e_m, p.r_m],
+        };
+        let (w_radps, orbit_rate_radps, c_per_s, reel_accel_mps2, field) = match params {
             ModelParams::Orbit(p) => {
                 let omega = (p.mu_m3ps2 / p.r_m.powi(3)).sqrt();
-                Self {
-                    m1_kg: p.m1_kg,
-                    m2_kg: p.m2_kg,
-                    l_m: p.l_m,
-                    e_m: p.e_m,
-                    r_m: p.r_m,
-                    w_radps: omega,
-                    orbit_rate_radps: omega,
-                    c_per_s: 0.0,
-                    reel_accel_mps2: None,
-                    field: Field::Orbit {
-                        mu_m3ps2: p.mu_m3ps2,
-                        omega2: omega * omega,
-                    },
-                }
+                let field = Field::Orbit {
+                    mu_m3ps2: p.mu_m3ps2,
+                    omega2: omega * omega,
+                };
+                (omega, omega, 0.0, None, field)
             }
             ModelParams::Rig(p) => {
                 let (s, c) = p.phi_deg.to_radians().sin_cos();
                 let w = p.omega_radps;
-                Self {
-                    m1_kg: p.m1_kg,
-                    m2_kg: p.m2_kg,
-                    l_m: p.l_m,
-                    e_m: p.e_m,
-                    r_m: p.r_m,
-                    w_radps: w * c,
-                    orbit_rate_radps: w,
-                    c_per_s: p.drag_per_s(),
-                    reel_accel_mps2: Some(p.reel_max_accel_mps2),
-                    field: Field::Rig {
-                        g_in_plane_mps2: p.g_mps2 * s,
-                        wc2: w * w * c * c,
-                        omega2: w * w,
-                    },
-                }
+                let field = Field::Rig {
+                    g_in_plane_mps2: p.g_mps2 * s,
+                    wc2: w * w * c * c,
+                    omega2: w * w,
+                };
+                (w * c, w, p.drag_per_s(), Some(p.reel_max_accel_mps2), field)
             }
+        };
+        Self {
+            m1_kg,
+            m2_kg,
+            l_m,
+            e_m,
+            r_m,
+            w_radps,
+            orbit_rate_radps,
+            c_per_s,
+            reel_accel_mps2,
+            field,
         }
     }
 

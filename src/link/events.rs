@@ -2,7 +2,7 @@
 //! actions, clock fits and its own timing health (it knows no phases:
 //! `daemon::phases` derives them).
 
-use firmware_protocol::message::{Action, AXES};
+use firmware_protocol::message::{Action, PerAxis};
 
 use super::session::StreamReport;
 
@@ -61,9 +61,9 @@ pub struct Telemetry {
     /// MCU clock of the sample [ticks].
     pub clock: u64,
     /// Positions [steps] per axis (reel, shaft, slider).
-    pub position: [i32; AXES],
+    pub position: PerAxis<i32>,
     /// Segments queued per axis.
-    pub queue_depth: [u16; AXES],
+    pub queue_depth: PerAxis<u16>,
     /// Fault flag bits.
     pub faults: u8,
     /// The clamp holds the subsatellite.
@@ -108,6 +108,7 @@ pub struct Release {
 impl Release {
     /// Executed minus scheduled [s], once reported.
     pub fn error_s(&self, clock_hz: f64) -> Option<f64> {
-        self.clock.map(|c| (c as f64 - self.scheduled as f64) / clock_hz)
+        self.clock
+            .map(|c| crate::clock::McuHz(clock_hz).secs(c as f64 - self.scheduled as f64))
     }
 }

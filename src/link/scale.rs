@@ -6,7 +6,7 @@
 
 use std::f64::consts::TAU;
 
-use firmware_protocol::message::{Axis, AxisCaps, AXES};
+use firmware_protocol::message::{Axis, AxisCaps, PerAxis};
 
 /// One axis: `value = origin + steps / steps_per_unit` (metres, or radians for the shaft).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -91,11 +91,11 @@ pub struct RigScale {
 
 impl RigScale {
     /// From the MCU's axes; the reel at `reel_origin_l1_m` at position 0.
-    pub fn new(axes: &[AxisCaps; AXES], reel_origin_l1_m: f64) -> Self {
+    pub fn new(axes: &PerAxis<AxisCaps>, reel_origin_l1_m: f64) -> Self {
         Self {
-            reel: AxisScale::of(Axis::Reel, &axes[Axis::Reel as usize], reel_origin_l1_m),
-            shaft: AxisScale::of(Axis::MainShaft, &axes[Axis::MainShaft as usize], 0.0),
-            slider: AxisScale::of(Axis::Slider, &axes[Axis::Slider as usize], 0.0),
+            reel: AxisScale::of(Axis::Reel, &axes[Axis::Reel], reel_origin_l1_m),
+            shaft: AxisScale::of(Axis::MainShaft, &axes[Axis::MainShaft], 0.0),
+            slider: AxisScale::of(Axis::Slider, &axes[Axis::Slider], 0.0),
         }
     }
 }

@@ -5,7 +5,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use firmware_protocol::message::{Axis, AxisCaps, HostMessage, McuMessage, RefuseReason, ShutdownReason, AXES};
+use firmware_protocol::message::{Axis, AxisCaps, HostMessage, McuMessage, PerAxis, RefuseReason, ShutdownReason};
 use firmware_protocol::PROTOCOL_VERSION;
 
 use super::axes::{check_limits, AxisStream, ShaftMotion, STEP_DT_S};
@@ -14,7 +14,7 @@ use super::pace::{pacer, Pacer};
 use super::scale::AxisScale;
 use super::steps::{segments, step_times, StepPlan};
 use super::{LinkError, MotionLink};
-use crate::clock::{Clock, ClockFit};
+use crate::clock::{Clock, ClockFit, McuHz};
 use crate::lockstep::Lockstep;
 use crate::profile::Profile;
 
@@ -38,7 +38,7 @@ pub struct McuInfo {
     /// Its watchdog [ms].
     pub heartbeat_timeout_ms: u16,
     /// Its axes.
-    pub axes: [AxisCaps; AXES],
+    pub axes: PerAxis<AxisCaps>,
     /// Firmware build.
     pub firmware_version: u16,
     /// Why it was shut down when the host connected (`Reset` after boot).
@@ -277,7 +277,7 @@ pub fn plan(
     start_clock: u64,
 ) -> Result<StreamReport, LinkError> {
     let hz = f64::from(info.clock_hz);
-    let [reel_caps, shaft_caps, _] = info.axes;
+    let (reel_caps, shaft_caps) = (info.axes[Axis::Reel], info.axes[Axis::MainShaft]);
     let tf = profile.duration_s();
     let l0 = profile.at(0.0).l1_m;
     let reel_scale = AxisScale::of(Axis::Reel, &reel_caps, l0);
@@ -285,7 +285,7 @@ pub fn plan(
     let shaft_scale = AxisScale::of(Axis::MainShaft, &shaft_caps, 0.0);
     let shaft = shaft_motion(cfg, tf);
     let shaft_n = |t: f64| shaft_scale.steps(shaft.angle_rad(t));
-    let reel_start = start_clock + ((shaft.ramp_s + cfg.settle_s) * hz) as u64;
+    let reel_start = start_clock + McuHz(hz).ticks(shaft.ramp_s + cfg.settle_s);
     let report = StreamReport {
         shaft: segments(&step_times(shaft_n, shaft.duration_s(), STEP_DT_S), start_clock, hz),
         reel: segments(&step_times(reel_n, tf, STEP_DT_S), reel_start, hz),
@@ -316,9 +316,13 @@ pub const HOST_STALL_BUDGET_S: f64 = 0.2;
 /// The least time full MCU queues cover on `report`'s plans [s].
 pub fn queue_cover_s(report: &StreamReport, info: &McuInfo) -> f64 {
     let hz = f64::from(info.clock_hz);
-    let shaft = AxisStream::new(Axis::MainShaft, &report.shaft, info.axes[1].queue_capacity);
-    let reel = AxisStream::new(Axis::Reel, &report.reel, info.axes[0].queue_capacity);
-    shaft.queue_cover_ticks().min(reel.queue_cover_ticks()) / hz
+    let shaft = AxisStream::new(
+        Axis::MainShaft,
+        &report.shaft,
+        info.axes[Axis::MainShaft].queue_capacity,
+    );
+    let reel = AxisStream::new(Axis::Reel, &report.reel, info.axes[Axis::Reel].queue_capacity);
+    McuHz(hz).secs(shaft.queue_cover_ticks().min(reel.queue_cover_ticks()))
 }
 
 /// The shaft motion for `cfg` around a transit of `tf_s`.

@@ -76,7 +76,7 @@ pub fn step_times_from(n: impl Fn(f64) -> f64, duration_s: f64, dt_s: f64, mut p
 pub fn segments(times: &[(f64, i8)], start_clock: u64, clock_hz: f64) -> StepPlan {
     let ticks: Vec<u64> = times
         .iter()
-        .map(|&(t, _)| start_clock + (t * clock_hz).round() as u64)
+        .map(|&(t, _)| start_clock + crate::clock::McuHz(clock_hz).ticks(t))
         .collect();
     let mut ideal = Vec::with_capacity(times.len());
     let mut pos = 0i64;

@@ -16,7 +16,7 @@ pub mod transcription;
 
 pub use output::{write_profile_csv, PlanReport, TerminalState, PROFILE_HEADER};
 pub use problem::orbit_equivalent_scales;
-pub use replan::{replan, replan_rti, Spliced};
+pub use replan::{replan, Solve, Spliced};
 
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};

@@ -98,14 +98,10 @@ impl TerminalState {
     /// From a trajectory, just before the stop (for a rest-to-rest plan, the same as after).
     pub fn from_trajectory(traj: &Trajectory) -> Self {
         let s = &traj.before_stop;
-        Self {
-            theta1_rad: s.q[0],
-            theta2_rad: s.q[1],
-            theta1dot_radps: s.qd[0],
-            theta2dot_radps: s.qd[1],
-            l1_m: s.q[2],
-            l1dot_mps: s.qd[2],
-        }
+        // The simulator's state is q = [th1, th2, L1], qd = their rates; a node's order differs.
+        Self::from_node(&super::transcription::X::from([
+            s.q[0], s.q[1], s.qd[0], s.qd[1], s.q[2], s.qd[2],
+        ]))
     }
 }
 

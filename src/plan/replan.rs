@@ -18,6 +18,19 @@ use crate::profile::Profile;
 /// end the distance left vanishes but the controls do not.
 const MIN_DISTANCE_M: f64 = 0.01;
 
+/// How far a re-plan solves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Solve {
+    /// To convergence ([`sqp::solve`]).
+    Converged,
+    /// One SQP iteration ([`sqp::iterate_once`], real-time iteration): the
+    /// closed loop's re-solve. Warm-started from the last re-plan, successive
+    /// calls converge as a full solve would while each fits a frame. The
+    /// result's terminal residual is not zero until they have; the caller
+    /// checks limits and tension.
+    OneIteration,
+}
+
 /// Plans the remaining `req.tf_s` seconds from state `x0` on `intervals`
 /// intervals. `warm`, the plan being executed and how far into it `x0` is
 /// [s], gives the starting controls (its L1ddot at the new nodes); without
@@ -25,42 +38,16 @@ const MIN_DISTANCE_M: f64 = 0.01;
 pub fn replan(
     model: &Model,
     req: &PlanRequest,
-    x0: [f64; 6],
-    intervals: usize,
+    (x0, intervals): ([f64; 6], usize),
     warm: Option<(&dyn Profile, f64)>,
-) -> Result<Plan, PlanError> {
-    replan_with(model, req, x0, intervals, warm, sqp::solve)
-}
-
-/// As [`replan`], with one SQP iteration instead of a converged solve: the
-/// closed loop's re-solve ([`sqp::iterate_once`], real-time iteration).
-/// Warm-started from the last re-plan, successive calls converge as a full
-/// solve would while each fits a frame. The result's terminal residual is
-/// not zero until they have; the caller checks limits and tension.
-pub fn replan_rti(
-    model: &Model,
-    req: &PlanRequest,
-    x0: [f64; 6],
-    intervals: usize,
-    warm: Option<(&dyn Profile, f64)>,
-) -> Result<Plan, PlanError> {
-    replan_with(model, req, x0, intervals, warm, sqp::iterate_once)
-}
-
-/// A solver of one grid from starting controls.
-type GridSolve = fn(&Problem<'_>, DVector<f64>) -> Result<sqp::GridSolution, PlanError>;
-
-fn replan_with(
-    model: &Model,
-    req: &PlanRequest,
-    x0: [f64; 6],
-    intervals: usize,
-    warm: Option<(&dyn Profile, f64)>,
-    solve: GridSolve,
+    how: Solve,
 ) -> Result<Plan, PlanError> {
     let start = crate::clock::Stopwatch::start();
     let (problem, p0) = setup(model, req, x0, intervals, warm)?;
-    let sol = solve(&problem, p0)?;
+    let sol = match how {
+        Solve::Converged => sqp::solve(&problem, p0)?,
+        Solve::OneIteration => sqp::iterate_once(&problem, p0)?,
+    };
     Ok(finish(problem, sol, start))
 }
 

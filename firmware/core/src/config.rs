@@ -2,7 +2,7 @@
 //! [`FirmwareConfig`] from its own documented constants, and `Identify`
 //! reports exactly this.
 
-use firmware_protocol::message::{AxisCaps, AXES};
+use firmware_protocol::message::{AxisCaps, PerAxis};
 
 /// Largest `queue_capacity` of an axis [segments] (static storage per axis).
 pub const MAX_QUEUE: usize = 128;
@@ -25,7 +25,7 @@ pub struct FirmwareConfig {
     /// Data frames buffered from the host, 1..=[`MAX_RECEIVE_WINDOW`]: the host's send window.
     pub receive_window: u8,
     /// Axes: reel, main shaft, slider; `queue_capacity` at most [`MAX_QUEUE`].
-    pub axes: [AxisCaps; AXES],
+    pub axes: PerAxis<AxisCaps>,
     /// Watchdog in ticks when it is not `heartbeat_timeout_ms` of this clock
     /// (the simulator's fast mode keeps the watchdog in wall time).
     pub watchdog_ticks: Option<u64>,
@@ -64,7 +64,7 @@ impl FirmwareConfig {
             heartbeat_timeout_ms: 250,
             firmware_version: 2,
             receive_window: 16,
-            axes: [reel, shaft, slider],
+            axes: PerAxis([reel, shaft, slider]),
             watchdog_ticks: None,
         }
     }

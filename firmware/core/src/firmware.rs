@@ -3,7 +3,7 @@
 
 use firmware_protocol::frame::{encode_reset, Decoder, Frame};
 use firmware_protocol::link::{Link, Received};
-use firmware_protocol::message::{self, Action, Axis as AxisId, FaultFlags, McuMessage, ShutdownReason, AXES};
+use firmware_protocol::message::{self, Action, Axis as AxisId, FaultFlags, McuMessage, PerAxis, ShutdownReason, AXES};
 use firmware_protocol::{HOST_RECEIVE_WINDOW, MAX_FRAME};
 
 use crate::actions::{Actions, Scheduled};
@@ -102,7 +102,7 @@ impl Firmware {
             tx: heapless::Deque::new(),
             in_session: false,
             identified: false,
-            axes: cfg.axes.map(|c| Axis::new(c, cfg.clock_hz)),
+            axes: cfg.axes.0.map(|c| Axis::new(c, cfg.clock_hz)),
             actions: Actions::default(),
             shutdown: Some(ShutdownReason::Reset),
             last_host_frame: now,
@@ -135,7 +135,7 @@ impl Firmware {
 
     /// Executed position of an axis [steps].
     pub fn position(&self, axis: AxisId) -> i32 {
-        self.axes[axis as usize].position()
+        self.axes[axis.index()].position()
     }
 
     /// MCU clock of the last intact host frame.
@@ -319,8 +319,8 @@ impl Firmware {
         }
         McuMessage::Telemetry {
             clock,
-            position: core::array::from_fn(|i| self.axes[i].position()),
-            queue_depth: core::array::from_fn(|i| self.axes[i].queue_depth()),
+            position: PerAxis(core::array::from_fn(|i| self.axes[i].position())),
+            queue_depth: PerAxis(core::array::from_fn(|i| self.axes[i].queue_depth())),
             faults,
             limit_switches: self.limit_switches,
             clamp_hold: self.clamp_hold,
@@ -333,7 +333,7 @@ impl Firmware {
 
     fn present_mask(&self) -> u8 {
         (0..AXES)
-            .filter(|&i| self.cfg.axes[i].present)
+            .filter(|&i| self.cfg.axes.0[i].present)
             .fold(0, |m, i| m | 1 << i)
     }
 

@@ -157,7 +157,7 @@ impl Rig {
 
 fn config() -> FirmwareConfig {
     let mut cfg = FirmwareConfig::paper_rig();
-    cfg.axes[0].queue_capacity = 16;
+    cfg.axes[Axis::Reel].queue_capacity = 16;
     cfg
 }
 
@@ -349,7 +349,7 @@ fn telemetry_lies_on_a_fixed_grid_with_positions_at_the_sample_clock() {
         .inbox
         .iter()
         .filter_map(|m| match m {
-            McuMessage::Telemetry { clock, position, .. } => Some((*clock, position[0])),
+            McuMessage::Telemetry { clock, position, .. } => Some((*clock, position[Axis::Reel])),
             _ => None,
         })
         .collect();

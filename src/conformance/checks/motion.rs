@@ -1,6 +1,6 @@
 //! Motion: step-exact execution, the telemetry grid, timed actions, the fail-safes of segments.
 
-use firmware_protocol::message::{Action, Axis, HostMessage, McuMessage, ShutdownReason};
+use firmware_protocol::message::{Action, Axis, HostMessage, McuMessage, PerAxis, ShutdownReason};
 
 use super::*;
 use crate::conformance::probe::{Identity, Probe};
@@ -20,7 +20,7 @@ pub(super) fn step_times(base: u64, segs: &[(bool, u32, u16, i32)]) -> Vec<(u64,
     out
 }
 
-pub(super) fn telemetry(m: &McuMessage) -> Option<(u64, [i32; 3], [u16; 3], bool)> {
+pub(super) fn telemetry(m: &McuMessage) -> Option<(u64, PerAxis<i32>, PerAxis<u16>, bool)> {
     match *m {
         McuMessage::Telemetry {
             clock,
@@ -43,7 +43,7 @@ pub(super) fn stepping(p: &mut Probe) -> Result<Done, String> {
         (false, us(500.0), 60, us(3.0) as i32),
     ];
     let start_pos = match p.inbox.iter().find_map(|m| telemetry(&m.1)) {
-        Some(t) => t.1[0],
+        Some(t) => t.1[Axis::Reel],
         None => 0,
     };
     let base = p.mcu_clock()? + ms(&id, 50.0);
@@ -65,12 +65,12 @@ pub(super) fn stepping(p: &mut Probe) -> Result<Done, String> {
         }
         while let Some(i) = p.inbox.iter().position(|m| telemetry(&m.1).is_some()) {
             let (clock, position, ..) = p.inbox.remove(i).and_then(|m| telemetry(&m.1)).expect("telemetry");
-            let o = *origin.get_or_insert(if clock < base { position[0] } else { start_pos });
+            let o = *origin.get_or_insert(if clock < base { position[Axis::Reel] } else { start_pos });
             let expected = want.iter().take_while(|w| w.0 <= clock).last().map_or(0, |w| w.1);
-            ensure(position[0] - o == expected, || {
+            ensure(position[Axis::Reel] - o == expected, || {
                 format!(
                     "at MCU clock {clock} the reel is at {} steps, the segments say {expected}",
-                    position[0] - o
+                    position[Axis::Reel] - o
                 )
             })?;
             compared += 1;
@@ -171,12 +171,12 @@ pub(super) fn timed_actions(p: &mut Probe) -> Result<Done, String> {
 
 pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
     let id = ready(p)?;
-    let reel = id.axes[0];
+    let reel = id.axes[Axis::Reel];
     let min_iv = u64::from(id.clock_hz).div_ceil(u64::from(reel.max_step_rate_hz.max(1))) as u32;
     let cases = fail_safe_cases();
     let mut done = Vec::new();
     for (name, want, msgs) in cases {
-        if want == ShutdownReason::AxisAbsent && id.axes[2].present {
+        if want == ShutdownReason::AxisAbsent && id.axes[Axis::Slider].present {
             continue;
         }
         ready(p)?;
@@ -194,7 +194,7 @@ pub(super) fn fail_safes(p: &mut Probe) -> Result<Done, String> {
 
 /// A segment at exactly `max_step_rate_hz` (interval `min_iv`) runs without a shutdown.
 fn exact_rate_allowed(p: &mut Probe, id: &Identity, min_iv: u32) -> Result<(), String> {
-    let reel = id.axes[0];
+    let reel = id.axes[Axis::Reel];
     ready(p)?;
     let c = p.mcu_clock()?;
     p.send(reset_clock(Axis::Reel, c + lead(id)))?;
@@ -235,7 +235,7 @@ fn fail_safe_cases() -> [Case; 9] {
             ]
         }),
         ("position limit", ShutdownReason::PositionLimit, |id, c, _| {
-            let n = (id.axes[0].max_position.min(60_000) + 1) as u16;
+            let n = (id.axes[Axis::Reel].max_position.min(60_000) + 1) as u16;
             vec![
                 reset_clock(Axis::Reel, c + ms(id, 500.0)),
                 step(Axis::Reel, true, ms(id, 1.0) as u32, n, 0, false),
@@ -260,7 +260,7 @@ fn fail_safe_cases() -> [Case; 9] {
         }),
         ("queue overflow", ShutdownReason::QueueOverflow, |id, c, _| {
             let mut v = vec![reset_clock(Axis::Reel, c + ms(id, 5_000.0))];
-            let n = usize::from(id.axes[0].queue_capacity) + 1;
+            let n = usize::from(id.axes[Axis::Reel].queue_capacity) + 1;
             v.extend((0..n).map(|_| step(Axis::Reel, true, ms(id, 1.0) as u32, 1, 0, true)));
             v
         }),

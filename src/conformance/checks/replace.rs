@@ -12,14 +12,14 @@ pub(super) fn replace(p: &mut Probe) -> Result<Done, String> {
     let id = ready(p)?;
     let tick = ms(&id, 1.0);
     let start = match p.inbox.iter().rev().find_map(|m| telemetry(&m.1)) {
-        Some(t) => t.1[0],
+        Some(t) => t.1[Axis::Reel],
         None => {
             p.send(HostMessage::ConfigureTelemetry {
                 period_ticks: ms(&id, 5.0) as u32,
             })?;
             let m = p.expect("telemetry", 1.0, |m| telemetry(m).is_some())?;
             p.send(HostMessage::ConfigureTelemetry { period_ticks: 0 })?;
-            telemetry(&m).map_or(0, |t| t.1[0])
+            telemetry(&m).map_or(0, |t| t.1[Axis::Reel])
         }
     };
     let base = p.mcu_clock()? + ms(&id, 60.0);
@@ -72,7 +72,7 @@ pub(super) fn replace(p: &mut Probe) -> Result<Done, String> {
     })?;
     let m = p.expect("telemetry", 1.0, |m| telemetry(m).is_some())?;
     p.send(HostMessage::ConfigureTelemetry { period_ticks: 0 })?;
-    let at = telemetry(&m).map_or(i32::MIN, |t| t.1[0]);
+    let at = telemetry(&m).map_or(i32::MIN, |t| t.1[Axis::Reel]);
     ensure(at == start + 90, || {
         format!(
             "the reel ended at {} steps, expected {} (120 kept, 30 back)",

@@ -1,7 +1,7 @@
 //! Stopping: the watchdog, the e-stop and its clearing, refusals.
 
 use firmware_protocol::message::{
-    Action, Axis, HostMessage, McuMessage, RefuseReason, ShutdownReason, UNPARSED_COMMAND,
+    Action, Axis, HostMessage, McuMessage, PerAxis, RefuseReason, ShutdownReason, UNPARSED_COMMAND,
 };
 
 use super::*;
@@ -49,9 +49,10 @@ pub(super) fn watchdog(p: &mut Probe) -> Result<Done, String> {
         .filter_map(|m| telemetry(&m.1))
         .filter(|t| t.0 > shut_at)
         .collect();
-    ensure(after.windows(2).all(|w| w[0].1 == w[1].1 && w[1].2 == [0; 3]), || {
-        "the shaft moved on after the watchdog".into()
-    })?;
+    ensure(
+        after.windows(2).all(|w| w[0].1 == w[1].1 && w[1].2 == PerAxis([0; 3])),
+        || "the shaft moved on after the watchdog".into(),
+    )?;
     pass(format!(
         "shutdown {:.3} ms after the last host frame (watchdog {} ms); motion stopped",
         (err + wd) as f64 * 1e3 / f64::from(id.clock_hz),

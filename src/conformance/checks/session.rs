@@ -113,7 +113,7 @@ pub(super) fn host_restart(p: &mut Probe) -> Result<Done, String> {
         .inbox
         .iter()
         .filter_map(|m| telemetry(&m.1))
-        .map(|t| t.1[0])
+        .map(|t| t.1[Axis::Reel])
         .collect::<Vec<_>>();
     ensure(
         moved.last().zip(moved.first()).is_some_and(|(b, a)| b - a >= 40),

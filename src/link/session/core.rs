@@ -13,7 +13,7 @@
 
 use std::collections::VecDeque;
 
-use firmware_protocol::message::{Action, Axis, AxisCaps, HostMessage, McuMessage, RefuseReason, AXES};
+use firmware_protocol::message::{Action, Axis, AxisCaps, HostMessage, McuMessage, PerAxis, RefuseReason};
 
 use super::replace::{replaced_plan, InFlight, MIN_CUT_AHEAD_S};
 use super::{refused, shutdown, Release, Replacement, StreamConfig, StreamEnd, StreamEvent, StreamReport, StreamStats};
@@ -77,7 +77,7 @@ pub struct Outbox {
 pub struct StreamCore {
     cfg: StreamConfig,
     hz: McuHz,
-    axes: [AxisCaps; AXES],
+    axes: PerAxis<AxisCaps>,
     report: StreamReport,
     state: StreamState,
     shaft: AxisStream,
@@ -109,7 +109,7 @@ impl StreamCore {
     /// Places `report` (planned with start clock 0) on the MCU clock, `lead_s`
     /// after `now`, and queues what goes out before anything moves: clamp
     /// hold, telemetry, drivers on, both step clocks, the timed release.
-    pub fn start(mut report: StreamReport, cfg: &StreamConfig, axes: [AxisCaps; AXES], now: Tick) -> (Self, Outbox) {
+    pub fn start(mut report: StreamReport, cfg: &StreamConfig, axes: PerAxis<AxisCaps>, now: Tick) -> (Self, Outbox) {
         let hz = McuHz::of(report.clock_hz);
         let start_clock = (now.mcu + hz.ticks_f(cfg.lead_s)).round().max(0.0) as u64;
         report.shift(start_clock);
@@ -403,10 +403,10 @@ impl StreamCore {
                 ..
             } => {
                 if clock < self.report.reel.start_clock {
-                    let reel = position[Axis::Reel as usize];
+                    let reel = position[Axis::Reel];
                     self.reel_origin.get_or_insert((self.report.reel_origin_l1_m, reel));
                 }
-                self.shaft_log.push_back((clock, position[Axis::MainShaft as usize]));
+                self.shaft_log.push_back((clock, position[Axis::MainShaft]));
                 while self.shaft_log.len() > SHAFT_LOG {
                     self.shaft_log.pop_front();
                 }
@@ -484,8 +484,8 @@ impl StreamCore {
 }
 
 /// The capabilities of `axis`.
-fn caps(axes: &[AxisCaps; AXES], axis: Axis) -> &AxisCaps {
-    &axes[axis as usize]
+fn caps(axes: &PerAxis<AxisCaps>, axis: Axis) -> &AxisCaps {
+    &axes[axis]
 }
 
 /// MCU ticks per host second: the fit's, or the declared rate before one.

@@ -3,7 +3,9 @@
 //! ideal positions, the clamp release at its clock), and every tick is a
 //! value, so each test is deterministic.
 
-use firmware_protocol::message::{Action, Axis, AxisCaps, HostMessage, McuMessage, RefuseReason, ShutdownReason};
+use firmware_protocol::message::{
+    Action, Axis, AxisCaps, HostMessage, McuMessage, PerAxis, RefuseReason, ShutdownReason,
+};
 
 use super::*;
 use crate::link::session::{plan, McuInfo};
@@ -30,7 +32,7 @@ fn info() -> McuInfo {
         clock_hz: 1_000_000,
         receive_window: 8,
         heartbeat_timeout_ms: 250,
-        axes: [reel, shaft, AxisCaps { present: false, ..reel }],
+        axes: PerAxis([reel, shaft, AxisCaps { present: false, ..reel }]),
         firmware_version: 2,
         shutdown_at_connect: None,
     }
@@ -142,8 +144,8 @@ impl Bench {
         let shaft = (f64::from(pos(&r.shaft)) * self.shaft_scale) as i32;
         McuMessage::Telemetry {
             clock,
-            position: [pos(&r.reel), shaft, 0],
-            queue_depth: [0; 3],
+            position: PerAxis([pos(&r.reel), shaft, 0]),
+            queue_depth: PerAxis([0; 3]),
             faults: 0,
             limit_switches: 0,
             clamp_hold: !self.released,

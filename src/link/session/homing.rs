@@ -10,6 +10,7 @@ use std::time::Duration;
 use firmware_protocol::message::{Action, Axis, Direction, HostMessage, McuMessage};
 
 use super::{refused, shutdown, Rig};
+use crate::clock::McuHz;
 use crate::link::axes::{AxisStream, STEP_DT_S};
 use crate::link::steps::{segments, step_times};
 use crate::link::{LinkError, MotionLink};
@@ -102,20 +103,21 @@ impl<L: MotionLink> Rig<L> {
             sign * x
         };
         self.hold().await?;
-        let start = (self.mcu_now() + 0.05 * hz) as u64;
+        let mcu = McuHz(hz);
+        let start = (self.mcu_now() + mcu.ticks_f(0.05)).round() as u64;
         let plan = segments(&step_times(n, total, STEP_DT_S), start, hz);
-        let mut stream = AxisStream::new(axis, &plan, self.info.axes[axis as usize].queue_capacity);
+        let mut stream = AxisStream::new(axis, &plan, self.info.axes[axis].queue_capacity);
         self.link
             .send(HostMessage::ResetStepClock { axis, clock: start })
             .await?;
         let end = plan.ideal.last().map_or(start, |s| s.0) as f64;
         while !stream.done() {
-            for msg in stream.due(self.mcu_now(), 0.5 * hz, 0.02 * hz) {
+            for msg in stream.due(self.mcu_now(), mcu.ticks_f(0.5), mcu.ticks_f(0.02)) {
                 self.link.send(msg).await?;
             }
-            self.wait_mcu(self.mcu_now() + 0.02 * hz, |_| false).await?;
+            self.wait_mcu(self.mcu_now() + mcu.ticks_f(0.02), |_| false).await?;
         }
-        self.wait_mcu(end + 0.02 * hz, |_| false).await?;
+        self.wait_mcu(end + mcu.ticks_f(0.02), |_| false).await?;
         Ok(())
     }
 

@@ -75,7 +75,7 @@ pub(super) fn replaced_plan(
     let tf = f.profile.duration_s();
     let n = |t: f64| scale.steps(f.profile.at(t.clamp(0.0, tf)).l1_m);
     let from = i64::from(position) - i64::from(p0);
-    let lag_s = (f.cut_clock as f64 - last_step_clock as f64) / hz;
+    let lag_s = crate::clock::McuHz(hz).secs(f.cut_clock as f64 - last_step_clock as f64);
     // The kept position may be a step off the new profile at the cut (the
     // executed steps follow the old one within a step): that first step then
     // comes at once, and no step may follow the one before it faster than the

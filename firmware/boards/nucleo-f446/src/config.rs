@@ -24,7 +24,7 @@
 //! | PA2 / PA3 | — | — | USART2 TX / RX to the ST-LINK: `/dev/ttyACM0` on the host |
 
 use firmware_core::FirmwareConfig;
-use firmware_protocol::message::AxisCaps;
+use firmware_protocol::message::{Axis, AxisCaps};
 
 /// UART speed of the link to the host (8N1): exact from the 45 MHz APB1 clock.
 pub const BAUD: u32 = 250_000;
@@ -58,14 +58,14 @@ pub fn firmware() -> FirmwareConfig {
         min_position: -20_000,
         max_position: 20_000,
     };
-    cfg.axes[0] = reel;
+    cfg.axes[Axis::Reel] = reel;
     // 200-step motor, 1/16 microstepping, a 10:1 belt to the table: 32000 steps per revolution.
-    cfg.axes[1] = AxisCaps {
+    cfg.axes[Axis::MainShaft] = AxisCaps {
         steps_per_unit: 32_000.0,
         min_position: i32::MIN,
         max_position: i32::MAX,
         ..reel
     };
-    cfg.axes[2].present = false;
+    cfg.axes[Axis::Slider].present = false;
     cfg
 }
