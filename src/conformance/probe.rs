@@ -6,53 +6,15 @@ use std::time::Duration;
 
 use firmware_protocol::frame::{encode, encode_reset, Decoder, Frame};
 use firmware_protocol::link::{Link, Received};
-use firmware_protocol::message::{self, AxisCaps, HostMessage, McuMessage, PerAxis, ShutdownReason};
+use firmware_protocol::message::{self, HostMessage, McuMessage};
 use firmware_protocol::{MAX_FRAME, PROTOCOL_VERSION};
+
+use crate::link::session::McuInfo;
 
 use super::Transport;
 
-/// What `Identify` said.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Identity {
-    /// MCU clock [Hz].
-    pub clock_hz: u32,
-    /// Its receive window [frames].
-    pub receive_window: u8,
-    /// Its watchdog [ms].
-    pub heartbeat_timeout_ms: u16,
-    /// Shut down at connect, and why.
-    pub shutdown: Option<ShutdownReason>,
-    /// General-purpose outputs.
-    pub outputs: u8,
-    /// Axes.
-    pub axes: PerAxis<AxisCaps>,
-}
-
-impl Identity {
-    /// The handshake's fields of an `Identify` reply.
-    pub fn of(m: &McuMessage) -> Option<Self> {
-        let &McuMessage::Identify {
-            clock_hz,
-            receive_window,
-            heartbeat_timeout_ms,
-            shutdown,
-            outputs,
-            axes,
-            ..
-        } = m
-        else {
-            return None;
-        };
-        Some(Self {
-            clock_hz,
-            receive_window,
-            heartbeat_timeout_ms,
-            shutdown,
-            outputs,
-            axes,
-        })
-    }
-}
+/// What the MCU reported in the handshake: the session's [`McuInfo`].
+pub type Identity = McuInfo;
 
 /// The suite's host on one transport.
 pub struct Probe<'t> {
@@ -162,7 +124,7 @@ impl<'t> Probe<'t> {
             protocol_version: PROTOCOL_VERSION,
         })?;
         let reply = self.expect("Identify", 1.0, |m| matches!(m, McuMessage::Identify { .. }))?;
-        let id = Identity::of(&reply).ok_or("the reply to Identify is not an Identify")?;
+        let id = McuInfo::of(&reply).ok_or("the reply to Identify is not an Identify")?;
         self.link.set_peer_window(id.receive_window);
         self.id = Some(id);
         Ok(id)

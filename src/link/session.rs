@@ -43,6 +43,35 @@ pub struct McuInfo {
     pub firmware_version: u16,
     /// Why it was shut down when the host connected (`Reset` after boot).
     pub shutdown_at_connect: Option<ShutdownReason>,
+    /// General-purpose outputs.
+    pub outputs: u8,
+}
+
+impl McuInfo {
+    /// The handshake's fields of an `Identify` reply; `None` for any other message.
+    pub fn of(m: &McuMessage) -> Option<Self> {
+        match *m {
+            McuMessage::Identify {
+                clock_hz,
+                receive_window,
+                heartbeat_timeout_ms,
+                axes,
+                firmware_version,
+                shutdown,
+                outputs,
+                ..
+            } => Some(Self {
+                clock_hz,
+                receive_window,
+                heartbeat_timeout_ms,
+                axes,
+                firmware_version,
+                shutdown_at_connect: shutdown,
+                outputs,
+            }),
+            _ => None,
+        }
+    }
 }
 
 /// How to run a transit on the rig.
@@ -149,28 +178,11 @@ impl<L: MotionLink> Rig<L> {
         })
         .await?;
         let info = loop {
-            match recv_timeout(&mut link, Duration::from_secs(2), "the MCU's Identify")
-                .await?
-                .0
-            {
-                McuMessage::Identify {
-                    clock_hz,
-                    receive_window,
-                    heartbeat_timeout_ms,
-                    axes,
-                    firmware_version,
-                    shutdown,
-                    ..
-                } => {
-                    break McuInfo {
-                        clock_hz,
-                        receive_window,
-                        heartbeat_timeout_ms,
-                        axes,
-                        firmware_version,
-                        shutdown_at_connect: shutdown,
-                    };
-                }
+            let (m, _) = recv_timeout(&mut link, Duration::from_secs(2), "the MCU's Identify").await?;
+            if let Some(info) = McuInfo::of(&m) {
+                break info;
+            }
+            match m {
                 McuMessage::Refused {
                     reason: RefuseReason::VersionMismatch,
                     ..

@@ -15,11 +15,11 @@ pub(super) fn handshake(p: &mut Probe) -> Result<Done, String> {
     p.keepalive = true;
     let no_session = p.frames[seen..].iter().any(|f| f.1.reset && f.1.ack == 0);
     let id = p.connect()?;
-    let fresh = id.shutdown == Some(ShutdownReason::Reset);
+    let fresh = id.shutdown_at_connect == Some(ShutdownReason::Reset);
     p.send(HostMessage::ClearShutdown)?;
     let again = p.connect()?;
-    ensure(again.shutdown.is_none(), || {
-        format!("still shut down after ClearShutdown: {:?}", again.shutdown)
+    ensure(again.shutdown_at_connect.is_none(), || {
+        format!("still shut down after ClearShutdown: {:?}", again.shutdown_at_connect)
     })?;
     ensure(id.clock_hz > 0 && id.receive_window >= 1, || {
         format!("odd Identify {id:?}")
@@ -95,10 +95,10 @@ pub(super) fn host_restart(p: &mut Probe) -> Result<Done, String> {
     let old_seq = p.link.next_seq();
     // A new host: its link starts at seq 0 against an MCU that expects `old_seq`.
     let again = p.connect()?;
-    ensure(again.shutdown == Some(ShutdownReason::SessionReset), || {
+    ensure(again.shutdown_at_connect == Some(ShutdownReason::SessionReset), || {
         format!(
             "a restart during motion left the MCU in {:?}, expected SessionReset",
-            again.shutdown
+            again.shutdown_at_connect
         )
     })?;
     ready(p)?;

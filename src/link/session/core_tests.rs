@@ -35,6 +35,7 @@ fn info() -> McuInfo {
         axes: PerAxis([reel, shaft, AxisCaps { present: false, ..reel }]),
         firmware_version: 2,
         shutdown_at_connect: None,
+        outputs: 0,
     }
 }
 
