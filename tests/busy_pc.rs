@@ -191,10 +191,12 @@ fn three_fast_dry_runs_side_by_side_complete_and_the_same_inputs_record_the_same
 fn a_200_ms_stall_of_the_host_process_mid_transit_is_bridged_by_the_queued_motion() {
     let _one = one_at_a_time();
     let tmp = tempfile::tempdir().expect("tmp");
-    let child = dry_run(tmp.path(), "stall", &[]).spawn().expect("spawn");
+    let mut cmd = dry_run(tmp.path(), "stall", &[]);
+    let mut child = common::logging_phases(&mut cmd).spawn().expect("spawn");
+    let stderr = common::Stderr::of(&mut child);
     let pid = child.id().to_string();
-    // Connect ~1 s, spin-up 2 s, settle 1 s, lead 0.5 s: 5.5 s is inside the transit.
-    std::thread::sleep(std::time::Duration::from_secs_f64(5.5));
+    // The stall comes inside the transit.
+    stderr.wait_for("phase=Transit", std::time::Duration::from_secs(60));
     let signal = |s: &str| {
         let ok = Command::new("kill").args([s, &pid]).status().expect("kill");
         assert!(ok.success(), "kill {s}");

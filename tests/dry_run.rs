@@ -335,14 +335,15 @@ fn dropped_camera_frames_are_flagged_and_the_run_completes() {
 fn sigint_is_a_controlled_stop() {
     let _one = serial();
     let tmp = tempfile::tempdir().expect("tmp");
-    let child = Command::new(env!("CARGO_BIN_EXE_tetherlab"))
-        .args(dry_run_args(tmp.path(), 0.5, &[]))
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_tetherlab"));
+    cmd.args(dry_run_args(tmp.path(), 0.5, &[]))
         .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("starts");
-    // Into the transit (it starts about 4 s after launch, verification included).
-    std::thread::sleep(Duration::from_secs(6));
+        .stderr(std::process::Stdio::piped());
+    let mut child = common::logging_phases(&mut cmd).spawn().expect("starts");
+    let stderr = common::Stderr::of(&mut child);
+    // Into the transit, the reel a third of its way (12800 steps in all).
+    stderr.wait_for("phase=Transit", Duration::from_secs(60));
+    common::wait_for_reel(&tmp.path().join("runs"), 4_000, Duration::from_secs(10));
     let kill = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()

@@ -135,16 +135,17 @@ fn ctrl_c_while_homing_halts_and_ends_the_run_before_the_table_turns() {
     let cfg = config(tmp.path(), 0.70, 0.60);
     let profile = common::descent(tmp.path(), 3.6);
     // Real time: the slider's homing takes about 6 s (0.12 m at 2 cm/s).
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_tetherlab"))
-        .args(["dry-run", "--config", cfg.to_str().expect("utf-8")])
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_tetherlab"));
+    cmd.args(["dry-run", "--config", cfg.to_str().expect("utf-8")])
         .args(["--profile", profile.to_str().expect("utf-8")])
         .args(["--runs-dir", tmp.path().join("runs").to_str().expect("utf-8")])
         .args(["--name", "interrupted"])
         .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("spawn");
-    std::thread::sleep(std::time::Duration::from_secs(4));
+        .stderr(std::process::Stdio::piped());
+    let mut child = common::logging_phases(&mut cmd).spawn().expect("spawn");
+    let stderr = common::Stderr::of(&mut child);
+    // Placing has started (phase Slider): the slider's homing runs for seconds.
+    stderr.wait_for("phase=Slider", std::time::Duration::from_secs(30));
     let pid = child.id().to_string();
     assert!(std::process::Command::new("kill")
         .args(["-INT", &pid])
@@ -152,7 +153,7 @@ fn ctrl_c_while_homing_halts_and_ends_the_run_before_the_table_turns() {
         .expect("kill")
         .success());
     let o = child.wait_with_output().expect("wait");
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = stderr.all();
     assert!(!o.status.success(), "{err}");
     assert!(err.contains("while placing the rig"), "{err}");
     let runs = tmp.path().join("runs");

@@ -1,21 +1,24 @@
 //! The session logic against a test double of the MotionLink trait (no pty):
-//! the same code the serial device runs, with every message inspected.
+//! the same code the serial device runs, with every message inspected. On
+//! manual time: the double's MCU clock and the session's host clock are one
+//! `ManualClock`, moved on only by the session's pacer (`WallPacer::manual`:
+//! 2 ms per wake-up), so a test runs the same on a busy PC as on an idle one.
 
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
 
-use tetherlab::clock::{Clock, WallClock};
+use tetherlab::clock::{Clock, HostClock, ManualClock};
 
 use firmware_protocol::message::{Action, AxisCaps, HostMessage, McuMessage, PerAxis, RefuseReason, ShutdownReason};
+use tetherlab::link::pace::WallPacer;
 use tetherlab::link::session::{Rig, StreamConfig};
 use tetherlab::link::{LinkError, MotionLink};
 use tetherlab::profile::ConstantSpeed;
 
-/// An MCU double: a 1 MHz clock from the wall clock, answers Identify and
+/// An MCU double: a 1 MHz clock on the manual clock, answers Identify and
 /// GetClock, reports every scheduled action as run at its clock, and records
 /// everything the host sends.
 struct FakeMcu {
-    start: Instant,
+    manual: Arc<ManualClock>,
     host: Clock,
     sent: Arc<Mutex<Vec<(u64, HostMessage)>>>,
     replies: std::collections::VecDeque<McuMessage>,
@@ -29,9 +32,10 @@ struct FakeMcu {
 
 impl FakeMcu {
     fn new(sent: Arc<Mutex<Vec<(u64, HostMessage)>>>, caps: PerAxis<AxisCaps>) -> Self {
+        let manual = ManualClock::new();
         Self {
-            start: Instant::now(),
-            host: WallClock::shared(),
+            host: manual.clone(),
+            manual,
             sent,
             replies: Default::default(),
             caps,
@@ -44,7 +48,7 @@ impl FakeMcu {
 
 impl FakeMcu {
     fn clock(&self) -> u64 {
-        self.start.elapsed().as_micros() as u64
+        (self.manual.now_s() * 1e6).round() as u64
     }
 }
 
@@ -99,9 +103,16 @@ impl MotionLink for FakeMcu {
             if let Some(m) = self.replies.pop_front() {
                 return Ok((m, self.host.now_s()));
             }
-            tokio::time::sleep(std::time::Duration::from_millis(1)).await;
+            // Nothing sent yet: the session moves time on, not the double.
+            tokio::task::yield_now().await;
         }
     }
+}
+
+/// Connects to `mcu` on its manual clock.
+async fn connect(mcu: FakeMcu) -> Result<Rig<FakeMcu>, LinkError> {
+    let manual = mcu.manual.clone();
+    Rig::connect_paced(mcu, move |_, hz| Ok(Box::new(WallPacer::manual(manual, hz)))).await
 }
 
 fn caps(queue: u16, reel_max: i32) -> PerAxis<AxisCaps> {
@@ -138,7 +149,7 @@ fn quick() -> StreamConfig {
 async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
     let sent = Arc::new(Mutex::new(Vec::new()));
     let mcu = FakeMcu::new(sent.clone(), caps(64, 20_000));
-    let mut rig = Rig::connect(mcu).await.expect("handshake");
+    let mut rig = connect(mcu).await.expect("handshake");
     assert_eq!(rig.info.receive_window, 8);
     let profile = ConstantSpeed {
         l1_start_m: 0.04,
@@ -214,7 +225,7 @@ async fn stream_sends_every_segment_in_order_and_respects_the_queue_capacity() {
 async fn limits_are_checked_before_anything_moves() {
     let sent = Arc::new(Mutex::new(Vec::new()));
     let mcu = FakeMcu::new(sent.clone(), caps(64, 500));
-    let mut rig = Rig::connect(mcu).await.expect("handshake");
+    let mut rig = connect(mcu).await.expect("handshake");
     let profile = ConstantSpeed {
         l1_start_m: 0.04,
         l1_end_m: 0.36,
@@ -247,7 +258,7 @@ async fn a_release_more_than_1_ms_from_its_schedule_aborts_the_run() {
     for (late, aborts) in [(900, false), (1_100, true)] {
         let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(64, 20_000));
         mcu.release_late = late;
-        let mut rig = Rig::connect(mcu).await.expect("handshake");
+        let mut rig = connect(mcu).await.expect("handshake");
         let r = rig.stream(&profile, &quick()).await;
         match r {
             Err(LinkError::Fault(m)) if aborts => assert!(m.contains("clamp released 1.100 ms"), "{m}"),
@@ -261,7 +272,7 @@ async fn a_release_more_than_1_ms_from_its_schedule_aborts_the_run() {
 async fn a_refusal_names_the_refused_command_and_ends_the_stream() {
     let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(64, 20_000));
     mcu.refuse = Some((4, RefuseReason::ShutDown));
-    let mut rig = Rig::connect(mcu).await.expect("handshake");
+    let mut rig = connect(mcu).await.expect("handshake");
     let profile = ConstantSpeed {
         l1_start_m: 0.04,
         l1_end_m: 0.06,
@@ -286,7 +297,7 @@ async fn a_refusal_names_the_refused_command_and_ends_the_stream() {
 async fn an_mcu_refusing_the_protocol_version_is_reported() {
     let mut mcu = FakeMcu::new(Arc::new(Mutex::new(Vec::new())), caps(64, 20_000));
     mcu.refuse = Some((0, RefuseReason::VersionMismatch));
-    let Err(err) = Rig::connect(mcu).await else {
+    let Err(err) = connect(mcu).await else {
         panic!("connected to an MCU that refused the version")
     };
     assert!(err.to_string().contains("does not speak protocol version 2"), "{err}");
@@ -296,7 +307,7 @@ async fn an_mcu_refusing_the_protocol_version_is_reported() {
 async fn a_queue_too_short_to_bridge_a_200_ms_host_stall_is_refused_before_any_motion() {
     let sent = Arc::new(Mutex::new(Vec::new()));
     let mcu = FakeMcu::new(sent.clone(), caps(6, 20_000));
-    let mut rig = Rig::connect(mcu).await.expect("handshake");
+    let mut rig = connect(mcu).await.expect("handshake");
     let profile = ConstantSpeed {
         l1_start_m: 0.04,
         l1_end_m: 0.06,

@@ -14,7 +14,7 @@ use std::time::Duration;
 use firmware_protocol::message::HostMessage;
 
 use super::clock::ClockSync;
-use crate::clock::{Clock, ClockFit};
+use crate::clock::{Clock, ClockFit, ManualClock};
 use crate::lockstep::Lockstep;
 
 /// What a `Clock` reply meant to the pacer.
@@ -31,7 +31,7 @@ pub enum ClockReply {
 }
 
 /// A future the pacer hands out (the trait stays object-safe).
-pub type PaceFuture<'a> = Pin<Box<dyn Future<Output = bool> + Send + 'a>>;
+pub type PaceFuture<'a, T = bool> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
 
 /// Paces the host against the MCU clock.
 pub trait Pacer: Send + Sync + Debug {
@@ -41,8 +41,11 @@ pub trait Pacer: Send + Sync + Debug {
     fn fit(&self) -> Option<ClockFit>;
     /// Adds a clock-sync sample: `GetClock` sent at `sent_s`, its reply read at `received_s` [host s].
     fn add_sample(&mut self, sent_s: f64, received_s: f64, clock: u64);
-    /// How often the stream wakes.
-    fn tick(&self) -> Duration;
+    /// The stream's next wake-up (every 2 ms of wall time, 1 ms in a
+    /// lockstep; at once on manual time, which it moves on): how late it came [s].
+    fn wake(&mut self) -> PaceFuture<'_, f64>;
+    /// Waits `d` of host time (on manual time: moves it on by `d`).
+    fn pause(&mut self, d: Duration) -> PaceFuture<'_, ()>;
     /// Whether the host may act now (a lockstep acts once per horizon, where the MCU waits).
     fn may_act(&self) -> bool;
     /// What to send after acting at `host_s` (a `GetClock`, or nothing).
@@ -83,7 +86,9 @@ impl Drop for FreeRun {
 }
 
 /// A real MCU: act every 2 ms of wall time, and keep the clock fit fresh
-/// with a `GetClock` every 0.25 s, its reply handled when it comes.
+/// with a `GetClock` every 0.25 s, its reply handled when it comes. On
+/// [`WallPacer::manual`] time the same, with the host's time moved on by
+/// each wake-up instead of waited for (the session's tests).
 #[derive(Debug)]
 pub struct WallPacer {
     sync: ClockSync,
@@ -91,16 +96,69 @@ pub struct WallPacer {
     /// The clock-sync request out, sent at [host s].
     request: Option<f64>,
     last_sync_s: f64,
+    time: Time,
+}
+
+/// Where a pacer's wake-ups come from.
+#[derive(Debug)]
+enum Time {
+    /// A tokio interval of this period (made at the first wake-up).
+    Wall(Duration, Option<tokio::time::Interval>),
+    /// A manual clock, moved on by this much per wake-up.
+    Manual(Arc<ManualClock>, Duration),
 }
 
 impl WallPacer {
     /// Host time on `clock`; the MCU's declared rate `nominal_hz`.
     pub fn new(clock: Clock, nominal_hz: f64) -> Self {
+        Self::with_time(clock, nominal_hz, Time::Wall(Duration::from_millis(2), None))
+    }
+
+    /// On manual time: `clock` is moved on by 2 ms at each wake-up.
+    pub fn manual(clock: Arc<ManualClock>, nominal_hz: f64) -> Self {
+        let c: Clock = clock.clone();
+        Self::with_time(c, nominal_hz, Time::Manual(clock, Duration::from_millis(2)))
+    }
+
+    fn with_time(clock: Clock, nominal_hz: f64, time: Time) -> Self {
         Self {
             sync: ClockSync::new(nominal_hz, 32),
             clock,
             request: None,
             last_sync_s: f64::NEG_INFINITY,
+            time,
+        }
+    }
+}
+
+impl Time {
+    fn wake(&mut self) -> PaceFuture<'_, f64> {
+        match self {
+            Time::Wall(period, interval) => Box::pin(async move {
+                let i = interval.get_or_insert_with(|| {
+                    let mut i = tokio::time::interval(*period);
+                    i.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+                    i
+                });
+                i.tick().await.elapsed().as_secs_f64()
+            }),
+            Time::Manual(clock, step) => {
+                clock.advance_s(step.as_secs_f64());
+                Box::pin(async {
+                    tokio::task::yield_now().await;
+                    0.0
+                })
+            }
+        }
+    }
+
+    fn pause(&mut self, d: Duration) -> PaceFuture<'_, ()> {
+        match self {
+            Time::Wall(..) => Box::pin(tokio::time::sleep(d)),
+            Time::Manual(clock, _) => {
+                clock.advance_s(d.as_secs_f64());
+                Box::pin(tokio::task::yield_now())
+            }
         }
     }
 }
@@ -122,8 +180,12 @@ impl Pacer for WallPacer {
         self.last_sync_s = received_s;
     }
 
-    fn tick(&self) -> Duration {
-        Duration::from_millis(2)
+    fn wake(&mut self) -> PaceFuture<'_, f64> {
+        self.time.wake()
+    }
+
+    fn pause(&mut self, d: Duration) -> PaceFuture<'_, ()> {
+        self.time.pause(d)
     }
 
     fn may_act(&self) -> bool {
@@ -157,7 +219,11 @@ impl Pacer for WallPacer {
         Box::pin(std::future::ready(true))
     }
 
-    fn let_run(&self) {}
+    fn let_run(&self) {
+        if let Time::Manual(clock, step) = &self.time {
+            clock.advance_s(step.as_secs_f64());
+        }
+    }
 
     fn free_run(&self) -> FreeRun {
         FreeRun(None)
@@ -170,6 +236,7 @@ impl Pacer for WallPacer {
 #[derive(Debug)]
 pub struct LockstepPacer {
     lockstep: Arc<Lockstep>,
+    time: Time,
     /// A `GetClock` is out that grants the next horizon when it returns.
     step_pending: bool,
     /// The stream's end was sent at this horizon and waits for its confirmation.
@@ -181,6 +248,7 @@ impl LockstepPacer {
     pub fn new(lockstep: Arc<Lockstep>) -> Self {
         Self {
             lockstep,
+            time: Time::Wall(Duration::from_millis(1), None),
             step_pending: false,
             finishing: false,
         }
@@ -201,8 +269,12 @@ impl Pacer for LockstepPacer {
 
     fn add_sample(&mut self, _sent_s: f64, _received_s: f64, _clock: u64) {}
 
-    fn tick(&self) -> Duration {
-        Duration::from_millis(1)
+    fn wake(&mut self) -> PaceFuture<'_, f64> {
+        self.time.wake()
+    }
+
+    fn pause(&mut self, d: Duration) -> PaceFuture<'_, ()> {
+        self.time.pause(d)
     }
 
     fn may_act(&self) -> bool {

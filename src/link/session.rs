@@ -10,6 +10,8 @@ use firmware_protocol::PROTOCOL_VERSION;
 
 use super::axes::{check_limits, AxisStream, ShaftMotion, STEP_DT_S};
 pub use super::events::{Release, StreamEnd, StreamEvent, StreamStats, Telemetry};
+#[cfg(doc)]
+use super::pace::WallPacer;
 use super::pace::{pacer, Pacer};
 use super::scale::AxisScale;
 use super::steps::{segments, step_times, StepPlan};
@@ -171,7 +173,28 @@ impl<L: MotionLink> Rig<L> {
     /// camera uses the same one). With `pace`, the MCU is a simulated one in
     /// lockstep ([`Lockstep`]): its clock is known exactly, and the stream
     /// acts only at the horizons it grants.
-    pub async fn connect_with(mut link: L, pace: Option<Arc<Lockstep>>) -> Result<Self, LinkError> {
+    pub async fn connect_with(link: L, pace: Option<Arc<Lockstep>>) -> Result<Self, LinkError> {
+        Self::connect_paced(link, move |clock, hz| {
+            if let Some(p) = &pace {
+                if (p.clock_hz() - hz).abs() > 0.5 {
+                    return Err(LinkError::Protocol(format!(
+                        "the lockstep assumes a {} Hz MCU clock but the MCU runs at {hz} Hz",
+                        p.clock_hz()
+                    )));
+                }
+            }
+            Ok(pacer(pace, clock, hz))
+        })
+        .await
+    }
+
+    /// As [`Rig::connect`], paced by what `pacer` makes of the session's
+    /// clock and the MCU's declared rate [Hz] (an injected pacer: a test's
+    /// [`WallPacer::manual`]).
+    pub async fn connect_paced(
+        mut link: L,
+        pacer: impl FnOnce(Clock, f64) -> Result<Box<dyn Pacer>, LinkError>,
+    ) -> Result<Self, LinkError> {
         let clock = link.clock();
         link.send(HostMessage::Identify {
             protocol_version: PROTOCOL_VERSION,
@@ -194,15 +217,7 @@ impl<L: MotionLink> Rig<L> {
                 _ => continue,
             }
         };
-        if let Some(p) = &pace {
-            if (p.clock_hz() - f64::from(info.clock_hz)).abs() > 0.5 {
-                return Err(LinkError::Protocol(format!(
-                    "the lockstep assumes a {} Hz MCU clock but the MCU runs at {} Hz",
-                    p.clock_hz(),
-                    info.clock_hz
-                )));
-            }
-        }
+        let pacer = pacer(clock.clone(), f64::from(info.clock_hz))?;
         if let Some(reason) = info.shutdown_at_connect {
             tracing::info!(?reason, "the MCU was shut down at connect: clearing it");
             link.send(HostMessage::ClearShutdown).await?;
@@ -210,7 +225,7 @@ impl<L: MotionLink> Rig<L> {
         let mut rig = Self {
             link,
             info,
-            pacer: pacer(pace, clock.clone(), f64::from(info.clock_hz)),
+            pacer,
             clock,
             replacements: None,
         };
@@ -218,7 +233,7 @@ impl<L: MotionLink> Rig<L> {
         // milliseconds would put the MCU clock estimate off by many ms a second later.
         for k in 0..9 {
             if k > 0 {
-                tokio::time::sleep(Duration::from_millis(25)).await;
+                rig.pacer.pause(Duration::from_millis(25)).await;
             }
             rig.sync_clock().await?;
         }

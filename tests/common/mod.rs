@@ -123,3 +123,76 @@ pub fn summary(dir: &std::path::Path) -> serde_json::Value {
     let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
     serde_json::from_str(&text).expect("valid JSON")
 }
+
+/// A child's stderr read on a thread of its own, so a test can wait for an
+/// event the child logs (a phase change) instead of sleeping, and still read
+/// everything the child wrote once it has ended. Run the child with
+/// `RUST_LOG=info` (see [`logging_phases`]) to see its phase changes.
+pub struct Stderr {
+    seen: std::sync::Arc<(std::sync::Mutex<String>, std::sync::Condvar)>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Stderr {
+    /// Takes `child`'s piped stderr.
+    pub fn of(child: &mut std::process::Child) -> Self {
+        use std::io::BufRead;
+        let pipe = child.stderr.take().expect("stderr piped");
+        let seen = std::sync::Arc::new((std::sync::Mutex::new(String::new()), std::sync::Condvar::new()));
+        let s = seen.clone();
+        let reader = std::thread::spawn(move || {
+            for line in std::io::BufReader::new(pipe).lines().map_while(Result::ok) {
+                let (text, cv) = &*s;
+                let mut t = text.lock().expect("lock");
+                t.push_str(&line);
+                t.push('\n');
+                cv.notify_all();
+            }
+        });
+        Self {
+            seen,
+            reader: Some(reader),
+        }
+    }
+
+    /// Blocks until a line containing `pat` has been written; panics with
+    /// everything read after `patience`.
+    pub fn wait_for(&self, pat: &str, patience: std::time::Duration) {
+        let (text, cv) = &*self.seen;
+        let t = text.lock().expect("lock");
+        let (t, timeout) = cv.wait_timeout_while(t, patience, |t| !t.contains(pat)).expect("lock");
+        assert!(!timeout.timed_out(), "no `{pat}` within {patience:?}:\n{}", *t);
+    }
+
+    /// Everything the child wrote (call once it has ended).
+    pub fn all(mut self) -> String {
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+        self.seen.0.lock().expect("lock").clone()
+    }
+}
+
+/// `cmd` logging at info level, so its phase changes (`phase=Transit`) reach its stderr.
+pub fn logging_phases(cmd: &mut Command) -> &mut Command {
+    cmd.env("RUST_LOG", "info")
+}
+
+/// Waits until the one run under `runs` has logged the reel at `steps` or
+/// beyond (its `telemetry.csv`, column `reel_steps`): the event "the reel is
+/// well into its transit". Panics after `patience`.
+pub fn wait_for_reel(runs: &std::path::Path, steps: i64, patience: std::time::Duration) {
+    let waiting = tetherlab::clock::Stopwatch::start();
+    let reel_at = || -> Option<i64> {
+        let dir = std::fs::read_dir(runs).ok()?.next()?.ok()?.path();
+        let text = std::fs::read_to_string(dir.join("telemetry.csv")).ok()?;
+        text.lines().last()?.split(',').nth(3)?.parse().ok()
+    };
+    while reel_at().is_none_or(|r| r < steps) {
+        assert!(
+            waiting.elapsed() < patience,
+            "the reel did not reach {steps} steps within {patience:?}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}

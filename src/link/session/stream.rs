@@ -71,8 +71,6 @@ impl<L: MotionLink> Rig<L> {
         on_event: &mut (dyn FnMut(StreamEvent) + Send),
     ) -> Result<(), LinkError> {
         let mut replacements = self.replacements.take();
-        let mut tick = tokio::time::interval(self.pacer.tick());
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut finishing = false;
         loop {
             if !finishing && self.pacer.may_act() {
@@ -95,7 +93,7 @@ impl<L: MotionLink> Rig<L> {
             }
             self.flush(&mut out, on_event).await?;
             tokio::select! {
-                at = tick.tick() => core.record_lateness(at.elapsed().as_secs_f64()),
+                late_s = self.pacer.wake() => core.record_lateness(late_s),
                 Some(r) = next_replacement(&mut replacements) => core.on_replacement(r, self.tick_now(false), &mut out),
                 r = self.link.recv() => match r? {
                     (McuMessage::Clock { clock }, at) => match self.pacer.on_clock(clock, at) {
