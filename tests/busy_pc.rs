@@ -7,6 +7,9 @@
 //!   columns of `telemetry.csv`, `truth.csv`, `tracking.csv`, `frame_times.csv`.
 //!
 //! `scripts/busy-pc` runs the longer version (10 real-time runs in a row).
+//! The two runs beside busy loops are left out of the README's test command
+//! (they load the whole machine for a minute); CI runs them as a step of its
+//! own: `cargo test --release --test busy_pc -- --ignored`.
 
 mod common;
 
@@ -94,6 +97,7 @@ impl Drop for BusyLoops {
 }
 
 #[test]
+#[ignore = "busy-PC acceptance, a CI step of its own: `cargo test --release --test busy_pc -- --ignored`"]
 fn real_time_dry_runs_beside_two_busy_loops_complete_and_the_mcu_never_misses_the_host() {
     let _one = one_at_a_time();
     let tmp = tempfile::tempdir().expect("tmp");
@@ -219,6 +223,7 @@ fn a_200_ms_stall_of_the_host_process_mid_transit_is_bridged_by_the_queued_motio
 }
 
 #[test]
+#[ignore = "busy-PC acceptance, a CI step of its own: `cargo test --release --test busy_pc -- --ignored`"]
 fn a_real_time_dry_run_on_the_firmware_in_qemu_beside_two_busy_loops_completes() {
     let _one = one_at_a_time();
     let image = common::qemu_image();
