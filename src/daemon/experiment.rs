@@ -8,6 +8,7 @@ use anyhow::bail;
 use firmware_protocol::message::Axis;
 use serde::Serialize;
 
+use super::csv_rows::CommandedRow;
 use super::rig::ResolvedRig;
 use super::rundir::{sha256_hex, RunDir};
 use crate::check::{check_profile, CHECK_SAMPLES};
@@ -122,22 +123,20 @@ pub fn write_commanded(
     let tf = profile.duration_s();
     let shaft = shaft_motion(cfg, tf);
     let t0 = -(shaft.ramp_s + cfg.settle_s);
-    let mut out = String::from("t_s,L1_m,L1dot_mps,reel_steps,shaft_rad,shaft_radps\n");
     let n = ((shaft.duration_s()) / 0.01).ceil() as usize;
-    for k in 0..=n {
+    let rows = (0..=n).map(|k| {
         let t = t0 + 0.01 * k as f64;
         let p = profile.at(t.clamp(0.0, tf));
-        let v = if (0.0..=tf).contains(&t) { p.l1dot_mps } else { 0.0 };
-        let _ = writeln!(
-            out,
-            "{t:.4},{},{v},{},{},{}",
-            p.l1_m,
-            reel.steps(p.l1_m),
-            shaft.angle_rad(t - t0),
-            shaft.rate_radps(t - t0)
-        );
-    }
-    dir.write("commanded.csv", &out)
+        CommandedRow {
+            t_s: (t * 1e4).round() / 1e4,
+            l1_m: p.l1_m,
+            l1dot_mps: if (0.0..=tf).contains(&t) { p.l1dot_mps } else { 0.0 },
+            reel_steps: reel.steps(p.l1_m),
+            shaft_rad: shaft.angle_rad(t - t0),
+            shaft_radps: shaft.rate_radps(t - t0),
+        }
+    });
+    dir.write("commanded.csv", &super::csv_rows::text(rows)?)
 }
 
 #[derive(Serialize)]

@@ -14,6 +14,7 @@
 
 pub mod capture;
 pub mod closed_loop;
+pub mod csv_rows;
 pub mod display;
 pub mod events;
 pub mod experiment;

@@ -11,6 +11,7 @@ use firmware_protocol::message::Axis;
 use sha2::{Digest, Sha256};
 use tokio::sync::mpsc;
 
+use super::csv_rows::{self, TelemetryRow, TruthRow};
 use super::records::CaptureRow;
 pub use super::records::LogMsg;
 use crate::link::session::Telemetry;
@@ -84,13 +85,10 @@ pub fn logger(dir: &RunDir, mut rx: mpsc::Receiver<LogMsg>, truth: bool) -> anyh
         w.flush()?;
         Ok(w)
     };
-    let mut tele = open(
-        "telemetry.csv",
-        "host_s,mcu_clock,t_s,reel_steps,shaft_steps,slider_steps,L1_m,shaft_rad,reel_queue,shaft_queue,faults,clamp_hold",
-    )?;
+    let mut tele = csv_rows::create::<TelemetryRow>(&dir.file("telemetry.csv"))?;
     let mut track = open("tracking.csv", TRACKING_HEADER)?;
     let mut truth_w = if truth {
-        Some(open("truth.csv", "t_s,L1_m,theta1_rad,theta2_rad")?)
+        Some(csv_rows::create::<TruthRow>(&dir.file("truth.csv"))?)
     } else {
         None
     };
@@ -100,28 +98,31 @@ pub fn logger(dir: &RunDir, mut rx: mpsc::Receiver<LogMsg>, truth: bool) -> anyh
         for m in batch.drain(..) {
             match m {
                 LogMsg::Telemetry(t, t_run, l1, shaft) => {
-                    writeln!(
-                        tele,
-                        "{},{},{},{},{},{},{},{},{},{},{},{}",
-                        t.host_s,
-                        t.clock,
-                        t_run,
-                        t.position[Axis::Reel],
-                        t.position[Axis::MainShaft],
-                        t.position[Axis::Slider],
-                        l1,
-                        shaft,
-                        t.queue_depth[Axis::Reel],
-                        t.queue_depth[Axis::MainShaft],
-                        t.faults,
-                        u8::from(t.clamp_hold)
-                    )?;
+                    tele.serialize(TelemetryRow {
+                        host_s: t.host_s,
+                        mcu_clock: t.clock,
+                        t_s: t_run,
+                        reel_steps: t.position[Axis::Reel],
+                        shaft_steps: t.position[Axis::MainShaft],
+                        slider_steps: t.position[Axis::Slider],
+                        l1_m: l1,
+                        shaft_rad: shaft,
+                        reel_queue: t.queue_depth[Axis::Reel],
+                        shaft_queue: t.queue_depth[Axis::MainShaft],
+                        faults: t.faults,
+                        clamp_hold: u8::from(t.clamp_hold),
+                    })?;
                     out.telemetry.push((t_run, t));
                 }
                 LogMsg::Frame(r) => {
                     write_track_row(&mut track, &r)?;
-                    if let (Some(w), Some([l1, a, b])) = (truth_w.as_mut(), r.truth) {
-                        writeln!(w, "{},{l1},{a},{b}", r.track.t_s)?;
+                    if let (Some(w), Some([l1_m, theta1_rad, theta2_rad])) = (truth_w.as_mut(), r.truth) {
+                        w.serialize(TruthRow {
+                            t_s: r.track.t_s,
+                            l1_m,
+                            theta1_rad,
+                            theta2_rad,
+                        })?;
                     }
                     out.frames.push(r);
                 }
