@@ -487,7 +487,7 @@ async fn place<L: MotionLink>(rig: &mut Rig<L>, req: &RunRequest) -> anyhow::Res
     if c.slider.enabled {
         let s = &c.slider;
         // Homed, position 0 is R at the switch.
-        let slider = RigScale::new(&rig.info.axes, 0.0).slider.with_origin(s.home_switch_r_m);
+        let slider = AxisScale::of(Axis::Slider, &rig.info.axes[Axis::Slider], s.home_switch_r_m);
         let speed = slider.steps_of(s.speed_mps);
         let h = rig
             .home(Axis::Slider, Direction::Backward, speed, slider.steps_of(0.5) as u32)
@@ -510,7 +510,7 @@ async fn place<L: MotionLink>(rig: &mut Rig<L>, req: &RunRequest) -> anyhow::Res
         return Ok(l_start);
     };
     // Homed, position 0 is L1 at the switch.
-    let reel = RigScale::new(&rig.info.axes, switch_l1).reel;
+    let reel = AxisScale::of(Axis::Reel, &rig.info.axes[Axis::Reel], switch_l1);
     let v = reel.steps_of(c.reel.home_speed_mps);
     let h = rig
         .home(

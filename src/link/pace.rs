@@ -329,7 +329,6 @@ pub fn pacer(lockstep: Option<Arc<Lockstep>>, clock: Clock, nominal_hz: f64) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::ManualClock;
 
     #[test]
     fn the_wall_pacer_asks_the_clock_every_quarter_second_and_one_request_at_a_time() {

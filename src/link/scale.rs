@@ -66,16 +66,6 @@ impl AxisScale {
     pub fn units_of(&self, steps: f64) -> f64 {
         steps / self.steps_per_unit
     }
-
-    /// The value at position 0 [m or rad].
-    pub fn origin(&self) -> f64 {
-        self.origin
-    }
-
-    /// The same axis at another origin.
-    pub fn with_origin(self, origin: f64) -> Self {
-        Self { origin, ..self }
-    }
 }
 
 /// The rig's three axes as the handshake (and, for the reel, the placement) gives them.

@@ -82,7 +82,8 @@ pub struct StreamCore {
     state: StreamState,
     shaft: AxisStream,
     reel: AxisStream,
-    release: Release,
+    /// The clamp release's scheduled MCU clock [ticks].
+    release_at: u64,
     clamp: ClampRelease,
     /// Recent (clock, position) of the shaft, for the rate check.
     shaft_log: VecDeque<(u64, i32)>,
@@ -153,10 +154,7 @@ impl StreamCore {
             state: StreamState::Running { steady: false },
             shaft,
             reel,
-            release: Release {
-                scheduled: release_at,
-                clock: None,
-            },
+            release_at,
             clamp: ClampRelease::Scheduled,
             shaft_log: VecDeque::new(),
             in_flight: None,
@@ -257,6 +255,11 @@ impl StreamCore {
         r
     }
 
+    /// The MCU reported the clamp release.
+    fn released(&self) -> bool {
+        matches!(self.clamp, ClampRelease::Ran(_))
+    }
+
     fn running(&self) -> bool {
         matches!(self.state, StreamState::Running { .. })
     }
@@ -269,10 +272,10 @@ impl StreamCore {
         if self.state == (StreamState::Running { steady: false }) {
             self.check_steady(now.mcu, rate, out)?;
         }
-        if self.clamp == ClampRelease::Scheduled && now.mcu > self.release.scheduled as f64 + 0.5 * rate {
+        if self.clamp == ClampRelease::Scheduled && now.mcu > self.release_at as f64 + 0.5 * rate {
             return Err(LinkError::Fault(format!(
                 "the MCU did not report the clamp release scheduled at MCU clock {}",
-                self.release.scheduled
+                self.release_at
             )));
         }
         if now.stop_requested && self.running() {
@@ -314,7 +317,7 @@ impl StreamCore {
                 "no telemetry of the main shaft at speed by the transit: its rate was never checked".into(),
             )),
             Err(e) => {
-                if self.release.clock.is_none() {
+                if !self.released() {
                     out.send.push(HostMessage::CancelAction { action: RELEASE });
                 }
                 Err(e)
@@ -326,7 +329,7 @@ impl StreamCore {
     /// and the shaft's pending segments give way to a ramp down from its last sent step.
     fn stop(&mut self, now: f64, out: &mut Outbox) {
         self.state = StreamState::Stopping;
-        if self.release.clock.is_none() {
+        if !self.released() {
             out.send.push(HostMessage::CancelAction { action: RELEASE });
             self.clamp = ClampRelease::Cancelled;
         }
@@ -388,10 +391,13 @@ impl StreamCore {
                 });
                 if action == RELEASE && scheduled > 0 {
                     // Also a release that a late cancel did not catch: it happened.
-                    self.release.clock = Some(clock);
                     self.clamp = ClampRelease::Ran(clock);
-                    self.stats.release = Some(self.release);
-                    check_release(&self.release, self.hz, self.cfg.release_tolerance_s)?;
+                    let release = Release {
+                        scheduled: self.release_at,
+                        clock: Some(clock),
+                    };
+                    self.stats.release = Some(release);
+                    check_release(&release, self.hz, self.cfg.release_tolerance_s)?;
                 }
             }
             McuMessage::Telemetry {

@@ -105,12 +105,19 @@ impl Bench {
         (self.t_s * HZ).round() as u64
     }
 
-    /// One 2 ms step of manual time: what the MCU reports by then, then a tick.
+    /// One 2 ms step of manual time: what the MCU reports by then, then a
+    /// tick. What the core put out is kept, also when it ends in an error.
     fn step(&mut self, stop: bool) -> Result<bool, LinkError> {
-        self.t_s += 0.002;
         let mut out = Outbox::default();
+        let r = self.step_into(stop, &mut out);
+        self.take(out);
+        r
+    }
+
+    fn step_into(&mut self, stop: bool, out: &mut Outbox) -> Result<bool, LinkError> {
+        self.t_s += 0.002;
         let clock = self.clock();
-        let release = self.core.release.scheduled;
+        let release = self.core.release_at;
         if let (false, Some(late)) = (self.released, self.release_late) {
             if clock >= release + late && self.core.clamp() == ClampRelease::Scheduled {
                 self.released = true;
@@ -119,17 +126,15 @@ impl Bench {
                     scheduled: release,
                     clock: release + late,
                 };
-                self.core.on_message(msg, self.t_s, &mut out)?;
+                self.core.on_message(msg, self.t_s, out)?;
             }
         }
         if self.telemetry && self.t_s >= self.next_telemetry_s {
             self.next_telemetry_s += 0.02;
             let msg = self.telemetry_at(clock);
-            self.core.on_message(msg, self.t_s, &mut out)?;
+            self.core.on_message(msg, self.t_s, out)?;
         }
-        let r = self.core.on_tick(at(self.t_s, stop), &mut out);
-        self.take(out);
-        r
+        self.core.on_tick(at(self.t_s, stop), out)
     }
 
     fn telemetry_at(&self, clock: u64) -> McuMessage {
@@ -251,7 +256,7 @@ fn a_whole_transit_runs_to_done_completed_with_every_step_sent_once() {
     assert_eq!(b.reel_steps_sent(), reel_end, "the reel's steps add up to the plan");
     let shaft_end = b.core.report().shaft.ideal.last().expect("steps").1;
     assert_eq!(queued(&b.sent, Axis::MainShaft), shaft_end);
-    assert_eq!(b.core.clamp(), ClampRelease::Ran(b.core.release.scheduled));
+    assert_eq!(b.core.clamp(), ClampRelease::Ran(b.core.release_at));
     let (_, end, stats) = b.core.into_outcome();
     assert_eq!(end, StreamEnd::Completed);
     assert!(
@@ -351,7 +356,7 @@ fn an_unreported_release_aborts_half_a_second_after_its_schedule() {
         matches!(e, LinkError::Fault(ref s) if s.contains("did not report the clamp release")),
         "{e}"
     );
-    let due_s = b.core.release.scheduled as f64 / HZ + 0.5;
+    let due_s = b.core.release_at as f64 / HZ + 0.5;
     assert!((b.t_s - due_s).abs() < 0.005, "at {} s, due {due_s} s", b.t_s);
 }
 
@@ -364,6 +369,10 @@ fn a_release_off_its_schedule_by_more_than_the_tolerance_aborts() {
         matches!(e, LinkError::Fault(ref s) if s.contains("1.500 ms from its schedule")),
         "{e}"
     );
+    // The late release itself is reported before the abort: the run's log has it.
+    let release_at = b.core.release_at;
+    assert!(b.events.iter().any(|e| matches!(e,
+        StreamEvent::ActionRan { scheduled, clock, .. } if *scheduled == release_at && *clock == release_at + 1_500)));
 }
 
 #[test]

@@ -76,11 +76,7 @@ impl<L: MotionLink> Rig<L> {
             if !finishing && self.pacer.may_act() {
                 let now = self.tick_now(*stop.borrow_and_update());
                 let done = core.on_tick(now, &mut out);
-                if done.is_err() {
-                    // What the core sent on its way out (a release cancelled) still goes.
-                    let _ = self.flush(&mut out, on_event).await;
-                }
-                if done? {
+                if self.flush_on_error(done, &mut out, on_event).await? {
                     StreamCore::finish(&mut out);
                     finishing = true;
                     if !self.pacer.finish() {
@@ -101,7 +97,10 @@ impl<L: MotionLink> Rig<L> {
                         ClockReply::Synced(Some(fit)) => out.events.push(StreamEvent::ClockFit(fit)),
                         _ => {}
                     },
-                    (msg, at) => core.on_message(msg, at, &mut out)?,
+                    (msg, at) => {
+                        let r = core.on_message(msg, at, &mut out);
+                        self.flush_on_error(r, &mut out, on_event).await?;
+                    }
                 },
                 _ = stop.changed() => {}
             }
@@ -121,6 +120,20 @@ impl<L: MotionLink> Rig<L> {
             self.link.send(msg).await?;
         }
         Ok(())
+    }
+
+    /// `r`, having sent and handed on what the core produced on its way out
+    /// when it is an error (a release cancelled, the late release's `ActionRan`).
+    async fn flush_on_error<T>(
+        &mut self,
+        r: Result<T, LinkError>,
+        out: &mut Outbox,
+        on_event: &mut (dyn FnMut(StreamEvent) + Send),
+    ) -> Result<T, LinkError> {
+        if r.is_err() {
+            let _ = self.flush(out, on_event).await;
+        }
+        r
     }
 
     /// Now, as the core sees it.
