@@ -81,6 +81,7 @@ fn run(jpegs: &[Vec<u8>], cal: &Calibration, pipelined: bool) -> anyhow::Result<
             3,
             1,
             Backlog::Shed,
+            None,
         )?)
     } else {
         Box::new(SocketCamera::connect(&path, Duration::from_secs(5))?)
@@ -92,11 +93,11 @@ fn run(jpegs: &[Vec<u8>], cal: &Calibration, pipelined: bool) -> anyhow::Result<
         kept: 0,
         latency_ms: Vec::new(),
     };
-    while let Some(f) = source.next_frame()? {
-        if let Some(j) = &f.jpeg {
+    while let Some(mut f) = source.next_frame()? {
+        if let Some(j) = f.pixels.jpeg_data() {
             avi.write_jpeg(j)?;
         }
-        let t = tracker.track(&f.image, f.t_s, f.index)?;
+        let t = tracker.track_pixels(&mut f.pixels, f.t_s, f.index, None)?;
         std::hint::black_box(est.update(f.t_s, t.angles(cal.table.reel_m)[0]));
         out.latency_ms.push(1e3 * (clock.now_s() - f.t_s));
         out.kept += 1;

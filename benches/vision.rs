@@ -29,7 +29,7 @@ fn replay_rate(src: &mut dyn FrameSource, cal: &Calibration) -> anyhow::Result<f
         order: 4,
         tether_m: None,
     };
-    let (rows, _) = replay(src, cal, &opts, None, |_, _| Ok(()))?;
+    let (rows, _) = replay(src, cal, &opts, None, None, |_, _| Ok(()))?;
     Ok(rows.len() as f64 / t.elapsed().as_secs_f64())
 }
 
@@ -122,8 +122,9 @@ fn main() -> anyhow::Result<()> {
     // Replay's reader alone, one thread: the AVI's chunks, decoded, stamped.
     let mut src = VideoFile::open(&video, None)?;
     let (t, mut k) = (Instant::now(), 0);
-    while let Some(f) = src.next_frame()? {
-        std::hint::black_box(f);
+    let mut dec = JpegDecoder::new()?;
+    while let Some(mut f) = src.next_frame()? {
+        std::hint::black_box(f.image(&mut dec)?);
         k += 1;
     }
     println!(
@@ -133,16 +134,17 @@ fn main() -> anyhow::Result<()> {
     // Tracking alone, on the decoded frames with their recorded times.
     let mut src = VideoFile::open(&video, None)?;
     let mut decoded = Vec::new();
-    while let Some(f) = src.next_frame()? {
-        decoded.push(f);
+    while let Some(mut f) = src.next_frame()? {
+        let image = f.image(&mut dec)?.try_clone()?;
+        decoded.push((image, f));
     }
     let mut tracker = Tracker::new(&cal, None)?;
     let t = Instant::now();
-    for f in &decoded {
-        std::hint::black_box(tracker.track(&f.image, f.t_s, f.index)?);
+    for (image, f) in &decoded {
+        std::hint::black_box(tracker.track(image, f.t_s, f.index)?);
     }
     let decoded_track_fps = decoded.len() as f64 / t.elapsed().as_secs_f64();
-    let times: Vec<f64> = decoded.iter().take(4).map(|f| f.t_s).collect();
+    let times: Vec<f64> = decoded.iter().take(4).map(|(_, f)| f.t_s).collect();
     println!("tracker on the decoded frames: {decoded_track_fps:.0} fps (frame times {times:?} s)");
 
     let replay_fps = replay_rate(&mut VideoFile::open(&video, None)?, &cal)?;
@@ -153,6 +155,7 @@ fn main() -> anyhow::Result<()> {
             4,
             pipeline::one_per_core(),
             Backlog::Block,
+            None,
         )?,
         &cal,
     )?;

@@ -32,8 +32,9 @@ lines = [
     f"pub const INTERPOLATOR_POWER: usize = {c.INTERPOLATOR_POWER};",
     "/// Stage coupling coefficients a_ij (rows beyond N_STAGES: dense-output stages).",
     f"pub const A: [[f64; {c.A.shape[1]}]; {c.A.shape[0]}] = {mat(c.A)};",
-    "/// Weights of the 8th-order solution.",
-    f"pub const B: [f64; {len(c.B)}] = {vec(c.B)};",
+    "/// Weights of the 8th-order solution: the FSAL stage's row of `A` (its",
+    "/// first `N_STAGES` entries), so the two cannot disagree.",
+    "pub const B: [f64; N_STAGES] = fsal_row(&A[N_STAGES]);",
     "/// Stage times c_i.",
     f"pub const C: [f64; {len(c.C)}] = {vec(c.C)};",
     "/// 3rd-order error estimator weights (over N_STAGES + 1 stages).",
@@ -43,6 +44,19 @@ lines = [
     "/// Dense-output coefficients (rows 3..7 of the interpolant).",
     f"pub const D: [[f64; {c.D.shape[1]}]; {c.D.shape[0]}] = {mat(c.D)};",
     "",
+    "/// The first `N_STAGES` entries of `row`.",
+    "const fn fsal_row(row: &[f64; N_STAGES_EXTENDED]) -> [f64; N_STAGES] {",
+    "    let mut b = [0.0; N_STAGES];",
+    "    let mut i = 0;",
+    "    while i < N_STAGES {",
+    "        b[i] = row[i];",
+    "        i += 1;",
+    "    }",
+    "    b",
+    "}",
+    "",
 ]
+# SciPy's B is the FSAL row of A: the generated B is that row.
+assert list(c.B) == list(c.A[c.N_STAGES][: c.N_STAGES])
 out.write_text("\n".join(lines))
 print(f"wrote {out}")

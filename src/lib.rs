@@ -15,6 +15,7 @@ pub mod check;
 pub mod clock;
 pub mod closed_loop;
 pub mod conformance;
+pub mod csv_rows;
 pub mod daemon;
 pub mod dynamics;
 pub mod filter;

@@ -33,14 +33,15 @@ pub struct QemuMcu {
 impl QemuMcu {
     /// Boots `image`, logging QEMU's output to `log`.
     pub fn start(image: &Path, log: &Path) -> anyhow::Result<Self> {
-        Self::start_with(image, log, &[])
+        Self::start_with(image, log, &[], crate::daemon::START_TIMEOUT)
     }
 
     /// The SCHED_FIFO priority of QEMU: below the serial link's ([`crate::realtime::FIFO_PRIORITY`]).
     pub const FIFO_PRIORITY: u8 = QEMU_FIFO_PRIORITY;
 
-    /// As [`QemuMcu::start`], with more QEMU arguments (`-icount shift=0` for a measurement).
-    pub fn start_with(image: &Path, log: &Path, extra: &[&str]) -> anyhow::Result<Self> {
+    /// As [`QemuMcu::start`], with more QEMU arguments (`-icount shift=0`
+    /// for a measurement), waiting up to `timeout` for its ptys.
+    pub fn start_with(image: &Path, log: &Path, extra: &[&str], timeout: Duration) -> anyhow::Result<Self> {
         if !image.is_file() {
             bail!(
                 "no QEMU firmware image at {}: build it with scripts/build-qemu-firmware (or give --qemu-firmware)",
@@ -57,12 +58,13 @@ impl QemuMcu {
             .context("cannot start qemu-system-arm (install it with scripts/setup)")?;
         let mut log_file = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
         let lines = tee_output(&mut child, &log_file)?;
-        let ptys = match two_ptys(&lines) {
-            Some(p) => p,
-            None => {
+        let ptys = match two_ptys(&lines, timeout) {
+            Ok(p) => p,
+            Err(why) => {
                 let _ = child.kill();
-                let _ = writeln!(log_file, "tetherlab: no two ptys from QEMU within 10 s");
-                bail!("QEMU did not open its two serial ptys (see {})", log.display());
+                let status = child.wait().map_or("unknown".into(), |s| s.to_string());
+                let _ = writeln!(log_file, "tetherlab: QEMU {why} ({status})");
+                bail!("QEMU {why} ({status}; see {})", log.display());
             }
         };
         // QEMU notices an opened pty only when it polls (once a second) and
@@ -95,13 +97,11 @@ impl QemuMcu {
 /// `-icount` (`extra` given): a measurement runs as it is.
 fn qemu_command(extra: &[&str]) -> Command {
     let realtime = extra.is_empty() && realtime_allowed();
-    let mut cmd = if realtime {
-        let mut c = Command::new("chrt");
-        c.args(["-f", &QEMU_FIFO_PRIORITY.to_string(), "qemu-system-arm"]);
-        c
-    } else {
-        Command::new("qemu-system-arm")
-    };
+    let mut cmd = crate::sim_child::dying_with_us();
+    if realtime {
+        cmd.args(["chrt", "-f", &QEMU_FIFO_PRIORITY.to_string()]);
+    }
+    cmd.arg("qemu-system-arm");
     if realtime {
         tracing::info!(priority = QEMU_FIFO_PRIORITY, "QEMU at real-time priority (SCHED_FIFO)");
     } else if extra.is_empty() {
@@ -149,18 +149,30 @@ fn tee_output(child: &mut Child, log: &std::fs::File) -> anyhow::Result<std::syn
     Ok(rx)
 }
 
-/// The first two ptys QEMU names in its output, if within 10 s each.
-fn two_ptys(lines: &std::sync::mpsc::Receiver<String>) -> Option<[PathBuf; 2]> {
+/// The first two ptys QEMU names in its output within `timeout`, or what went wrong.
+fn two_ptys(lines: &std::sync::mpsc::Receiver<String>, timeout: Duration) -> Result<[PathBuf; 2], String> {
+    use std::sync::mpsc::RecvTimeoutError;
+    let started = crate::clock::Stopwatch::start();
     let mut ptys = Vec::new();
     while ptys.len() < 2 {
-        let line = lines.recv_timeout(Duration::from_secs(10)).ok()?;
+        let line = match lines.recv_timeout(started.left(timeout)) {
+            Ok(l) => l,
+            Err(RecvTimeoutError::Timeout) => {
+                return Err(format!(
+                    "named {} of its two serial ptys within {:.0} s",
+                    ptys.len(),
+                    timeout.as_secs_f64()
+                ))
+            }
+            Err(RecvTimeoutError::Disconnected) => {
+                return Err(format!("exited after naming {} of its two serial ptys", ptys.len()))
+            }
+        };
         if let Some(p) = line.split_whitespace().find(|w| w.starts_with("/dev/pts/")) {
             ptys.push(PathBuf::from(p));
         }
     }
-    let events = ptys.pop()?;
-    let device = ptys.pop()?;
-    Some([device, events])
+    Ok([ptys[0].clone(), ptys[1].clone()])
 }
 
 impl Drop for QemuMcu {

@@ -13,12 +13,11 @@
 
 mod common;
 
-use common::{run_dir, summary};
+use common::{run_dir, summary, BusyLoops};
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::process::Command;
+use std::sync::Mutex;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -33,19 +32,8 @@ fn inputs(dir: &Path) -> (PathBuf, PathBuf) {
 
 fn dry_run(dir: &Path, name: &str, extra: &[&str]) -> Command {
     let (cfg, profile) = inputs(dir);
-    let mut c = Command::new(env!("CARGO_BIN_EXE_tetherlab"));
-    c.arg("dry-run")
-        .arg("--config")
-        .arg(cfg)
-        .arg("--profile")
-        .arg(profile)
-        .arg("--runs-dir")
-        .arg(dir.join("runs"))
-        .arg("--name")
-        .arg(name)
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
+    let mut c = common::dry_run_command(&cfg, &profile, &dir.join("runs"), name);
+    c.args(extra);
     c
 }
 
@@ -65,35 +53,16 @@ fn diagnosis(dir: &Path) -> String {
     )
 }
 
-/// Two CPU-bound threads at normal priority (one per core) until dropped.
-struct BusyLoops(Arc<AtomicBool>, Vec<std::thread::JoinHandle<u64>>);
-
-impl BusyLoops {
-    fn start(n: usize) -> Self {
-        let stop = Arc::new(AtomicBool::new(false));
-        let threads = (0..n)
-            .map(|_| {
-                let stop = stop.clone();
-                std::thread::spawn(move || {
-                    let mut x = 0u64;
-                    while !stop.load(Ordering::Relaxed) {
-                        x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
-                    }
-                    x
-                })
-            })
-            .collect();
-        Self(stop, threads)
-    }
-}
-
-impl Drop for BusyLoops {
-    fn drop(&mut self) {
-        self.0.store(true, Ordering::Relaxed);
-        for t in self.1.drain(..) {
-            let _ = t.join();
-        }
-    }
+/// The most time the hypervisor took from the host's serial thread in one
+/// late pass of it (the daemon logs each pass of 40 ms or more) [ms].
+fn stolen_from_the_serial_thread_ms(dir: &Path) -> f64 {
+    let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap_or_default();
+    events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|e| e["fields"]["message"] == "the serial thread ran late")
+        .filter_map(|e| e["fields"]["stolen_ms"].as_f64())
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -119,16 +88,20 @@ fn real_time_dry_runs_beside_two_busy_loops_complete_and_the_mcu_never_misses_th
         // stalls (a vCPU the hypervisor froze, see the simulator's log) left out.
         let awake = link["longest_host_silence_awake_ms"].as_f64().expect("silence");
         let worst = link["longest_host_silence_ms"].as_f64().expect("silence");
+        // Likewise the host's: time the hypervisor took from the vCPU its
+        // serial thread ran on (no program in a VM can help that; a lab PC has none).
+        let stolen = stolen_from_the_serial_thread_ms(&dir);
         assert!(
-            awake < 100.0,
-            "{}: the MCU saw the host silent {awake} ms\n{}",
+            awake - stolen < 100.0,
+            "{}: the MCU saw the host silent {awake} ms ({stolen} ms of it stolen by the hypervisor)\n{}",
             dir.display(),
             diagnosis(&dir)
         );
         assert!(link["host_gaps"].as_u64().expect("count") > 100, "{link}");
         eprintln!(
             "busy PC, real time: host silences on the MCU p50 {} / p99 {} / max {awake:.1} ms \
-             ({worst:.1} ms with the simulator's own stalls, at most {} ms)",
+             ({worst:.1} ms with the simulator's own stalls, at most {} ms; \
+             {stolen:.0} ms stolen from the host's serial thread by the hypervisor)",
             link["host_gap_ms"][0], link["host_gap_ms"][1], link["longest_loop_gap_ms"]
         );
     }

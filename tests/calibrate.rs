@@ -166,6 +166,62 @@ fn table_homography_residuals_are_below_half_a_millimetre() {
     );
 }
 
+/// `board` as a photo of it would be: a cluttered desk around the board
+/// (dark and light boxes of many sizes, some touching: quads for the
+/// corner finder to try), uneven light, lens blur and sensor noise.
+fn photo_like(board: &Mat, seed: u64) -> Mat {
+    let mut img = board.try_clone().expect("copy");
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut next = |n: i32| {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x % n as u64) as i32
+    };
+    for _ in 0..400 {
+        let (w, h) = (8 + next(60), 8 + next(60));
+        let (u, v) = (next(1280 - w), next(1024 - h));
+        // Leave the board itself (the middle of the image) as it is.
+        if (200..1080).contains(&(u + w / 2)) && (150..870).contains(&(v + h / 2)) {
+            continue;
+        }
+        let grey = if next(2) == 0 { 20 + next(40) } else { 200 + next(50) };
+        imgproc::rectangle(
+            &mut img,
+            opencv::core::Rect::new(u, v, w, h),
+            Scalar::all(f64::from(grey)),
+            -1,
+            imgproc::LINE_8,
+            0,
+        )
+        .expect("box");
+    }
+    let mut light = Mat::default();
+    let ramp: Vec<f32> = (0..1024 * 1280)
+        .map(|i| 0.75 + 0.25 * (i % 1280) as f32 / 1280.0)
+        .collect();
+    let ramp2d = Mat::from_slice(&ramp)
+        .expect("ramp")
+        .reshape(1, 1024)
+        .expect("rows")
+        .try_clone()
+        .expect("own");
+    img.convert_to_def(&mut light, opencv::core::CV_32F).expect("f32");
+    let mut lit = Mat::default();
+    opencv::core::multiply_def(&light, &ramp2d, &mut lit).expect("light");
+    let mut blurred = Mat::default();
+    imgproc::gaussian_blur_def(&lit, &mut blurred, Size::new(0, 0), 1.2).expect("blur");
+    let mut noise = Mat::new_rows_cols_with_default(1024, 1280, opencv::core::CV_32F, Scalar::all(0.0)).expect("noise");
+    opencv::core::randn(&mut noise, &Scalar::all(0.0), &Scalar::all(5.0)).expect("randn");
+    let mut noisy = Mat::default();
+    opencv::core::add_def(&blurred, &noise, &mut noisy).expect("add");
+    let mut out = Mat::default();
+    noisy.convert_to_def(&mut out, CV_8UC1).expect("u8");
+    out
+}
+
+/// Two cluttered 1280x1024 photos of the 10 x 7 squares board, asked for as
+/// 10x7 inner corners (they are 9x6).
 #[test]
 fn a_wrong_board_size_is_reported_per_image_and_quickly() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -177,10 +233,12 @@ fn a_wrong_board_size_is_reported_per_image_and_quickly() {
     .enumerate()
     {
         let p = dir.path().join(format!("board_{k}.png"));
-        imgcodecs::imwrite_def(p.display().to_string(), &board_image(*r, *t)).expect("write");
+        let photo = photo_like(&board_image(*r, *t), k as u64 + 1);
+        imgcodecs::imwrite_def(p.display().to_string(), &photo).expect("write");
     }
     let cal = dir.path().join("cal.toml");
     // The board has 9x6 inner corners; ask for 10x7.
+    let started = std::time::Instant::now();
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_tetherlab"))
         .args([
             "calibrate",
@@ -196,10 +254,21 @@ fn a_wrong_board_size_is_reported_per_image_and_quickly() {
         .arg(&cal)
         .output()
         .expect("runs");
+    let took_s = started.elapsed().as_secs_f64();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
+    // Issue 23's bound, on cluttered 1280x1024 photos (before the search on a
+    // shrunk image: 10 s per photo; with it about 0.3 s).
+    assert!(took_s < 15.0, "a wrong board size took {took_s:.1} s to report");
+    eprintln!("wrong board size on two 1280x1024 photos: reported in {took_s:.1} s");
     assert_eq!(err.matches("board not found").count(), 2, "one line per image: {err}");
     assert!(err.contains("image 1/2") && err.contains("image 2/2"), "{err}");
     assert!(err.contains("found in 0 image(s)"), "{err}");
     assert!(!cal.exists(), "nothing written");
+    // And at its true size the board is found in both photos.
+    for k in 0..2 {
+        let p = dir.path().join(format!("board_{k}.png"));
+        let found = tetherlab::vision::pose::find_board(&p, (9, 6)).expect("reads");
+        assert_eq!(found.map(|c| c.len()), Some(54), "board_{k}.png at 9x6");
+    }
 }

@@ -145,7 +145,11 @@ fn json_summary_and_plot_are_written() {
     // The rig hangs the climber with T = m1 (g sin phi - omega^2 cos^2 phi (R - L1)) > 0 at rest.
     assert!(v["T_min_N"].as_f64().expect("number") > 0.0);
     let (h, rows) = read_csv(&dir.path().join("trajectory.csv"));
-    assert_eq!(h.join(","), tetherlab::simulate::TRAJECTORY_HEADER);
+    assert_eq!(
+        h.join(","),
+        "t_s,t_orbits,L1_m,L1dot_mps,L1ddot_mps2,theta1_rad,theta2_rad,theta1dot_radps,theta2dot_radps,T_N,T2_N",
+        "trajectory.csv's documented columns"
+    );
     assert_eq!(
         rows.len(),
         1001 + 625,

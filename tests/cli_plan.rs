@@ -60,7 +60,11 @@ fn plan_writes_profile_and_report_that_simulate_reads_back() {
 
     let text = std::fs::read_to_string(&csv).expect("csv");
     let mut lines = text.lines();
-    assert_eq!(lines.next(), Some(tetherlab::plan::PROFILE_HEADER));
+    assert_eq!(
+        lines.next(),
+        Some("t_s,L1_m,L1dot_mps,L1ddot_mps2,theta1_rad,theta2_rad,theta1dot_radps,theta2dot_radps,T_N"),
+        "the planned profile's documented columns"
+    );
     assert_eq!(lines.count(), 1001);
     assert!(std::fs::metadata(csv.with_extension("png")).expect("plot").len() > 10_000);
 

@@ -112,6 +112,32 @@ fn the_observer_recovers_the_rates_the_differentiator_misses() {
     assert!(o < 0.35 * d && o < 3e-3, "observer {o} vs differentiator {d}");
 }
 
+/// One closed-loop transit of `s`'s plan on `truth` from `release`, re-planned
+/// on `s`'s nominal model: a 60 fps camera 30 ms late with `noise_rad`, and
+/// that share of re-plans lost; seeded.
+fn transit(
+    s: &Setup,
+    truth: &Model,
+    release: [f64; 4],
+    (noise_rad, loss_probability): (f64, f64),
+    seed: u64,
+) -> (Executed, Vec<tetherlab::closed_loop::ReplanRecord>) {
+    let cfg = LoopConfig {
+        deadline: Deadline::Record,
+        ..LoopConfig::default()
+    };
+    let mut ctl = Controller::new(&s.nominal, &s.req, s.limits, cfg, s.plan.clone());
+    let camera = Camera {
+        fps: 60.0,
+        noise_rad,
+        latency_s: 0.03,
+    };
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed);
+    let faults = LinkFaults { loss_probability };
+    run_closed_loop(truth, release, &mut ctl, &camera, &faults, &mut rng).expect("run");
+    ctl.into_parts()
+}
+
 #[test]
 fn on_a_mismatched_rig_the_closed_loop_leaves_under_half_the_open_loop_residual_within_the_limits() {
     for case in [0, 3] {
@@ -119,20 +145,7 @@ fn on_a_mismatched_rig_the_closed_loop_leaves_under_half_the_open_loop_residual_
         let truth = mismatched();
         let release = [0.04, -0.04, 0.0, 0.0];
         let open = residual(&truth, &s.plan, release);
-        let cfg = LoopConfig {
-            deadline: Deadline::Record,
-            ..LoopConfig::default()
-        };
-        let mut ctl = Controller::new(&s.nominal, &s.req, s.limits, cfg, s.plan.clone());
-        let camera = Camera {
-            fps: 60.0,
-            noise_rad: 2e-3,
-            latency_s: 0.03,
-        };
-        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(3);
-        let faults = LinkFaults { loss_probability: 0.1 };
-        run_closed_loop(&truth, release, &mut ctl, &camera, &faults, &mut rng).expect("run");
-        let (executed, records) = ctl.into_parts();
+        let (executed, records) = transit(&s, &truth, release, (2e-3, 0.1), 3);
         let closed = residual(&truth, &executed, release);
         let accepted = records
             .iter()
@@ -192,13 +205,14 @@ fn a_late_or_undelivered_re_plan_leaves_the_plan_running() {
         run_closed_loop(&truth, [0.02, 0.0, 0.0, 0.0], &mut ctl, &camera, &faults, &mut rng).expect("run");
         let (executed, records) = ctl.into_parts();
         // Late in the transit a re-plan may fail (no solution within the
-        // reel's limits): that too leaves the plan running.
+        // reel's limits) or be worse than the plan in force: that too leaves
+        // the plan running.
         let outcomes: Vec<_> = records.iter().map(|r| &r.outcome).collect();
         assert!(outcomes.iter().filter(|o| ***o == want).count() > 10, "{outcomes:?}");
         assert!(
             outcomes
                 .iter()
-                .all(|o| **o == want || matches!(o, ReplanOutcome::Failed { .. })),
+                .all(|o| **o == want || matches!(o, ReplanOutcome::Failed { .. } | ReplanOutcome::Worse)),
             "{outcomes:?}"
         );
         assert!(executed.replans().is_empty());
@@ -220,4 +234,40 @@ fn a_cut_cannot_rewrite_the_past() {
     // After the cut the re-plan runs from its own t = 0.
     assert_eq!(e.at(1.25), s.plan.at(0.25));
     assert_eq!(e.at(0.75), s.plan.at(0.75));
+}
+
+/// Issue 22: on a rig that is the model, each accepted hard re-plan's
+/// cost-to-go is no larger than the one before it (Bellman's principle: the
+/// rest of an optimal plan is optimal, and what was spent between the cuts
+/// is gone). One SQP iteration per re-plan and the camera's noise make it
+/// hold to a tolerance, not exactly.
+#[test]
+fn on_the_nominal_rig_the_cost_to_go_falls_from_re_plan_to_re_plan() {
+    for case in [0, 3] {
+        let s = setup(case);
+        let release = [0.03, -0.02, 0.0, 0.0];
+        let (_, records) = transit(&s, &s.nominal, release, (2e-4, 0.0), 5);
+        let costs: Vec<(f64, f64)> = records
+            .iter()
+            .filter(|r| r.outcome == ReplanOutcome::Accepted && r.form == tetherlab::closed_loop::Form::Hard)
+            .map(|r| (r.cut_s, r.cost_to_go))
+            .collect();
+        eprintln!("case {case}: cost-to-go at each accepted re-plan's cut: {costs:.4?}");
+        assert!(
+            costs.len() >= 5,
+            "case {case}: {} accepted hard re-plans of {}",
+            costs.len(),
+            records.len()
+        );
+        for w in costs.windows(2) {
+            assert!(
+                w[1].1 <= w[0].1 * 1.02 + 1e-9,
+                "case {case}: the cost-to-go rose from {:.5} at {:.2} s to {:.5} at {:.2} s",
+                w[0].1,
+                w[0].0,
+                w[1].1,
+                w[1].0
+            );
+        }
+    }
 }

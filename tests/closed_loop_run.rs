@@ -46,6 +46,47 @@ fn dry_run(tmp: &Path, config: &Path, profile: &Path, name: &str, extra: &[&str]
     run_dir(&out)
 }
 
+/// `motion.csv` replayed gives the reel's position, within one step, at
+/// every telemetry sample of the simulated MCU (its own count of its steps).
+fn executed_matches_telemetry(run: &Path) {
+    use firmware_protocol::message::Axis;
+    let e = tetherlab::daemon::executed::Executed::read(&run.join("motion.csv")).expect("motion.csv replays");
+    let mut rd = csv::Reader::from_path(run.join("telemetry.csv")).expect("telemetry.csv");
+    let mut samples = 0;
+    // The L1(t) a simulation integrates (identify's, the summary's) from
+    // knots every INTEGRATION_KNOTS_S: within 1.5 steps of the MCU too.
+    let scale = e.scale[Axis::Reel].expect("the reel's scale");
+    let tf = e.run_time_s(e.steps[Axis::Reel].last().expect("steps").0);
+    let smooth = e
+        .reel_profile(0.0, tf, tetherlab::daemon::executed::INTEGRATION_KNOTS_S)
+        .expect("an L1(t)");
+    for rec in rd.deserialize::<std::collections::HashMap<String, String>>() {
+        let rec = rec.expect("a telemetry row");
+        let clock: u64 = rec["mcu_clock"].parse().expect("mcu_clock");
+        let steps: i32 = rec["reel_steps"].parse().expect("reel_steps");
+        let rebuilt = e
+            .position_at(Axis::Reel, clock)
+            .unwrap_or_else(|| panic!("{}: no reel position at clock {clock}", run.display()));
+        assert!(
+            (rebuilt - steps).abs() <= 1,
+            "{}: at clock {clock} the MCU was at {steps}, motion.csv gives {rebuilt}",
+            run.display()
+        );
+        let t = e.run_time_s(clock);
+        if (0.0..=tf).contains(&t) {
+            let l1 = tetherlab::profile::Profile::at(&smooth, t).l1_m;
+            let off = scale.steps(l1) - f64::from(steps);
+            assert!(
+                off.abs() <= 1.5,
+                "{}: at {t:.3} s the spline is {off:.2} steps off",
+                run.display()
+            );
+        }
+        samples += 1;
+    }
+    assert!(samples > 100, "{samples} telemetry samples");
+}
+
 #[test]
 fn a_closed_loop_dry_run_re_plans_from_the_camera_and_leaves_less_libration_than_open_loop() {
     let sim = Path::new(env!("CARGO_BIN_EXE_tetherlab")).with_file_name("tetherlab-sim");
@@ -83,7 +124,7 @@ fn a_closed_loop_dry_run_re_plans_from_the_camera_and_leaves_less_libration_than
     assert!(accepted >= 10, "{cl}");
     assert_eq!(
         n("replans"),
-        accepted + n("late") + n("failed") + n("rejected") + n("not_delivered")
+        accepted + n("late") + n("failed") + n("rejected") + n("worse") + n("not_delivered")
     );
     let p99 = cl["solve_ms"][1].as_f64().expect("solve p99");
     assert!(p99 > 0.0 && p99.is_finite(), "{cl}");
@@ -108,6 +149,13 @@ fn a_closed_loop_dry_run_re_plans_from_the_camera_and_leaves_less_libration_than
     // The reel followed what it was commanded, re-plans included.
     let reel_err = sc["reel"]["max_error_steps"].as_f64().expect("reel");
     assert!(reel_err <= 1.5, "{reel_err}");
+    // The executed motion rebuilds the reel to the step, cuts included.
+    for run in [&open, &closed] {
+        executed_matches_telemetry(run);
+    }
+    let motion = std::fs::read_to_string(closed.join("motion.csv")).expect("motion.csv");
+    let cuts = motion.lines().filter(|l| l.contains(",replaced,reel,")).count();
+    assert!(cuts as u64 >= accepted, "{cuts} cuts for {accepted} re-plans in force");
     // Against the same rig open loop, both residual amplitudes (camera, zero-phase) are smaller.
     let amp = |s: &serde_json::Value, j: usize| s["residual_amplitude_rad"][j].as_f64().expect("amplitude");
     eprintln!(

@@ -101,6 +101,49 @@ fn tetherlab_owned(args: &[String]) -> Output {
     tetherlab(&args.iter().map(String::as_str).collect::<Vec<_>>())
 }
 
+/// A dry-run's `truth.csv` has the one truth layout, and its markers are
+/// where its state puts them: the climber L1 from the reel's axis at th1, the
+/// subsatellite from the climber along th2 (physics.md section 1).
+fn truth_is_consistent(p: &Path) {
+    #[derive(serde::Deserialize)]
+    #[allow(non_snake_case)]
+    struct Truth {
+        L1_m: f64,
+        theta1_rad: f64,
+        theta2_rad: f64,
+        climber_x_m: f64,
+        climber_y_m: f64,
+        sub_x_m: f64,
+        sub_y_m: f64,
+        recorded: u8,
+    }
+    if !p.exists() {
+        return;
+    }
+    let mut r = csv::Reader::from_path(p).expect("truth.csv");
+    let header: Vec<String> = r.headers().expect("header").iter().map(str::to_owned).collect();
+    assert_eq!(
+        header.join(","),
+        "frame,t_s,L1_m,theta1_rad,theta2_rad,climber_x_m,climber_y_m,sub_x_m,sub_y_m,climber_visible,sub_visible,recorded"
+    );
+    for t in r.deserialize::<Truth>() {
+        let t = t.expect("truth row");
+        assert_eq!(t.recorded, 1, "the daemon logs frames it received");
+        assert!(
+            (t.climber_y_m + t.L1_m * t.theta1_rad.sin()).abs() < 1e-9,
+            "climber off its tether: {} m",
+            t.climber_y_m
+        );
+        let (dx, dy) = (t.climber_x_m - t.sub_x_m, t.climber_y_m - t.sub_y_m);
+        assert!(
+            (dy.atan2(dx) - t.theta2_rad).abs() < 1e-9,
+            "subsatellite off tether 2: {} rad against {}",
+            dy.atan2(dx),
+            t.theta2_rad
+        );
+    }
+}
+
 /// Every CSV in `dir` parses with a constant number of fields.
 fn csvs_readable(dir: &Path) {
     for name in [
@@ -121,6 +164,7 @@ fn csvs_readable(dir: &Path) {
             assert_eq!(rec.len(), n, "{}", p.display());
         }
     }
+    truth_is_consistent(&dir.join("truth.csv"));
     for line in std::fs::read_to_string(dir.join("events.jsonl"))
         .expect("events")
         .lines()

@@ -35,13 +35,16 @@ fn json(p: &Path) -> serde_json::Value {
 /// RMS [rad] of tracking.csv's filtered th1, th2 against truth.csv (linear
 /// between its samples), over the frames inside the truth's span.
 fn rms_against_truth(tracking: &Path, truth: &Path) -> [f64; 2] {
+    #[derive(serde::Deserialize)]
+    struct Truth {
+        t_s: f64,
+        theta1_rad: f64,
+        theta2_rad: f64,
+    }
     let mut truth_rows: Vec<[f64; 3]> = Vec::new();
-    for r in csv::Reader::from_path(truth)
-        .expect("truth")
-        .deserialize::<(f64, f64, f64, f64)>()
-    {
-        let (t, _, a, b) = r.expect("row");
-        truth_rows.push([t, a, b]);
+    for r in csv::Reader::from_path(truth).expect("truth").deserialize::<Truth>() {
+        let r = r.expect("row");
+        truth_rows.push([r.t_s, r.theta1_rad, r.theta2_rad]);
     }
     let mut sum = [0.0; 2];
     let mut n = [0usize; 2];

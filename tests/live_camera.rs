@@ -7,7 +7,6 @@
 
 use std::sync::Arc;
 
-use opencv::prelude::*;
 use tetherlab::clock::{Clock, RunClock, WallClock};
 use tetherlab::daemon::capture::{self, CaptureRow, Shared};
 use tetherlab::daemon::rundir::LogMsg;
@@ -39,7 +38,7 @@ fn a_live_camera_delivers_frames_at_its_rate_stamped_on_the_host_clock() {
     let before = clock.now_s();
     let mut times = Vec::new();
     while let Some(f) = cam.next_frame().expect("frame") {
-        assert_eq!((f.image.cols(), f.image.rows()), (320, 240));
+        assert_eq!(f.pixels.size(), (320, 240));
         assert_eq!(f.index, times.len() as u64, "no frame lost on an idle reader");
         times.push(f.t_s);
     }
@@ -84,6 +83,7 @@ fn the_capture_maps_a_live_cameras_host_times_through_the_clock_fit_to_run_time(
     let handle = capture::CaptureTask {
         open: Box::new(move || Ok(Box::new(open(cam_clock)) as _)),
         backlog: Backlog::Shed,
+        shaft_from_telemetry: true,
         cal,
         tether_m: 0.8,
         fps: FPS,

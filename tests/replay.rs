@@ -37,15 +37,25 @@ fn replay_of_an_independent_recording_is_accurate_and_honest() {
     ]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let (h, rows) = table(&dir.path().join("tracking.csv"));
-    assert_eq!(h.join(","), tetherlab::vision::replay::TRACKING_HEADER);
-    let (_, truth) = table(&Path::new(DATA).join("truth.csv"));
+    assert_eq!(
+        h.join(","),
+        "t_s,frame,climber_found,climber_u_px,climber_v_px,climber_x_m,climber_y_m,sub_found,sub_u_px,sub_v_px,\
+         sub_x_m,sub_y_m,theta1_raw_rad,theta2_raw_rad,theta1_rad,theta2_rad",
+        "tracking.csv's documented columns"
+    );
+    let (th, truth) = table(&Path::new(DATA).join("truth.csv"));
     let col = |name: &str| h.iter().position(|x| x == name).expect("column");
+    let tcol = |name: &str| th.iter().position(|x| x == name).expect("truth column");
     let (mut se, mut n) = (0.0, 0);
     for r in &rows {
         let frame: usize = r[col("frame")].parse().expect("frame");
         let t = &truth[frame];
-        assert_eq!(t[6], "1", "frame {frame} was dropped and must not appear");
-        if t[5] == "0" {
+        assert_eq!(
+            t[tcol("recorded")],
+            "1",
+            "frame {frame} was dropped and must not appear"
+        );
+        if t[tcol("sub_visible")] == "0" {
             assert_eq!(
                 r[col("sub_found")],
                 "0",
@@ -66,7 +76,10 @@ fn replay_of_an_independent_recording_is_accurate_and_honest() {
             r[col("theta1_raw_rad")].parse().expect("num"),
             r[col("theta2_raw_rad")].parse().expect("num"),
         );
-        let (t1, t2): (f64, f64) = (t[2].parse().expect("num"), t[3].parse().expect("num"));
+        let (t1, t2): (f64, f64) = (
+            t[tcol("theta1_rad")].parse().expect("num"),
+            t[tcol("theta2_rad")].parse().expect("num"),
+        );
         assert!(
             (a1 - t1).abs() < 0.02 && (a2 - t2).abs() < 0.02,
             "frame {frame}: identities swapped or lost? {a1} {a2} vs {t1} {t2}"

@@ -78,6 +78,8 @@ pub struct Link<const W: usize> {
     retries: u8,
     max_retries: u8,
     dup_acks: u8,
+    /// A fast retransmission was made and no new data has been acknowledged
+    /// since: duplicate acks start no other (spec section 3, Fast retransmit).
     recovering: bool,
     stats: LinkStats,
 }
@@ -245,6 +247,11 @@ impl<const W: usize> Link<W> {
             if self.resend_cursor.is_none() && now_us >= start + u64::from(self.rto.rto_us()) {
                 self.retries = self.retries.saturating_add(1);
                 self.rto.backoff();
+                // The batch this expiry sends may lose its first frame too: its
+                // duplicate acks may start one fast retransmission (one per
+                // expiry: no storm), rather than leaving the repair to a doubled RTO.
+                self.recovering = false;
+                self.dup_acks = 0;
                 self.resend_cursor = Some(0);
                 self.timer_start_us = Some(now_us);
             }
@@ -256,11 +263,11 @@ impl<const W: usize> Link<W> {
                 let n = encode(p.seq, self.expected, &p.payload, out);
                 self.stats.retransmitted += 1;
                 self.ack_due = false;
+                // `recovering` stays set until new data is acknowledged: the peer
+                // acknowledges every duplicate of this batch, and those acks must
+                // not start another one (a storm of batches on a slow or lossy
+                // link: the QEMU lock-up of issue 21). The RTO remains the backstop.
                 self.resend_cursor = if i + 1 < self.unacked.len() { Some(i + 1) } else { None };
-                if self.resend_cursor.is_none() {
-                    // The whole batch is out: further duplicate acks may start another.
-                    self.recovering = false;
-                }
                 return Some(n);
             }
             self.resend_cursor = None;
@@ -304,6 +311,7 @@ impl<const W: usize> Link<W> {
             }
         }
         if progressed {
+            self.rto.progress();
             self.retries = 0;
             self.dup_acks = 0;
             self.recovering = false;

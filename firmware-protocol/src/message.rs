@@ -77,6 +77,12 @@ impl Axis {
     pub const fn index(self) -> usize {
         self as usize
     }
+
+    /// The axis's bit in a per-axis mask (`limit_switches`, present axes):
+    /// bit [`Axis::index`].
+    pub const fn bit(self) -> u8 {
+        1 << self as u8
+    }
 }
 
 /// One motion axis.

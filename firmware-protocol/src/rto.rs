@@ -6,6 +6,8 @@ pub struct RtoEstimator {
     srtt_us: Option<u32>,
     rttvar_us: u32,
     rto_us: u32,
+    /// The timeout before any backoff: SRTT + 4 RTTVAR clamped (or the initial one).
+    base_us: u32,
     initial_us: u32,
     min_us: u32,
     max_us: u32,
@@ -15,10 +17,13 @@ pub struct RtoEstimator {
 const GRANULARITY_US: u32 = 1_000;
 
 impl RtoEstimator {
-    /// Initial RTO 100 ms, clamped to [25 ms, 200 ms] (Klipper's minimum is
-    /// 25 ms; the maximum keeps a retransmission within the MCU's 250 ms
-    /// watchdog). Both ends use these bounds (spec section 3).
-    pub const DEFAULT: Self = Self::new(100_000, 25_000, 200_000);
+    /// Initial RTO 100 ms, clamped to [10 ms, 200 ms]. The minimum is below
+    /// Klipper's 25 ms: on a serial link with a few ms of RTT and a fifth of
+    /// the frames corrupted, every loss the acks cannot reveal costs one
+    /// minimum RTO, and 25 ms left the link short of a stream's 100 frames/s
+    /// (`tests/link.rs`, paced stream). The maximum keeps a retransmission
+    /// within the MCU's 250 ms watchdog. Both ends use these bounds (spec section 3).
+    pub const DEFAULT: Self = Self::new(100_000, 10_000, 200_000);
 
     /// An estimator with no samples yet.
     pub const fn new(initial_us: u32, min_us: u32, max_us: u32) -> Self {
@@ -26,6 +31,7 @@ impl RtoEstimator {
             srtt_us: None,
             rttvar_us: 0,
             rto_us: initial_us,
+            base_us: initial_us,
             initial_us,
             min_us,
             max_us,
@@ -51,6 +57,16 @@ impl RtoEstimator {
         self.rttvar_us = rttvar;
         let rto = u64::from(srtt) + u64::from(GRANULARITY_US.max(rttvar.saturating_mul(4)));
         self.rto_us = rto.clamp(u64::from(self.min_us), u64::from(self.max_us)) as u32;
+        self.base_us = self.rto_us;
+    }
+
+    /// New data was acknowledged: the peer is receiving again, so the
+    /// backoff is undone (spec section 3, RTO). Karn's rule allows no sample
+    /// from a retransmitted frame, and under heavy loss nearly every frame in
+    /// flight is one: without this a single double loss kept the timeout at
+    /// its 200 ms maximum for seconds, and every later loss cost that long.
+    pub fn progress(&mut self) {
+        self.rto_us = self.base_us;
     }
 
     /// Doubles the timeout after an expiry (RFC 6298 5.5), up to the maximum.
@@ -86,12 +102,14 @@ mod tests {
         for _ in 0..50 {
             e.sample(100);
         }
-        assert_eq!(e.rto_us(), 25_000, "clamped to the minimum");
+        assert_eq!(e.rto_us(), 10_000, "clamped to the minimum");
         e.backoff();
-        assert_eq!(e.rto_us(), 50_000);
+        assert_eq!(e.rto_us(), 20_000);
         for _ in 0..10 {
             e.backoff();
         }
         assert_eq!(e.rto_us(), 200_000, "clamped to the spec's maximum");
+        e.progress();
+        assert_eq!(e.rto_us(), 10_000, "new data acknowledged: the backoff is undone");
     }
 }

@@ -209,3 +209,99 @@ proptest! {
         prop_assert_eq!(a.got, (1_000_000..1_000_300).collect::<Vec<_>>());
     }
 }
+
+/// One end of a paced stream: a 12-byte message (a `QueueStep`'s size) offered
+/// every `every_us`, its index in the first 4 bytes.
+struct Paced {
+    link: Link<16>,
+    decoder: Decoder,
+    every_us: u64,
+    offered: u32,
+    backlog: VecDeque<u32>,
+    got: Vec<(u32, u64)>,
+}
+
+impl Paced {
+    fn new(every_us: u64) -> Self {
+        Self {
+            link: Link::new(),
+            decoder: Decoder::new(),
+            every_us,
+            offered: 0,
+            backlog: VecDeque::new(),
+            got: Vec::new(),
+        }
+    }
+
+    fn step(&mut self, now: u64, incoming: Vec<Vec<u8>>, out: &mut Wire, rng: &mut Rng) {
+        for b in incoming.into_iter().flatten() {
+            if let Some(Ok(frame)) = self.decoder.push(b) {
+                if let Received::Data(p) = self.link.receive(&frame, now) {
+                    self.got
+                        .push((u32::from_le_bytes(p[..4].try_into().expect("4 bytes")), now));
+                }
+            }
+        }
+        while u64::from(self.offered) * self.every_us <= now {
+            self.backlog.push_back(self.offered);
+            self.offered += 1;
+        }
+        let mut buf = [0u8; MAX_FRAME];
+        while self.link.can_send() {
+            let Some(v) = self.backlog.pop_front() else { break };
+            let mut payload = [0u8; 12];
+            payload[..4].copy_from_slice(&v.to_le_bytes());
+            let n = self.link.send(&payload, now, &mut buf).expect("window checked");
+            out.send(now, &buf[..n], rng);
+        }
+        while let Some(n) = self.link.poll(now, &mut buf) {
+            out.send(now, &buf[..n], rng);
+        }
+    }
+}
+
+/// The longest time from offering a message to its delivery [us], over
+/// `run_us` of a host streaming 100 messages/s while the MCU answers with 50/s,
+/// through 1 % frame loss and 1 % byte corruption each way.
+fn worst_delivery_delay_us(seed: u64, run_us: u64) -> u64 {
+    let mut rng = Rng(seed.max(1));
+    let wire = || Wire {
+        in_flight: VecDeque::new(),
+        latency_us: 2_000,
+        drop: 0.01,
+        corrupt_byte: 0.01,
+    };
+    let (mut ab, mut ba) = (wire(), wire());
+    let (mut host, mut mcu) = (Paced::new(10_000), Paced::new(20_000));
+    let mut now = 0;
+    while now < run_us {
+        host.step(now, ba.arrived(now), &mut ab, &mut rng);
+        mcu.step(now, ab.arrived(now), &mut ba, &mut rng);
+        now += 250;
+    }
+    let got = &mcu.got;
+    assert!(
+        got.iter().enumerate().all(|(i, g)| g.0 == i as u32),
+        "in order, exactly once"
+    );
+    got.iter()
+        .map(|&(i, at)| at - u64::from(i) * 10_000)
+        .max()
+        .expect("delivered")
+}
+
+/// The host's 1 s lookahead must bridge every hold-up. Under the rules of
+/// stop 27 (RTO at least 25 ms, its backoff kept until a sample from a frame
+/// sent once, one fast retransmission per acknowledgement of new data) this
+/// link carried about 40 of the 100 messages/s and fell 31-41 s behind in
+/// every one of these 20 minutes; now the worst is under 200 ms.
+#[test]
+fn a_paced_stream_through_loss_is_never_held_up_for_long() {
+    let worst: Vec<u64> = (1..=20).map(|seed| worst_delivery_delay_us(seed, 60_000_000)).collect();
+    let max = *worst.iter().max().expect("seeds");
+    eprintln!(
+        "worst delivery delay per minute of stream [ms]: {:?}",
+        worst.iter().map(|w| w / 1000).collect::<Vec<_>>()
+    );
+    assert!(max < 300_000, "a message waited {} ms", max / 1000);
+}

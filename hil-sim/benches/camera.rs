@@ -17,6 +17,8 @@ fn main() -> anyhow::Result<()> {
     let n = 240;
     let truth = |k: usize| MarkerTruth {
         t_s: k as f64 / 60.0,
+        l1_m: 0.0,
+        theta_rad: [0.0; 2],
         climber_m: [0.45 + 0.05 * (k as f64 / 30.0).sin(), 0.01],
         sub_m: [0.60, 0.02 * (k as f64 / 20.0).cos()],
         shaft_rad: 0.0,

@@ -21,8 +21,13 @@ fn main() {
     let tmp = tempfile::tempdir().expect("tmp");
     let image = repo.join(tetherlab::qemu::DEFAULT_IMAGE);
     assert!(image.is_file(), "build the image first: scripts/build-qemu-firmware");
-    let qemu = tetherlab::qemu::QemuMcu::start_with(&image, &tmp.path().join("qemu.log"), &["-icount", "shift=0"])
-        .expect("QEMU boots");
+    let qemu = tetherlab::qemu::QemuMcu::start_with(
+        &image,
+        &tmp.path().join("qemu.log"),
+        &["-icount", "shift=0"],
+        tetherlab::daemon::START_TIMEOUT,
+    )
+    .expect("QEMU boots");
     let mut events = serialport::new(qemu.events.display().to_string(), 1_000_000)
         .timeout(Duration::from_millis(20))
         .open()

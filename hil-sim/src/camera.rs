@@ -3,7 +3,6 @@
 //! two red discs on a dark background, blurred, with sensor noise, and
 //! optional distractors, occlusions and dropped frames.
 
-use std::io::Write;
 use std::path::Path;
 
 use nalgebra::Matrix3;
@@ -11,6 +10,11 @@ use opencv::core::{self, Mat, Scalar, Size, CV_8UC3};
 use opencv::imgproc;
 use opencv::prelude::*;
 use opencv::videoio::VideoWriter;
+use tetherlab::csv_rows::{
+    self,
+    run::{FrameTimeRow, TruthRow},
+};
+use tetherlab::vision::source::FrameTruth;
 use tetherlab::vision::Calibration;
 
 /// Rendering options.
@@ -46,11 +50,16 @@ impl Default for CameraOptions {
     }
 }
 
-/// One true state to render: time and the two marker table positions [m].
+/// One true state to render: time, the state shown and the two marker
+/// table positions [m].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MarkerTruth {
     /// Time [s].
     pub t_s: f64,
+    /// L1 [m] (for the truth record; the picture shows the markers).
+    pub l1_m: f64,
+    /// th1, th2 [rad] (for the truth record).
+    pub theta_rad: [f64; 2],
     /// Climber [m].
     pub climber_m: [f64; 2],
     /// Subsatellite [m].
@@ -184,6 +193,11 @@ impl Camera {
         [cx + fx * xd, cy + fy * yd]
     }
 
+    /// The frames' width and height [px] (the calibration's).
+    pub fn size_px(&self) -> (i32, i32) {
+        (self.cal.camera.width_px as i32, self.cal.camera.height_px as i32)
+    }
+
     /// Renders frame `index` of state `s`. Only the pixels near a marker are
     /// drawn, blurred and noised each frame: the rest of the frame is the
     /// background as blurred and noised once (a constant image blurs to
@@ -193,14 +207,10 @@ impl Camera {
         let (w, h) = (self.cal.camera.width_px as i32, self.cal.camera.height_px as i32);
         let map = self.map(s.shaft_rad);
         let mut discs: Vec<([f64; 2], f64)> = Vec::new();
-        for (i, m) in [s.climber_m, s.sub_m].iter().enumerate() {
-            let hidden = self
-                .opts
-                .occlusions
-                .iter()
-                .any(|&(a, b, k)| k == i && s.t_s >= a && s.t_s <= b);
-            if !hidden {
-                discs.push((*m, self.opts.marker_radius_m));
+        let visible = self.visible(s.t_s);
+        for (m, shown) in [s.climber_m, s.sub_m].into_iter().zip(visible) {
+            if shown {
+                discs.push((m, self.opts.marker_radius_m));
             }
         }
         discs.extend(self.opts.distractors.iter().copied());
@@ -309,6 +319,28 @@ impl Camera {
         0.5 * area.abs()
     }
 
+    /// Whether the climber, the subsatellite is in view at `t_s` (not occluded).
+    pub fn visible(&self, t_s: f64) -> [bool; 2] {
+        std::array::from_fn(|i| {
+            !self
+                .opts
+                .occlusions
+                .iter()
+                .any(|&(a, b, k)| k == i && t_s >= a && t_s <= b)
+        })
+    }
+
+    /// What a frame of `s` shows, in truth.
+    pub fn truth(&self, s: &MarkerTruth) -> FrameTruth {
+        FrameTruth {
+            l1_m: s.l1_m,
+            theta_rad: s.theta_rad,
+            climber_m: s.climber_m,
+            sub_m: s.sub_m,
+            visible: self.visible(s.t_s),
+        }
+    }
+
     /// Writes `video.avi` (MJPG), `frame_times.csv` and `truth.csv` into `dir`.
     pub fn write_recording(&self, dir: &Path, states: &[MarkerTruth], fps: f64) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
@@ -322,38 +354,15 @@ impl Camera {
             true,
         )?;
         anyhow::ensure!(writer.is_opened()?, "OpenCV cannot write MJPG AVI here");
-        let mut times = std::io::BufWriter::new(std::fs::File::create(dir.join("frame_times.csv"))?);
-        let mut truth = std::io::BufWriter::new(std::fs::File::create(dir.join("truth.csv"))?);
-        writeln!(times, "frame,t_s")?;
-        writeln!(
-            truth,
-            "frame,t_s,climber_x_m,climber_y_m,sub_x_m,sub_y_m,climber_visible,sub_visible,recorded"
-        )?;
+        let mut times = csv_rows::create::<FrameTimeRow>(&dir.join("frame_times.csv"))?;
+        let mut truth = csv_rows::create::<TruthRow>(&dir.join("truth.csv"))?;
         for (k, s) in states.iter().enumerate() {
             let k = k as u64;
             let recorded = !self.opts.dropped.contains(&k);
-            let visible = |i: usize| {
-                !self
-                    .opts
-                    .occlusions
-                    .iter()
-                    .any(|&(a, b, m)| m == i && s.t_s >= a && s.t_s <= b)
-            };
-            writeln!(
-                truth,
-                "{k},{},{},{},{},{},{},{},{}",
-                s.t_s,
-                s.climber_m[0],
-                s.climber_m[1],
-                s.sub_m[0],
-                s.sub_m[1],
-                u8::from(visible(0)),
-                u8::from(visible(1)),
-                u8::from(recorded)
-            )?;
+            truth.serialize(TruthRow::of(k, s.t_s, &self.truth(s), recorded))?;
             if recorded {
                 writer.write(&self.render(s, k)?)?;
-                writeln!(times, "{k},{}", s.t_s)?;
+                times.serialize(FrameTimeRow { frame: k, t_s: s.t_s })?;
             }
         }
         writer.release()?;

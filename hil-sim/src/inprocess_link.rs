@@ -267,15 +267,14 @@ impl FrameSource for InProcessCamera {
             device: "in-process camera".into(),
             reason: e.to_string(),
         };
-        let image = self.camera.render(&m, self.next).map_err(fail)?;
         let jpeg = crate::stream::render_jpeg(&self.camera, &m, self.next, 90).map_err(fail)?;
+        let (w, h) = self.camera.size_px();
         self.next += 1;
         Ok(Some(Frame {
-            image,
+            pixels: tetherlab::vision::pixels::Pixels::jpeg(jpeg, w, h),
             index: self.next - 1,
             t_s,
-            truth: Some([state.l1_m, state.theta1_rad, state.theta2_rad]),
-            jpeg: Some(jpeg),
+            truth: Some(self.camera.truth(&m)),
         }))
     }
 

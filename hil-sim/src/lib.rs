@@ -13,7 +13,6 @@ pub mod camera;
 pub mod external;
 pub mod inprocess;
 pub mod inprocess_link;
-pub mod lateness;
 mod mcu_loop;
 pub mod physics;
 pub mod runtime;

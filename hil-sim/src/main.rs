@@ -31,6 +31,7 @@ struct Cli {
 type Args = SimOptions;
 
 fn main() -> anyhow::Result<()> {
+    exit_with_parent();
     let a = Cli::parse().options;
     validate(&a)?;
     let faults = Faults::from_options(&a.faults, a.sim_time_scale);
@@ -243,5 +244,25 @@ impl Rig {
             Rig::Own(s) => s.truth(),
             Rig::External(e, _) => e.truth(),
         }
+    }
+}
+
+/// How often the simulator looks for its parent.
+const PARENT_POLL: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// Ends the simulator when the process that started it is gone, even by
+/// `kill -9`: its parent then changes (to init or a subreaper). A simulated
+/// rig nobody drives must not keep its pty, its camera socket and a CPU.
+fn exit_with_parent() {
+    let parent = std::os::unix::process::parent_id();
+    let watch = move || loop {
+        std::thread::sleep(PARENT_POLL);
+        if std::os::unix::process::parent_id() != parent {
+            eprintln!("tetherlab-sim: its host (pid {parent}) is gone: exiting");
+            std::process::exit(3);
+        }
+    };
+    if let Err(e) = std::thread::Builder::new().name("parent-watch".into()).spawn(watch) {
+        eprintln!("tetherlab-sim: cannot watch its host ({e}): it will outlive a killed host");
     }
 }

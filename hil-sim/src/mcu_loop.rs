@@ -15,11 +15,11 @@ use std::time::Duration;
 use firmware_core::{Firmware, FirmwareConfig};
 
 use crate::board::{Rng, SimBoard};
-use crate::lateness::PassTimer;
 use crate::physics::Physics;
 use crate::runtime::{Faults, Record, STALL_US};
 use tetherlab::clock::Stopwatch;
 use tetherlab::lockstep::SimEnd;
+use tetherlab::realtime::lateness::PassTimer;
 
 /// What the thread is started with.
 pub(crate) struct Parts {
@@ -29,6 +29,17 @@ pub(crate) struct Parts {
     pub lockstep: Option<SimEnd>,
     pub home_switch_at: [Option<i32>; 3],
 }
+
+/// The sections of one pass of the simulator loop, in order.
+const SECTIONS: [&str; 7] = [
+    "clock",
+    "pty read",
+    "firmware",
+    "pty write",
+    "physics",
+    "record",
+    "sleep",
+];
 
 /// The simulated MCU's state between passes.
 pub(crate) struct McuLoop {
@@ -104,7 +115,7 @@ impl McuLoop {
             unsent: Vec::new(),
             virtual_now: 0,
             prev_free: 0,
-            pass: PassTimer::start(),
+            pass: PassTimer::start(&SECTIONS),
             stalled: 0,
         }
     }
@@ -114,9 +125,9 @@ impl McuLoop {
         if let tetherlab::realtime::Priority::Normal(why) = tetherlab::realtime::raise_current_thread() {
             eprintln!("tetherlab-sim: the MCU thread runs at normal priority (SCHED_FIFO not allowed: {why}); a busy PC delays it as it would not a real MCU");
         }
-        self.pass = PassTimer::start();
+        self.pass = PassTimer::start(&SECTIONS);
         while !stop.load(Ordering::SeqCst) {
-            let last = std::mem::replace(&mut self.pass, PassTimer::start());
+            let last = std::mem::replace(&mut self.pass, PassTimer::start(&SECTIONS));
             let now = self.clock(&last);
             self.scheduled_faults(now.ticks, record);
             self.pass.mark();

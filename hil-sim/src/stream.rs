@@ -91,7 +91,7 @@ pub fn serve(
                 let header = encode_header(&FrameHeader {
                     index,
                     t_s,
-                    truth: Some([state.l1_m, state.theta1_rad, state.theta2_rad]),
+                    truth: Some(camera.truth(&markers)),
                     len: jpeg.len() as u32,
                 });
                 if conn.write_all(&header).and_then(|()| conn.write_all(&jpeg)).is_err() {
@@ -108,16 +108,34 @@ pub(crate) fn markers(model: &Model, s: &crate::physics::Truth, t_s: f64, shaft_
     let d = model.displacements(&Vector3::new(s.theta1_rad, s.theta2_rad, s.l1_m));
     MarkerTruth {
         t_s,
+        l1_m: s.l1_m,
+        theta_rad: [s.theta1_rad, s.theta2_rad],
         climber_m: [model.r_m + d[0].x, d[0].y],
         sub_m: [model.r_m + d[1].x, d[1].y],
         shaft_rad,
     }
 }
 
-pub(crate) fn render_jpeg(camera: &Camera, m: &MarkerTruth, index: u64, quality: i32) -> opencv::Result<Vec<u8>> {
+/// Frame `index` as the simulated camera sends it: JPEG at `quality`, with
+/// a restart marker at every MCU row, as many MJPEG cameras write (the
+/// tracker then decodes a marker's rows without the rows above them).
+pub fn render_jpeg(camera: &Camera, m: &MarkerTruth, index: u64, quality: i32) -> opencv::Result<Vec<u8>> {
     let img = camera.render(m, index)?;
+    encode_jpeg(&img, quality, true)
+}
+
+/// `img` as JPEG at `quality` (4:2:0), with a restart marker at every MCU
+/// row (16 px) when `restart_rows`.
+pub fn encode_jpeg(img: &opencv::core::Mat, quality: i32, restart_rows: bool) -> opencv::Result<Vec<u8>> {
+    use opencv::prelude::MatTraitConst;
+    let mcus_per_row = if restart_rows { (img.cols() + 15) / 16 } else { 0 };
     let mut buf = Vector::<u8>::new();
-    let params = Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, quality]);
-    imgcodecs::imencode(".jpg", &img, &mut buf, &params)?;
+    let params = Vector::<i32>::from_slice(&[
+        imgcodecs::IMWRITE_JPEG_QUALITY,
+        quality,
+        imgcodecs::IMWRITE_JPEG_RST_INTERVAL,
+        mcus_per_row,
+    ]);
+    imgcodecs::imencode(".jpg", img, &mut buf, &params)?;
     Ok(buf.as_slice().to_vec())
 }

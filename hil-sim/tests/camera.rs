@@ -50,6 +50,8 @@ fn truth() -> (Vec<MarkerTruth>, Vec<(f64, f64)>) {
         let d = model.displacements(&Vector3::new(s.angles[0], s.angles[1], s.profile.l1_m));
         states.push(MarkerTruth {
             t_s: s.t_s,
+            l1_m: s.profile.l1_m,
+            theta_rad: [s.angles[0], s.angles[1]],
             climber_m: [model.r_m + d[0].x, d[0].y],
             sub_m: [model.r_m + d[1].x, d[1].y],
             shaft_rad: 0.0,
@@ -90,7 +92,7 @@ fn replay_recovers_angles_within_3_mrad_and_flags_every_gap() {
         order: 4,
         tether_m: Some(0.40),
     };
-    let (rows, summary) = replay(&mut source, &cal, &ro, None, |_, _| Ok(())).expect("replays");
+    let (rows, summary) = replay(&mut source, &cal, &ro, None, None, |_, _| Ok(())).expect("replays");
 
     assert_eq!(summary.frames_read as usize, states.len() - 3);
     assert_eq!(summary.frames_missing, 3);
@@ -135,4 +137,69 @@ fn replay_recovers_angles_within_3_mrad_and_flags_every_gap() {
         1e3 * rms,
         n / 2
     );
+}
+
+/// Issue 23: a marker hidden behind the other puck, or leaving its search
+/// region (a jump of the subsatellite of about 60 px between two frames, out
+/// of its 40 px window), is found again the very frame it reappears, read as
+/// `tetherlab replay` reads (regions decoded ahead on two threads).
+#[test]
+fn a_marker_lost_or_leaving_its_region_is_found_the_frame_it_reappears() {
+    use tetherlab::vision::pipeline::{Backlog, Pipelined};
+    use tetherlab::vision::track::Lookahead;
+    let cal = calibration();
+    let (mut states, _) = truth();
+    // From frame 60 on, tether 2 swings 0.25 rad further round the climber.
+    for s in states.iter_mut().skip(60) {
+        let (c, sub) = (s.climber_m, s.sub_m);
+        let (dx, dy) = (sub[0] - c[0], sub[1] - c[1]);
+        let (sn, cs) = 0.25f64.sin_cos();
+        s.sub_m = [c[0] + cs * dx - sn * dy, c[1] + sn * dx + cs * dy];
+    }
+    let jump_px = {
+        let cam = Camera::new(&cal, CameraOptions::default());
+        let (a, b) = (cam.project(states[59].sub_m), cam.project(states[60].sub_m));
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    };
+    assert!(
+        (45.0..75.0).contains(&jump_px),
+        "the jump leaves the 40 px window, not the 75 px gate: {jump_px} px"
+    );
+    let opts = CameraOptions {
+        occlusions: vec![(1.0, 1.3, 0)],
+        ..CameraOptions::default()
+    };
+    let camera = Camera::new(&cal, opts.clone());
+    let dir = tempfile::tempdir().expect("tempdir");
+    camera.write_recording(dir.path(), &states, FPS).expect("recording");
+    let lookahead = Lookahead::new();
+    let file = VideoFile::open(&dir.path().join("video.avi"), None).expect("opens");
+    let mut source = Pipelined::wrap(file, 4, 2, Backlog::Block, Some(lookahead.clone())).expect("pipe");
+    let ro = ReplayOptions {
+        cutoff_hz: 3.0,
+        order: 4,
+        tether_m: Some(0.40),
+    };
+    let (rows, _) = replay(&mut source, &cal, &ro, None, Some(lookahead), |_, _| Ok(())).expect("replays");
+    assert_eq!(rows.len(), states.len());
+    for r in &rows {
+        let k = r.track.frame as usize;
+        let hidden = states[k].t_s >= 1.0 && states[k].t_s <= 1.3;
+        let near = |o: Option<tetherlab::vision::track::Observation>, m: [f64; 2], what: &str| {
+            let o = o.unwrap_or_else(|| panic!("frame {k}: the {what} is in view yet not found"));
+            assert!(
+                (o.x_m - m[0]).hypot(o.y_m - m[1]) < 0.003,
+                "frame {k}: the {what} is elsewhere"
+            );
+        };
+        if hidden {
+            assert!(
+                r.track.climber.is_none(),
+                "frame {k}: the hidden climber must not be invented"
+            );
+        } else {
+            near(r.track.climber, states[k].climber_m, "climber");
+        }
+        near(r.track.sub, states[k].sub_m, "subsatellite");
+    }
 }

@@ -28,7 +28,12 @@ fn assert_all_pass(target: &str, results: &[conformance::CheckResult]) {
         })
         .collect();
     assert!(failed.is_empty(), "{target}: {failed:#?}");
-    assert_eq!(results.len(), conformance::check_names().len(), "every check ran");
+    let expected = if target == "in-process" {
+        conformance::check_names().len()
+    } else {
+        conformance::quick_check_names().len()
+    };
+    assert_eq!(results.len(), expected, "every check ran");
 }
 
 #[test]
@@ -64,7 +69,7 @@ fn tetherlab_sim_over_its_pty_conforms() {
     )
     .expect("tetherlab-sim starts");
     let mut t = SerialTransport::open(&sim.device, 250_000).expect("open the pty");
-    let results = conformance::run(&mut t, &[]);
+    let results = conformance::run(&mut t, &conformance::quick_check_names());
     assert_all_pass("tetherlab-sim", &results);
 }
 
@@ -91,7 +96,7 @@ fn the_firmware_in_qemu_conforms_and_a_second_host_connects_without_a_reboot() {
         let mut t = SerialTransport::open(&qemu.device, 250_000)
             .expect("open UART0's pty")
             .with_jitter_s(pty::QEMU_JITTER_S);
-        let results = conformance::run(&mut t, &[]);
+        let results = conformance::run(&mut t, &conformance::quick_check_names());
         assert_all_pass("QEMU", &results);
     }
     // A new host process's transport on the same, still running, QEMU.

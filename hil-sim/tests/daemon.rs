@@ -63,6 +63,7 @@ fn a_whole_run_goes_through_the_in_process_rig_on_a_manual_clock() {
         }),
         camera_name: "in-process camera".into(),
         backlog: Backlog::Block,
+        frames_show_the_rig: true,
     };
     let req = RunRequest {
         rig,
@@ -74,6 +75,7 @@ fn a_whole_run_goes_through_the_in_process_rig_on_a_manual_clock() {
         progress: false,
         pace: None,
         closed_loop: None,
+        start_timeout: tetherlab::daemon::START_TIMEOUT,
     };
     let dir = RunDir::create(&tmp.path().join("runs"), "in-process").expect("run dir");
     let wall = Instant::now();

@@ -22,6 +22,8 @@ fn states() -> Vec<MarkerTruth> {
             let c = [0.70 - l1 * th1.cos(), -l1 * th1.sin()];
             MarkerTruth {
                 t_s: f64::from(k) / 30.0,
+                l1_m: l1,
+                theta_rad: [th1, th2],
                 climber_m: c,
                 sub_m: [c[0] - (0.40 - l1) * th2.cos(), c[1] - (0.40 - l1) * th2.sin()],
                 shaft_rad: a,

@@ -140,8 +140,27 @@ async fn lossy_link_executes_identical_motion() {
     };
     let link = SerialLink::open(&sim.device).expect("open");
     let mut rig = Rig::connect(link).await.expect("handshake through the noise");
-    let report = rig.stream(&p, &cfg).await.expect("streams through the noise");
+    let (_keep, stop) = tokio::sync::watch::channel(false);
+    let mut depth: Vec<(u64, u16)> = Vec::new();
+    let streamed = rig
+        .stream_with(&p, &cfg, stop, &mut |e| {
+            if let tetherlab::link::events::StreamEvent::Telemetry(t) = e {
+                depth.push((t.clock, t.queue_depth[Axis::Reel]));
+            }
+        })
+        .await;
     let rec = sim.stop();
+    let (report, _, stats) = streamed.unwrap_or_else(|e| {
+        let last_reel = rec.steps[0].last().copied();
+        panic!(
+            "streams through the noise: {e}; the simulator saw: last reel step {last_reel:?}, \
+             longest host silence {} ticks, host gaps over 100 ms {:?}, its own longest loop gap {} us, {:?}",
+            rec.stats.longest_host_silence_ticks,
+            rec.host_gaps.iter().filter(|&&g| g > 100_000).collect::<Vec<_>>(),
+            rec.longest_loop_gap_us,
+            rec.stats
+        )
+    });
     // Identical motion: the executed steps are exactly the plan's, none lost or doubled.
     let planned: Vec<u64> = tetherlab::link::steps::execute(&report.reel)
         .iter()
@@ -150,6 +169,35 @@ async fn lossy_link_executes_identical_motion() {
     let executed: Vec<u64> = rec.steps[0].iter().map(|s| s.0).collect();
     assert_eq!(executed, planned);
     assert!(reel_error(&rec, &report, &p) <= 1.0);
+    let lead_ms = least_queued_lead_s(&report.reel, &depth, cfg.lookahead_s) * 1e3;
+    eprintln!(
+        "lossy link: the reel's queue held at least {lead_ms:.0} ms of motion (the host sent {:.0} ms ahead)",
+        stats.min_ahead_s * 1e3
+    );
+    // Under 1 % corruption and a busy PC the held motion fell to 165 ms, and in 1 of 4 runs of
+    // this binary beside two CPU hogs to nothing (an underrun), before the link's repair was fixed.
+    assert!(
+        lead_ms > 500.0,
+        "the link fell behind: {lead_ms:.0} ms of motion left in the queue"
+    );
+}
+
+/// The least motion the MCU's reel queue held ahead of its clock while more
+/// was to come [s], from the queue depths in telemetry `(clock, depth)`: the
+/// margin a link stall has before the queue underruns.
+fn least_queued_lead_s(plan: &tetherlab::link::steps::StepPlan, depth: &[(u64, u16)], lookahead_s: f64) -> f64 {
+    let ends: Vec<u64> = plan.segment_ends().collect();
+    let last = *ends.last().expect("a reel plan");
+    let more_to_come = last.saturating_sub((lookahead_s * f64::from(HZ)) as u64);
+    depth
+        .iter()
+        .filter(|&&(clock, _)| clock >= plan.start_clock && clock < more_to_come)
+        .map(|&(clock, d)| {
+            let running = ends.partition_point(|&e| e <= clock);
+            let queued_end = running + usize::from(d).max(1) - 1;
+            (ends[queued_end.min(ends.len() - 1)] - clock) as f64 / f64::from(HZ)
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -322,25 +370,14 @@ async fn fast_mode_runs_the_same_motion_on_virtual_time() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stop_request_halts_the_reel_and_ramps_the_shaft_down_without_a_shutdown() {
-    use tetherlab::daemon::phases::{next, Event, Phase, Schedule};
-    use tetherlab::link::session::{StreamEnd, StreamEvent};
+    use tetherlab::link::session::{Phase, StreamEnd, StreamEvent};
     let sim = Sim::start(config(20_000), Faults::default()).expect("pty");
     let p = profile(6.0);
     let link = SerialLink::open(&sim.device).expect("open");
     let mut rig = Rig::connect(link).await.expect("handshake");
     let (stop_tx, stop) = tokio::sync::watch::channel(false);
-    // The phases as the daemon derives them from the stream's events.
+    // The phases as the stream core reports them.
     let mut phases = Vec::new();
-    let mut sched: Option<Schedule> = None;
-    let step = |ev: Event, sched: &Option<Schedule>, phases: &mut Vec<Phase>| {
-        if let Some(s) = sched {
-            let p = phases.last().copied().unwrap_or(Phase::SpinUp);
-            let q = next(p, s, ev);
-            if phases.is_empty() || q != p {
-                phases.push(q);
-            }
-        }
-    };
     let stopper = tokio::spawn(async move {
         // spin-up 1 s + settle 0.5 s + lead 0.5 s, then 2 s into the transit.
         tokio::time::sleep(std::time::Duration::from_secs(4)).await;
@@ -348,17 +385,10 @@ async fn a_stop_request_halts_the_reel_and_ramps_the_shaft_down_without_a_shutdo
         stop_tx
     });
     let (report, end, stats) = rig
-        .stream_with(&p, &stream_config(), stop, &mut |e| match e {
-            StreamEvent::Planned(r) => {
-                sched = Some(Schedule::of(&r, stream_config().release_lead_s));
-                step(Event::Clock(0.0), &sched, &mut phases);
+        .stream_with(&p, &stream_config(), stop, &mut |e| {
+            if let StreamEvent::Phase { phase, .. } = e {
+                phases.push(phase);
             }
-            StreamEvent::Telemetry(t) => step(Event::Clock(t.clock as f64), &sched, &mut phases),
-            StreamEvent::Stopping { clock } => {
-                step(Event::Clock(clock as f64), &sched, &mut phases);
-                step(Event::OperatorStop, &sched, &mut phases);
-            }
-            _ => {}
         })
         .await
         .expect("a controlled stop is not an error");
@@ -367,7 +397,13 @@ async fn a_stop_request_halts_the_reel_and_ramps_the_shaft_down_without_a_shutdo
     assert_eq!(end, StreamEnd::Stopped);
     assert_eq!(
         phases,
-        [Phase::SpinUp, Phase::Release, Phase::Transit, Phase::Stop],
+        [
+            Phase::SpinUp,
+            Phase::Release,
+            Phase::Transit,
+            Phase::Stop,
+            Phase::Aborted
+        ],
         "stopped during the transit"
     );
     assert!(

@@ -13,7 +13,8 @@
 //!   0.01 deg on phi), its masses nominal (identify does not fit them), and
 //!   zero release angles (they differ from run to run, so no earlier run
 //!   tells them);
-//! - **closed loop** ([`crate::closed_loop`]) on the nominal model.
+//! - **closed loop** ([`crate::closed_loop`]) planned and re-planned on the
+//!   identified model, as a researcher runs it after identifying the rig.
 //!
 //! Every optimal plan fixes both angles at tf (the closed loop's terminal
 //! form). Draws are seeded one by one from the campaign's seed, so a campaign
@@ -30,10 +31,10 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::check::{check_profile_from, reel_constant_speed_with_margin, Limits, CHECK_SAMPLES};
-use crate::closed_loop::{run_closed_loop, Camera, Controller, Deadline, LinkFaults, LoopConfig};
+use crate::closed_loop::{run_closed_loop, Camera, Controller, Deadline, LinkFaults, LoopConfig, ReplanRecord};
 use crate::dynamics::{Model, ModelParams, RigParams};
 use crate::plan::{plan, PlanRequest, Terminal};
-use crate::profile::{Direction, Profile, SampledProfile};
+use crate::profile::{ConstantSpeed, Direction, Profile, SampledProfile};
 use crate::reproduce::PAPER_TF_ORBITS;
 use crate::simulate::{simulate, Angles, SimOptions};
 
@@ -82,7 +83,7 @@ pub enum Strategy {
     OpenLoop,
     /// Optimal, planned on the identified model.
     OpenLoopIdentified,
-    /// Re-planned from the live angles.
+    /// Planned on the identified model, re-planned on it from the live angles.
     ClosedLoop,
 }
 
@@ -186,6 +187,37 @@ pub struct Campaign {
 /// `on_done` sees each draw's four outcomes as it finishes (from any thread).
 /// Fails only if a nominal plan cannot be made.
 pub fn run(c: &Campaign, on_done: &(dyn Fn(&[Outcome]) + Sync)) -> anyhow::Result<Vec<Outcome>> {
+    let (limits, plans) = prepare(c)?;
+    let jobs: Vec<(usize, usize)> = (0..c.cases.len())
+        .flat_map(|k| (0..c.draws).map(move |d| (k, d)))
+        .collect();
+    let mut out: Vec<Outcome> = jobs
+        .par_iter()
+        .flat_map_iter(|&(k, d)| {
+            let (o, _) = run_draw(c, &c.cases[k], d, &plans[k], &limits);
+            on_done(&o);
+            o
+        })
+        .collect();
+    out.sort_by(|a, b| (&a.case, a.draw, a.strategy).cmp(&(&b.case, b.draw, b.strategy)));
+    Ok(out)
+}
+
+/// One draw of each of `c`'s cases, for a study of it: its four outcomes
+/// and the closed loop's re-plan records (the same draw as in [`run`]).
+pub fn study_draw(c: &Campaign, d: usize) -> anyhow::Result<Vec<(Vec<Outcome>, Vec<ReplanRecord>)>> {
+    let (limits, plans) = prepare(c)?;
+    Ok(c.cases
+        .iter()
+        .zip(&plans)
+        .map(|(case, plans)| run_draw(c, case, d, plans, &limits))
+        .collect())
+}
+
+/// Each case's request, optimal plan and constant-speed transit on the nominal rig.
+type Plans = Vec<(PlanRequest, SampledProfile, ConstantSpeed)>;
+
+fn prepare(c: &Campaign) -> anyhow::Result<(Limits, Plans)> {
     let nominal_model = Model::new(&ModelParams::Rig(c.nominal.clone()));
     let limits = Limits::from_params(&ModelParams::Rig(c.nominal.clone()), None);
     let mut plans = Vec::new();
@@ -200,20 +232,7 @@ pub fn run(c: &Campaign, on_done: &(dyn Fn(&[Outcome]) + Sync)) -> anyhow::Resul
                 .map_err(|e| anyhow::anyhow!("the constant-speed transit of {} failed: {e}", case.label()))?;
         plans.push((req, optimal, constant));
     }
-    let jobs: Vec<(usize, usize)> = (0..c.cases.len())
-        .flat_map(|k| (0..c.draws).map(move |d| (k, d)))
-        .collect();
-    let mut out: Vec<Outcome> = jobs
-        .par_iter()
-        .flat_map_iter(|&(k, d)| {
-            let (req, optimal, constant) = &plans[k];
-            let o = run_draw(c, &c.cases[k], d, req, optimal, constant, &nominal_model, &limits);
-            on_done(&o);
-            o
-        })
-        .collect();
-    out.sort_by(|a, b| (&a.case, a.draw, a.strategy).cmp(&(&b.case, b.draw, b.strategy)));
-    Ok(out)
+    Ok((limits, plans))
 }
 
 /// The request every optimal plan of `case` uses: both angles hard.
@@ -276,12 +295,9 @@ fn run_draw(
     c: &Campaign,
     case: &Case,
     d: usize,
-    req: &PlanRequest,
-    optimal: &SampledProfile,
-    constant: &dyn Profile,
-    nominal: &Model,
+    (req, optimal, constant): &(PlanRequest, SampledProfile, ConstantSpeed),
     limits: &Limits,
-) -> Vec<Outcome> {
+) -> (Vec<Outcome>, Vec<ReplanRecord>) {
     // Seeded by the case's place among the paper's six, so that a campaign
     // of one case draws the same rigs as the full one.
     let k = Case::paper().iter().position(|x| x == case).unwrap_or(usize::MAX);
@@ -303,15 +319,16 @@ fn run_draw(
         solve_max_ms: 0.0,
     };
     let mut out = Vec::new();
+    let release = dr.release;
     let assess = |strategy, profile: Result<&dyn Profile, String>| {
         let mut o = blank(strategy);
-        match profile.and_then(|p| evaluate(&truth, p, dr.release, limits, &mut o)) {
+        match profile.and_then(|p| evaluate(&truth, p, release, limits, &mut o)) {
             Ok(()) => {}
             Err(e) => o.aborted = Some(e),
         }
         o
     };
-    out.push(assess(Strategy::ConstantSpeed, Ok(constant)));
+    out.push(assess(Strategy::ConstantSpeed, Ok(constant as &dyn Profile)));
     out.push(assess(Strategy::OpenLoop, Ok(optimal)));
     let ident_model = Model::new(&ModelParams::Rig(dr.identified.clone()));
     let ident = plan(&ident_model, req).map(|p| p.profile());
@@ -319,15 +336,44 @@ fn run_draw(
         Strategy::OpenLoopIdentified,
         ident.as_ref().map(|p| p as &dyn Profile).map_err(|e| e.to_string()),
     ));
+    let (o, records) = match &ident {
+        Ok(plan) => closed_loop(c, &truth, &mut dr, (&ident_model, req, plan), limits, &assess),
+        Err(e) => {
+            let mut o = blank(Strategy::ClosedLoop);
+            o.aborted = Some(format!("no plan on the identified model: {e}"));
+            (o, Vec::new())
+        }
+    };
+    out.push(o);
+    (out, records)
+}
+
+/// Runs a strategy's profile on the draw's true rig (or records why there is none).
+type Assess<'a> = dyn Fn(Strategy, Result<&dyn Profile, String>) -> Outcome + 'a;
+
+/// The closed loop of one draw: planned and re-planned on the identified
+/// model, run on the true rig. On the nominal model (whose friction and
+/// inclination are off by the whole mismatch) its medians on three ascents and
+/// descent-0.6 were 0.26-0.36 of open loop's, against 0.16-0.23 here
+/// (issue 22; seed 1, 200 draws). A researcher identifies the rig before
+/// running the loop on it; its masses stay nominal (identify does not fit them).
+fn closed_loop(
+    c: &Campaign,
+    truth: &Model,
+    dr: &mut Draw,
+    (model, req, plan): (&Model, &PlanRequest, &SampledProfile),
+    limits: &Limits,
+    assess: &Assess<'_>,
+) -> (Outcome, Vec<ReplanRecord>) {
     let cfg = LoopConfig {
         deadline: Deadline::Record,
         ..c.loop_cfg
     };
-    let mut ctl = Controller::new(nominal, req, *limits, cfg, optimal.clone());
+    let mut ctl = Controller::new(model, req, *limits, cfg, plan.clone());
     let faults = LinkFaults {
         loss_probability: c.mismatch.loss_probability,
     };
-    let ran = run_closed_loop(&truth, dr.release, &mut ctl, &dr.camera, &faults, &mut dr.rng);
+    let ran = run_closed_loop(truth, dr.release, &mut ctl, &dr.camera, &faults, &mut dr.rng);
     let (executed, records) = ctl.into_parts();
     let mut o = assess(
         Strategy::ClosedLoop,
@@ -336,8 +382,7 @@ fn run_draw(
     o.replans_accepted = executed.replans().len();
     o.replans_dropped = records.len() - o.replans_accepted;
     o.solve_max_ms = records.iter().map(|r| r.solve_ms).fold(0.0, f64::max);
-    out.push(o);
-    out
+    (o, records)
 }
 
 /// Runs `profile` on the true rig from `release`, then 2 orbits at rest.

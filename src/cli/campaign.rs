@@ -29,6 +29,11 @@ pub struct CampaignArgs {
     /// Worker threads; default: one per core.
     #[arg(long)]
     threads: Option<usize>,
+    /// Study one draw instead: its four outcomes of each case
+    /// (draw-N.csv) and every closed-loop re-plan (draw-N-CASE.jsonl),
+    /// the same rig as draw N of a whole campaign with this seed.
+    #[arg(long, value_name = "N")]
+    draw: Option<usize>,
     /// Directory for campaign.csv, campaign.md, campaign.json and campaign.png.
     #[arg(long)]
     out: PathBuf,
@@ -57,6 +62,9 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         mismatch: Mismatch::default(),
         loop_cfg: LoopConfig::default(),
     };
+    if let Some(d) = a.draw {
+        return study(&c, d, &a.out);
+    }
     let partial = Partial::create(&a.out)?;
     let total = c.cases.len() * c.draws;
     let bar = indicatif::ProgressBar::new(total as u64);
@@ -78,6 +86,36 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
     campaign::write_figure(&summary, &a.out.join("campaign.png"))?;
     write_json(&c, wall_s, &summary, &a.out.join("campaign.json"))?;
     print_findings(&summary, total, wall_s, &a.out);
+    Ok(())
+}
+
+/// `--draw N`: one draw of each case, its outcomes and re-plan records.
+fn study(c: &Campaign, d: usize, out: &Path) -> anyhow::Result<()> {
+    let studied = campaign::study_draw(c, d)?;
+    let csv_path = out.join(format!("draw-{d}.csv"));
+    let mut w = csv::Writer::from_path(&csv_path).with_context(|| format!("cannot create {}", csv_path.display()))?;
+    for (case, (outcomes, records)) in c.cases.iter().zip(&studied) {
+        for o in outcomes {
+            w.serialize(o)?;
+            println!(
+                "{} draw {d} {}: residual th1 {:.2} mrad, th2 {:.2} mrad",
+                o.case,
+                o.strategy.name(),
+                1e3 * o.residual1_rad,
+                1e3 * o.residual2_rad
+            );
+        }
+        let path = out.join(format!("draw-{d}-{}.jsonl", case.label()));
+        let mut f =
+            std::io::BufWriter::new(File::create(&path).with_context(|| format!("cannot create {}", path.display()))?);
+        for r in records {
+            serde_json::to_writer(&mut f, r)?;
+            writeln!(f)?;
+        }
+        f.flush()?;
+        println!("{}: {} re-plans in {}", case.label(), records.len(), path.display());
+    }
+    w.flush()?;
     Ok(())
 }
 

@@ -34,6 +34,17 @@ pub fn run(a: IdentifyArgs) -> anyhow::Result<()> {
         .iter()
         .map(|d| load_run(d, base.l_m))
         .collect::<Result<Vec<_>, _>>()?;
+    for r in &runs {
+        if let Some(i) = &r.interrupted {
+            eprintln!("identify: {}: {i}; fitting what it recorded", r.dir.display());
+        }
+        if r.motion == tetherlab::identify::MotionSource::Commanded {
+            eprintln!(
+                "identify: {}: no motion.csv (a run recorded before the executed motion was): fitting its commanded profile.csv",
+                r.dir.display()
+            );
+        }
+    }
     let fit = identify(&base, &runs).context("identify")?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     std::fs::write(a.out.join("identify.json"), serde_json::to_string_pretty(&fit)?)?;

@@ -15,10 +15,11 @@ use tetherlab::daemon::experiment::TrackingSection;
 use tetherlab::plot::{plot_angles, AngleSeries};
 use tetherlab::rig_config::FilterConfig;
 use tetherlab::vision::fixed::ShaftAngles;
+use tetherlab::vision::jpeg::JpegDecoder;
 use tetherlab::vision::pipeline::{self, Backlog, Pipelined};
 use tetherlab::vision::replay::{annotate, replay, write_tracking_csv, ReplayError, ReplayOptions, ReplaySummary, Row};
-use tetherlab::vision::source::{FrameSource, FrameTimes, VideoFile};
-use tetherlab::vision::track::FrameTrack;
+use tetherlab::vision::source::{Frame, FrameSource, FrameTimes, VideoFile};
+use tetherlab::vision::track::{FrameTrack, Lookahead, TrackError};
 use tetherlab::vision::Calibration;
 
 #[derive(Debug, Args)]
@@ -86,6 +87,9 @@ struct Report<'a> {
     /// Where a fixed camera's table angle came from: `telemetry`, `fiducial`
     /// (`co-rotating` needs none).
     table_angle: &'static str,
+    /// A run directory whose host died before the run ended.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    run_interrupted: Option<tetherlab::daemon::rundir::Interrupted>,
 }
 
 /// The `[tracking]` section of a run's `run.toml`.
@@ -149,6 +153,9 @@ fn run_dir_inputs(args: &ReplayArgs, dir: &Path) -> anyhow::Result<Inputs> {
             .as_float()
     });
     warn_overrides(args);
+    if let Some(i) = tetherlab::daemon::rundir::interrupted(dir) {
+        eprintln!("replay: {}: {i}; replaying what it recorded", dir.display());
+    }
     Ok(Inputs {
         video: dir.join(&t.video),
         timestamps: Some(args.timestamps.clone().unwrap_or_else(|| dir.join(&t.frame_times))),
@@ -192,8 +199,20 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let file = open_video(&inp)?;
     let frame_times = file.frame_times().clone();
     let fps = file.fps().max(1.0);
-    // Decode on a thread of its own beside the tracking; a recording drops nothing.
-    let mut source = Pipelined::wrap(file, 4, pipeline::one_per_core(), Backlog::Block)?;
+    // Read on a thread of its own beside the tracking, and decode each frame's
+    // predicted regions on one per core meanwhile; a recording drops nothing.
+    let lookahead = Lookahead::new();
+    // The tracking's OpenCV calls work on regions of a few thousand pixels:
+    // OpenCV's own thread pool costs more than it gives there, and the cores
+    // are the readers' (the same as the live capture).
+    opencv::core::set_num_threads(1)?;
+    let mut source = Pipelined::wrap(
+        file,
+        4,
+        pipeline::one_per_core(),
+        Backlog::Block,
+        Some(lookahead.clone()),
+    )?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let bar = progress_bar(source.len_hint());
     let shaft = match (&cal.fixed, &inp.telemetry) {
@@ -209,7 +228,14 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let mut annotated = args
         .annotate
         .then(|| Annotated::new(args.out.join("annotated.avi"), fps));
-    let result = track(&mut source, &cal, &inp, shaft.as_ref(), &bar, annotated.as_mut());
+    let result = track(
+        &mut source,
+        &cal,
+        &inp,
+        (shaft.as_ref(), lookahead),
+        &bar,
+        annotated.as_mut(),
+    );
     bar.finish_and_clear();
     let (rows, summary) = result.with_context(|| format!("replay of {video_name} failed; no tracking.csv written"))?;
     write_csv(&args.out.join("tracking.csv"), &rows)?;
@@ -219,6 +245,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         frame_times_guessed: frame_times.guessed(),
         frame_times: &frame_times,
         table_angle,
+        run_interrupted: inp.run.as_deref().and_then(tetherlab::daemon::rundir::interrupted),
     };
     std::fs::write(args.out.join("summary.json"), serde_json::to_string_pretty(&report)?)
         .context("cannot write summary.json")?;
@@ -262,7 +289,7 @@ fn track(
     source: &mut Pipelined,
     cal: &Calibration,
     inp: &Inputs,
-    shaft: Option<&ShaftAngles>,
+    (shaft, lookahead): (Option<&ShaftAngles>, Lookahead),
     bar: &indicatif::ProgressBar,
     mut annotated: Option<&mut Annotated>,
 ) -> Result<(Vec<Row>, ReplaySummary), ReplayError> {
@@ -271,13 +298,20 @@ fn track(
         order: inp.order,
         tether_m: Some(inp.tether_m),
     };
-    replay(source as &mut dyn FrameSource, cal, &opts, shaft, |frame, track| {
-        bar.inc(1);
-        if let Some(a) = annotated.as_mut() {
-            a.write(frame, track)?;
-        }
-        Ok::<(), ReplayError>(())
-    })
+    replay(
+        source as &mut dyn FrameSource,
+        cal,
+        &opts,
+        shaft,
+        Some(lookahead),
+        |frame, track| {
+            bar.inc(1);
+            if let Some(a) = annotated.as_mut() {
+                a.write(frame, track)?;
+            }
+            Ok::<(), ReplayError>(())
+        },
+    )
 }
 
 /// annotated.avi, opened at the first frame (its size is the frames') and
@@ -287,6 +321,8 @@ struct Annotated {
     /// Frame rate of the video written [frames/s].
     fps: f64,
     writer: Option<VideoWriter>,
+    /// Decodes whole frames to draw on (the tracking decodes only its regions).
+    jpeg: Option<JpegDecoder>,
 }
 
 impl Annotated {
@@ -296,11 +332,17 @@ impl Annotated {
             path,
             fps,
             writer: None,
+            jpeg: None,
         }
     }
 
     /// Appends `frame` with the markers of `track` drawn on it.
-    fn write(&mut self, frame: &Mat, track: &FrameTrack) -> Result<(), ReplayError> {
+    fn write(&mut self, frame: &mut Frame, track: &FrameTrack) -> Result<(), ReplayError> {
+        let dec = match self.jpeg.as_mut() {
+            Some(d) => d,
+            None => self.jpeg.insert(JpegDecoder::new().map_err(TrackError::from)?),
+        };
+        let frame = frame.image(dec).map_err(TrackError::from)?;
         if self.writer.is_none() {
             let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G')?;
             self.writer = Some(VideoWriter::new(

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
+use tetherlab::csv_rows::{self, table::Table1Row};
 use tetherlab::dynamics::{Model, ModelKind};
 use tetherlab::plot::{plot_panels, Series};
 use tetherlab::profile::Direction;
@@ -54,9 +55,7 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
         None => vec![ModelKind::Orbit, ModelKind::Rig],
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut csv = String::from(
-        "model,direction,tf_orbits,profile,theta1_tf_rad,theta2_tf_rad,residual_theta1_rad,residual_theta2_rad,J\n",
-    );
+    let mut csv = Vec::new();
     let mut md = String::from(
         "# Table 1 (simulation): terminal angles and residual libration over 2 orbits after arrival\n\n\
          | model | direction | tf [orbits] | profile | θ1(tf) [deg] | θ2(tf) [deg] | max \\|θ1\\| after [deg] | max \\|θ2\\| after [deg] | J |\n\
@@ -76,11 +75,7 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
                     ("optimal", &case.optimal, case.j_optimal),
                 ] {
                     let m = Metrics::of(traj);
-                    writeln!(
-                        csv,
-                        "{name},{dir},{tf},{label},{},{},{},{},{j}",
-                        m.theta1_tf_rad, m.theta2_tf_rad, m.residual_theta1_rad, m.residual_theta2_rad
-                    )?;
+                    csv.push(Table1Row::of(name, &dir, tf, label, &m, j));
                     writeln!(
                         md,
                         "| {name} | {dir} | {tf} | {label} | {:.3} | {:.3} | {:.3} | {:.3} | {} |",
@@ -109,7 +104,7 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
             }
         }
     }
-    std::fs::write(args.out.join("table1.csv"), csv).context("cannot write table1.csv")?;
+    std::fs::write(args.out.join("table1.csv"), csv_rows::text(csv)?).context("cannot write table1.csv")?;
     std::fs::write(args.out.join("table1.md"), md).context("cannot write table1.md")?;
     if !args.json {
         println!(

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
+use tetherlab::csv_rows::{self, table::Table1RigRow};
 use tetherlab::daemon::summary::Summary;
 use tetherlab::daemon::RunOutcome;
 use tetherlab::dynamics::{Model, ModelParams};
@@ -39,7 +40,7 @@ pub fn run(out: &Path, fast: bool) -> anyhow::Result<()> {
             run_one_case(&setup, direction, tf, &mut table)?;
         }
     }
-    std::fs::write(out.join("table1_rig.csv"), table.csv).context("cannot write table1_rig.csv")?;
+    std::fs::write(out.join("table1_rig.csv"), csv_rows::text(table.csv)?).context("cannot write table1_rig.csv")?;
     std::fs::write(out.join("table1_rig.md"), table.md).context("cannot write table1_rig.md")?;
     println!(
         "wrote {0}/table1_rig.md, table1_rig.csv, one figure per case and the 12 run directories under {0}/runs",
@@ -142,6 +143,8 @@ fn dry_run_profile(setup: &Setup, name: &str, traj: &Trajectory) -> anyhow::Resu
         qemu_firmware: PathBuf::new(),
         faults: SimFaults::default(),
         closed_loop: false,
+        start_timeout_s: tetherlab::daemon::START_TIMEOUT.as_secs_f64(),
+        camera_recording: None,
     };
     dry_run_once(&args, false).with_context(|| format!("dry-run of {}", path.display()))
 }
@@ -164,7 +167,7 @@ struct Row<'a> {
 
 /// Table 1 (rig) as it fills: CSV and Markdown, and the runs that did not complete.
 struct Table1 {
-    csv: String,
+    csv: Vec<Table1RigRow>,
     md: String,
     failed: Vec<String>,
 }
@@ -172,11 +175,7 @@ struct Table1 {
 impl Table1 {
     /// The headers only.
     fn new() -> Self {
-        let csv = String::from(
-            "direction,tf_orbits,profile,sim_theta1_tf_rad,sim_theta2_tf_rad,sim_residual_theta1_rad,sim_residual_theta2_rad,\
-             exp_theta1_tf_rad,exp_theta2_tf_rad,exp_residual_theta1_rad,exp_residual_theta2_rad,\
-             camera_vs_truth_rms_theta1_rad,camera_vs_truth_rms_theta2_rad,truth_vs_model_rms_theta1_rad,truth_vs_model_rms_theta2_rad,reel_max_error_steps,speedup,release_error_ms,status,run_dir\n",
-        );
+        let csv = Vec::new();
         let md = String::from(
             "# Table 1 (rig): simulation and experiment on the simulated rig\n\n\
              θ at arrival and the largest |θ| over the 2 orbits after it, in degrees; \"exp\" is the camera \
@@ -194,42 +193,40 @@ impl Table1 {
 
     /// Adds `r` to both tables.
     fn add(&mut self, r: &Row) -> std::fmt::Result {
-        self.add_csv(r)?;
+        self.add_csv(r);
         self.add_md(r)
     }
 
     /// The CSV row, in radians; an aborted run's figures are partial, so its
     /// experiment cells stay empty.
-    fn add_csv(&mut self, r: &Row) -> std::fmt::Result {
+    fn add_csv(&mut self, r: &Row) {
         let (m, s) = (&r.sim, &r.exp.summary);
         let done = r.exp.completed();
-        let opt = |v: Option<f64>| v.filter(|_| done).map_or(String::new(), |v| v.to_string());
+        let opt = |v: Option<f64>| v.filter(|_| done);
         let truth = s.truth.as_ref().map(|t| t.rms_filtered_rad).filter(|_| done);
         let fidelity = s.truth.as_ref().map(|t| t.rms_truth_minus_model_rad).filter(|_| done);
-        writeln!(
-            self.csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\",{}",
-            r.dir,
-            r.tf,
-            r.label,
-            m.theta1_tf_rad,
-            m.theta2_tf_rad,
-            m.residual_theta1_rad,
-            m.residual_theta2_rad,
-            opt(s.theta_tf_rad[0]),
-            opt(s.theta_tf_rad[1]),
-            opt(s.residual_amplitude_rad[0]),
-            opt(s.residual_amplitude_rad[1]),
-            opt(truth.map(|t| t[0])),
-            opt(truth.map(|t| t[1])),
-            opt(fidelity.map(|t| t[0])),
-            opt(fidelity.map(|t| t[1])),
-            opt(s.reel.max_error_steps),
-            opt(s.timing.speedup),
-            opt(s.timing.release_error_ms),
-            r.status.replace('"', "\"\""),
-            r.exp.dir.display()
-        )
+        self.csv.push(Table1RigRow {
+            direction: r.dir.into(),
+            tf_orbits: r.tf,
+            profile: r.label.into(),
+            sim_theta1_tf_rad: m.theta1_tf_rad,
+            sim_theta2_tf_rad: m.theta2_tf_rad,
+            sim_residual_theta1_rad: m.residual_theta1_rad,
+            sim_residual_theta2_rad: m.residual_theta2_rad,
+            exp_theta1_tf_rad: opt(s.theta_tf_rad[0]),
+            exp_theta2_tf_rad: opt(s.theta_tf_rad[1]),
+            exp_residual_theta1_rad: opt(s.residual_amplitude_rad[0]),
+            exp_residual_theta2_rad: opt(s.residual_amplitude_rad[1]),
+            camera_vs_truth_rms_theta1_rad: truth.map(|t| t[0]),
+            camera_vs_truth_rms_theta2_rad: truth.map(|t| t[1]),
+            truth_vs_model_rms_theta1_rad: fidelity.map(|t| t[0]),
+            truth_vs_model_rms_theta2_rad: fidelity.map(|t| t[1]),
+            reel_max_error_steps: opt(s.reel.max_error_steps),
+            speedup: opt(s.timing.speedup),
+            release_error_ms: opt(s.timing.release_error_ms),
+            status: r.status.into(),
+            run_dir: r.exp.dir.display().to_string(),
+        });
     }
 
     /// The Markdown row, in degrees (RMS in mrad); an aborted run's

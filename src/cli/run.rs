@@ -11,7 +11,10 @@ use clap::Args;
 use tetherlab::clock::WallClock;
 use tetherlab::closed_loop::LoopConfig;
 use tetherlab::daemon::summary::{McuLink, Summary};
-use tetherlab::daemon::{execute, Backlog, CameraEndpoint, Endpoints, ResolvedRig, RunDir, RunOutcome, RunRequest};
+use tetherlab::daemon::{
+    execute, not_started, Backlog, CameraEndpoint, Endpoints, ResolvedRig, RunDir, RunOutcome, RunRequest,
+    START_TIMEOUT,
+};
 use tetherlab::link::serial::SerialLink;
 use tetherlab::lockstep::Lockstep;
 use tetherlab::profile::SampledProfile;
@@ -46,6 +49,9 @@ pub struct RunArgs {
     /// before it replaces the queued reel motion). Records in replans.jsonl.
     #[arg(long)]
     closed_loop: bool,
+    /// How long the camera may take to give its first frame [s].
+    #[arg(long, default_value_t = START_TIMEOUT.as_secs_f64())]
+    start_timeout_s: f64,
 }
 
 #[derive(Debug, Args)]
@@ -83,6 +89,18 @@ pub struct DryRunArgs {
     /// With --mcu qemu: the firmware image.
     #[arg(long, default_value = qemu::DEFAULT_IMAGE)]
     pub qemu_firmware: PathBuf,
+    /// How long the simulated rig (and QEMU) may take to print its pty, and
+    /// its camera to give the first frame [s].
+    #[arg(long, default_value_t = START_TIMEOUT.as_secs_f64())]
+    pub start_timeout_s: f64,
+    /// A recording as the camera instead of the simulated one (an MJPEG AVI,
+    /// with its frame_times.csv beside it): played in real time at its own
+    /// frame rate, from the start again when it ends, for a camera the
+    /// simulator cannot render live (5 MP at 60 fps). Its frames do not show
+    /// this rig: the angles are the recording's. The configuration's camera
+    /// calibration must be the recording's. Real time only
+    #[arg(long, value_name = "VIDEO")]
+    pub camera_recording: Option<PathBuf>,
     #[command(flatten)]
     pub faults: SimFaults,
 }
@@ -105,16 +123,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     let port = args.port.clone().unwrap_or_else(|| rig.port());
     let camera = CameraEndpoint::from_device(camera);
-    // The rig's endpoints: its serial device and camera, on one wall clock.
-    let clock = WallClock::shared();
-    let link = SerialLink::open_with(&port, rig.config.serial.baud, clock.clone())?;
-    let endpoints = Endpoints {
-        link,
-        link_name: port.display().to_string(),
-        camera: camera.opener(&rig, clock),
-        camera_name: camera.name(),
-        backlog: Backlog::Shed,
-    };
+    let baud = rig.config.serial.baud;
     let req = RunRequest {
         rig,
         profile_path: args.profile.clone(),
@@ -125,8 +134,24 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         progress: true,
         pace: None,
         closed_loop: args.closed_loop.then(LoopConfig::default),
+        start_timeout: start_timeout(args.start_timeout_s)?,
     };
     let dir = RunDir::create(&args.runs_dir, &args.name)?;
+    // The rig's endpoints: its serial device and camera, on one wall clock.
+    let clock = WallClock::shared();
+    let (link_name, camera_name) = (port.display().to_string(), camera.name());
+    let link = match SerialLink::open_with(&port, baud, clock.clone()) {
+        Ok(l) => l,
+        Err(e) => return Err(not_started(&req, &dir, (&link_name, &camera_name), e.into())),
+    };
+    let endpoints = Endpoints {
+        link,
+        link_name,
+        camera: camera.opener(&req.rig, clock, req.start_timeout),
+        camera_name,
+        backlog: Backlog::Shed,
+        frames_show_the_rig: true,
+    };
     report(execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()))?)
 }
 
@@ -135,7 +160,9 @@ pub fn dry_run(args: DryRunArgs) -> anyhow::Result<()> {
     report(outcome)
 }
 
-/// One dry-run; also used by `reproduce --rig sim`.
+/// One dry-run; also used by `reproduce --rig sim`. Once its directory
+/// exists, every way out leaves a `summary.json` saying how it ended: a
+/// simulator or QEMU that does not start is [`not_started`].
 pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutcome> {
     let rig = ResolvedRig::load(args.config.as_deref())?;
     let rig = match &args.params {
@@ -145,20 +172,36 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
     let profile = SampledProfile::from_csv_path(&args.profile, rig.l_m())?;
     validate(args)?;
     let dir = RunDir::create(&args.runs_dir, &args.name)?;
-    dir.write("calibration.toml", &rig.calibration_text)?;
-    let mut sim = SimRig::start(args, &rig, &profile, &dir)?;
-    let endpoints = sim.endpoints(&rig)?;
-    let req = RunRequest {
+    let plan = SimRig::configure(args, &rig, &profile, &dir);
+    let mut req = RunRequest {
         rig,
         profile_path: args.profile.clone(),
         profile,
         name: args.name.clone(),
         dry_run: true,
-        simulator: sim.args.clone(),
+        simulator: plan.options.args(),
         progress,
-        pace: sim.pace.take(),
+        pace: None,
         closed_loop: args.closed_loop.then(LoopConfig::default),
+        start_timeout: start_timeout(args.start_timeout_s)?,
     };
+    let planned = (
+        plan.device_name(args.mcu),
+        CameraEndpoint::Socket(plan.socket.clone()).name(),
+    );
+    let started = dir
+        .write("calibration.toml", &req.rig.calibration_text)
+        .and_then(|()| plan.start(args, req.start_timeout))
+        .and_then(|sim| {
+            sim.endpoints(&req.rig, req.start_timeout, args.camera_recording.as_deref())
+                .map(|ep| (sim, ep))
+        });
+    let (mut sim, endpoints) = match started {
+        Ok(v) => v,
+        Err(e) => return Err(not_started(&req, &dir, (&planned.0, &planned.1), e)),
+    };
+    req.pace = sim.pace.take();
+    req.simulator = sim.args.clone();
     let mut outcome = execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()));
     if !outcome.as_ref().is_ok_and(RunOutcome::completed) {
         // As a real controller would, the simulated one keeps running after an
@@ -175,6 +218,14 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
     outcome
 }
 
+/// `--start-timeout-s` as a duration.
+fn start_timeout(s: f64) -> anyhow::Result<Duration> {
+    if !(s > 0.0 && s.is_finite()) {
+        bail!("--start-timeout-s {s}: expected a number of seconds > 0");
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
 /// The combinations of options a dry-run refuses.
 fn validate(args: &DryRunArgs) -> anyhow::Result<()> {
     if args.fast && !(args.time_scale > 1.0 && args.time_scale.is_finite()) {
@@ -186,6 +237,17 @@ fn validate(args: &DryRunArgs) -> anyhow::Result<()> {
             "--closed-loop runs in real time: a re-plan takes milliseconds of wall clock that a lockstepped \
              MCU on virtual time would not wait for; drop --fast"
         );
+    }
+    if let Some(v) = &args.camera_recording {
+        if args.fast {
+            bail!(
+                "--camera-recording plays {} in real time, as a camera: drop --fast",
+                v.display()
+            );
+        }
+        if !v.is_file() {
+            bail!("--camera-recording {}: no such file", v.display());
+        }
     }
     if args.mcu == Mcu::Qemu && (args.fast || !args.faults.is_empty()) {
         bail!("--mcu qemu runs in real time on the firmware image: --fast and the --sim-* faults need --mcu sim");
@@ -216,10 +278,21 @@ struct SimRig {
     mcu_link: PathBuf,
 }
 
+/// A dry-run's simulated rig before it starts: `tetherlab-sim`'s options
+/// and the files it will use.
+#[derive(Debug)]
+struct SimPlan {
+    options: SimOptions,
+    /// The run directory (its logs go there).
+    dir: PathBuf,
+    socket: PathBuf,
+    lock_path: PathBuf,
+    mcu_link: PathBuf,
+}
+
 impl SimRig {
-    /// Starts QEMU (--mcu qemu), binds the lockstep socket (--fast), then
-    /// starts `tetherlab-sim`, logging into `dir`.
-    fn start(args: &DryRunArgs, rig: &ResolvedRig, profile: &SampledProfile, dir: &RunDir) -> anyhow::Result<Self> {
+    /// The simulated rig of a dry-run of `profile` on `rig`, logging into `dir`.
+    fn configure(args: &DryRunArgs, rig: &ResolvedRig, profile: &SampledProfile, dir: &RunDir) -> SimPlan {
         // Unix socket paths are short (108 bytes): a temporary name, not one inside the run directory.
         static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let socket = std::env::temp_dir().join(format!(
@@ -232,15 +305,44 @@ impl SimRig {
         if args.mcu == Mcu::Sim {
             options.report = Some(mcu_link.clone());
         }
+        SimPlan {
+            options,
+            dir: dir.path.clone(),
+            lock_path: socket.with_extension("lockstep"),
+            socket,
+            mcu_link,
+        }
+    }
+}
+
+impl SimPlan {
+    /// What the run's link was to open, for a run that never got there.
+    fn device_name(&self, mcu: Mcu) -> String {
+        match mcu {
+            Mcu::Sim => "the pty of tetherlab-sim (not started)".into(),
+            Mcu::Qemu => "the UART0 pty of QEMU (not started)".into(),
+        }
+    }
+
+    /// Starts QEMU (--mcu qemu), binds the lockstep socket (--fast), then
+    /// starts `tetherlab-sim`, each given `timeout` to print its pty.
+    fn start(self, args: &DryRunArgs, timeout: Duration) -> anyhow::Result<SimRig> {
+        let Self {
+            mut options,
+            dir,
+            socket,
+            lock_path,
+            mcu_link,
+        } = self;
+        let log = |name: &str| dir.join(name);
         let qemu = match args.mcu {
             Mcu::Sim => None,
             Mcu::Qemu => {
-                let q = QemuMcu::start(&args.qemu_firmware, &dir.file("qemu.log"))?;
+                let q = QemuMcu::start_with(&args.qemu_firmware, &log("qemu.log"), &[], timeout)?;
                 options.mcu_events = Some(q.events.clone());
                 Some(q)
             }
         };
-        let lock_path = socket.with_extension("lockstep");
         let pace = if args.fast {
             let l = Lockstep::bind(&lock_path, SIM_CLOCK_HZ)
                 .with_context(|| format!("cannot bind the lockstep socket {}", lock_path.display()))?;
@@ -250,8 +352,8 @@ impl SimRig {
             None
         };
         let sim_args = options.args();
-        let sim = SimChild::start(&sim_binary()?, &options, Some(&dir.file("sim.log")))?;
-        Ok(Self {
+        let sim = SimChild::start_within(&sim_binary()?, &options, Some(&log("sim.log")), timeout)?;
+        Ok(SimRig {
             sim,
             pace,
             qemu,
@@ -261,20 +363,31 @@ impl SimRig {
             mcu_link,
         })
     }
+}
 
+impl SimRig {
     /// The simulated rig's endpoints: its pty (QEMU's with --mcu qemu) and
     /// its camera socket, on the lockstep clock when fast.
-    fn endpoints(&self, rig: &ResolvedRig) -> anyhow::Result<Endpoints<SerialLink>> {
+    /// `recording`, when given, is the camera instead of the simulator's.
+    fn endpoints(
+        &self,
+        rig: &ResolvedRig,
+        timeout: Duration,
+        recording: Option<&Path>,
+    ) -> anyhow::Result<Endpoints<SerialLink>> {
         let port = self.qemu.as_ref().map_or(self.sim.device.clone(), |q| q.device.clone());
         let clock: tetherlab::clock::Clock = match &self.pace {
             Some(l) => l.clone(),
             None => WallClock::shared(),
         };
-        let camera = CameraEndpoint::Socket(self.socket.clone());
+        let camera = match recording {
+            Some(v) => CameraEndpoint::Recording(v.to_path_buf()),
+            None => CameraEndpoint::Socket(self.socket.clone()),
+        };
         Ok(Endpoints {
             link: SerialLink::open_with(&port, rig.config.serial.baud, clock.clone())?,
             link_name: port.display().to_string(),
-            camera: camera.opener(rig, clock),
+            camera: camera.opener(rig, clock, timeout),
             camera_name: camera.name(),
             // A lockstep run keeps every frame (the same in every run); a real-time one sheds.
             backlog: if self.pace.is_some() {
@@ -282,6 +395,7 @@ impl SimRig {
             } else {
                 Backlog::Shed
             },
+            frames_show_the_rig: recording.is_none(),
         })
     }
 
@@ -336,7 +450,7 @@ fn attach_mcu_link(o: &mut RunOutcome, path: &Path, dir: &RunDir) -> anyhow::Res
     let link: McuLink =
         serde_json::from_str(&text).with_context(|| format!("{}: not an MCU link report", path.display()))?;
     o.summary.mcu_link = Some(link);
-    dir.replace("summary.json", &serde_json::to_string_pretty(&o.summary)?)
+    o.summary.write(dir)
 }
 
 fn profile_start(p: &SampledProfile) -> f64 {

@@ -1,6 +1,6 @@
 //! The realised reel profile of a closed-loop run against its original
-//! plan, from the run directory: `profile.csv` (the plan), `telemetry.csv`
-//! (the reel as it moved) and `replans.jsonl` (the cuts of the re-plans in
+//! plan, from the run directory: `profile.csv` (the plan), `motion.csv`
+//! (the reel as it moved, every step; `telemetry.csv` for an older run) and `replans.jsonl` (the cuts of the re-plans in
 //! force). `tetherlab replay RUN_DIR` draws it as `profile.png`.
 
 use std::path::Path;
@@ -38,6 +38,51 @@ pub fn draw_realised(
             cuts.push(cut);
         }
     }
+    let tf = plan.duration_s();
+    let (label, points) = match realised_l1(dir, tf)? {
+        Some(p) => ("realised (motion.csv, every step)", p),
+        None => ("realised (reel telemetry)", telemetry_l1(dir, tf)?),
+    };
+    let mut realised = Series {
+        label: label.into(),
+        dash: Some(Dash::Solid),
+        ..Series::default()
+    };
+    for (t, l1) in points {
+        realised.t_orbits.push(t / orbit_period_s);
+        realised.l1_over_l.push(l1 / l_m);
+        realised.theta1_deg.push(f64::NAN);
+        realised.theta2_deg.push(f64::NAN);
+    }
+    let original = Series::l1_of("original plan", &plan, l_m, orbit_period_s, Dash::Dashed);
+    let title = format!(
+        "closed loop: realised reel profile against the original plan ({} re-plans in force)",
+        cuts.len()
+    );
+    plot_panels(png, &title, &[original, realised, angles])?;
+    Ok(Some(cuts.len()))
+}
+
+/// `(run time [s], L1 [m])` of the reel as the MCU moved it, every 5 ms
+/// from 0.2 s before the transit to 0.5 s after it, from `motion.csv`;
+/// `None` for a run recorded before it existed.
+fn realised_l1(dir: &Path, tf: f64) -> anyhow::Result<Option<Vec<(f64, f64)>>> {
+    let path = dir.join("motion.csv");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let e = crate::daemon::executed::Executed::read(&path)?;
+    let (from, to) = (-0.2, tf + 0.5);
+    let p = e
+        .reel_profile(from, to, 5e-3)
+        .with_context(|| format!("{}: no reel steps with a known position", path.display()))?;
+    Ok(Some(
+        p.knot_times_s().iter().map(|&t| (t + from, p.at(t).l1_m)).collect(),
+    ))
+}
+
+/// The same from `telemetry.csv` (every 20 ms), for a run without `motion.csv`.
+fn telemetry_l1(dir: &Path, tf: f64) -> anyhow::Result<Vec<(f64, f64)>> {
     let tel_path = dir.join("telemetry.csv");
     let mut rd = csv::Reader::from_path(&tel_path).with_context(|| format!("cannot read {}", tel_path.display()))?;
     let headers = rd.headers()?.clone();
@@ -48,12 +93,7 @@ pub fn draw_realised(
             .with_context(|| format!("{}: no column `{name}`", tel_path.display()))
     };
     let (ct, cl) = (col("t_s")?, col("L1_m")?);
-    let tf = plan.duration_s();
-    let mut realised = Series {
-        label: "realised (reel telemetry)".into(),
-        dash: Some(Dash::Solid),
-        ..Series::default()
-    };
+    let mut out = Vec::new();
     for (k, r) in rd.records().enumerate() {
         let r = r.with_context(|| format!("{}: row {}", tel_path.display(), k + 2))?;
         let num = |c: usize| -> anyhow::Result<f64> {
@@ -68,17 +108,8 @@ pub fn draw_realised(
         };
         let t = num(ct)?;
         if (-0.2..=tf + 0.5).contains(&t) {
-            realised.t_orbits.push(t / orbit_period_s);
-            realised.l1_over_l.push(num(cl)? / l_m);
-            realised.theta1_deg.push(f64::NAN);
-            realised.theta2_deg.push(f64::NAN);
+            out.push((t, num(cl)?));
         }
     }
-    let original = Series::l1_of("original plan", &plan, l_m, orbit_period_s, Dash::Dashed);
-    let title = format!(
-        "closed loop: realised reel profile against the original plan ({} re-plans in force)",
-        cuts.len()
-    );
-    plot_panels(png, &title, &[original, realised, angles])?;
-    Ok(Some(cuts.len()))
+    Ok(out)
 }

@@ -15,20 +15,27 @@
 //! iteration from the profile in force re-solves the remaining horizon
 //! ([`crate::plan::replan`] with [`crate::plan::Solve::OneIteration`]); the result passes the limit and tension
 //! checks of an offline plan ([`check_profile_from`]) from the predicted
-//! state; then the link replaces everything queued after the cut. A re-plan
-//! that fails, breaks a limit, comes late or is refused leaves the current
-//! plan running, and its record says why.
+//! state; the libration it leaves after tf must be no larger than the plan
+//! in force's, both predicted from the same state at the cut
+//! ([`predicted_residual_rad`]); then the link replaces everything queued
+//! after the cut. When the hard form has no solution within the reel's
+//! limits (late in a transit), breaks one or is worse, the soft form
+//! ([`Form::Soft`]) is tried. A re-plan that fails, breaks a limit, is worse,
+//! comes late or is refused leaves the current plan running, and its record
+//! says why.
 
 mod estimator;
 mod executed;
 mod figure;
 mod observer;
+mod residual;
 mod sim;
 
 pub use estimator::{Estimate, RateEstimator};
 pub use executed::Executed;
 pub use figure::draw_realised;
 pub use observer::fit_window;
+pub use residual::{libration_amplitude_rad, predicted_residual_rad};
 pub use sim::{run_closed_loop, Camera, LinkFaults};
 
 use serde::Serialize;
@@ -37,7 +44,7 @@ use crate::check::{check_profile_from, Limits, CHECK_SAMPLES};
 use crate::dynamics::Model;
 use crate::plan::{replan, PlanRequest, ReelBounds, Solve, Terminal};
 use crate::profile::{Profile, SampledProfile};
-use crate::simulate::{integrate_segment, Tolerances};
+use crate::simulate::{integrate_segment, Angles, Tolerances};
 
 /// How the loop re-plans.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -62,6 +69,12 @@ pub struct LoopConfig {
     /// minimum tension, as a path constraint [N]: the re-plan is checked on
     /// the model, and the rig's masses and friction are not the model's.
     pub tension_margin_n: f64,
+    /// Each re-plan's weight on the libration along the way
+    /// ([`PlanRequest::path_weight`]). 1e6: with the rig's masses 10 % off
+    /// the model, plans that swing the tethers far to cancel a libration
+    /// left ascents worse than open loop; at 1e4 it changed nothing, at
+    /// 1e6 to 1e8 the worst ascent-0.6 residual fell from 128 to 59 mrad.
+    pub path_weight: f64,
 }
 
 impl Default for LoopConfig {
@@ -75,6 +88,7 @@ impl Default for LoopConfig {
             diff_window_s: 0.2,
             deadline: Deadline::Enforce,
             tension_margin_n: 0.02,
+            path_weight: 1e6,
         }
     }
 }
@@ -100,11 +114,37 @@ pub enum ReplanOutcome {
     Failed { reason: String },
     /// It broke a limit or the tension bound; the plan runs on.
     Rejected { violations: Vec<String> },
+    /// It would leave a larger libration than the plan in force (the
+    /// record's `predicted_rad` against `in_force_rad`); the plan runs on.
+    Worse,
     /// It took longer than its lead (dropped under [`Deadline::Enforce`]).
     Late { accepted: bool },
     /// The link did not take it (refused as too late, or lost); the plan runs on.
     NotDelivered,
 }
+
+/// A re-plan's terminal form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Form {
+    /// Both angles and rates fixed at tf ([`Terminal::All`]).
+    Hard,
+    /// The angles penalised ([`Terminal::Penalty`], [`SOFT_WEIGHTS`]): the
+    /// fallback when the hard form has no solution within the reel's limits,
+    /// breaks one, or is worse than the plan in force.
+    Soft,
+}
+
+/// The soft form's weights on `[th1^2, th2^2, th1dot^2, th2dot^2]` (the
+/// units of [`PlanRequest::weights`]): 1000 times the paper's. With the
+/// paper's own the control cost won, a late fallback gave th2 up and left 3
+/// to 6 times the residual; here the terminal libration dominates and the
+/// reel's limits, not the weights, decide what is left.
+pub const SOFT_WEIGHTS: [f64; 4] = [2.5e4, 2.5e4, 2.5e9, 2.5e9];
+
+/// A re-plan is worse than the plan in force when it leaves more libration
+/// in either angle than this [rad] over the plan's.
+const WORSE_BY_RAD: f64 = 0.05e-3;
 
 /// One re-plan, as the run directory records it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -124,6 +164,17 @@ pub struct ReplanRecord {
     pub total_ms: f64,
     /// Largest normalised terminal-condition residual after the iteration.
     pub terminal_residual: f64,
+    /// The re-plan's J from its cut to tf on the nominal model (its form's
+    /// terminal part included): the cost-to-go, which by Bellman's principle
+    /// falls from one accepted hard re-plan to the next on a rig that is the model.
+    pub cost_to_go: f64,
+    /// The terminal form the re-plan was solved in.
+    pub form: Form,
+    /// The libration the plan in force leaves after tf, from the cut's
+    /// predicted state: largest |th1|, |th2| ([`libration_amplitude_rad`]) [rad].
+    pub in_force_rad: [f64; 2],
+    /// The same for the re-plan [rad].
+    pub predicted_rad: [f64; 2],
     /// How it ended.
     #[serde(flatten)]
     pub outcome: ReplanOutcome,
@@ -148,6 +199,7 @@ impl<'a> Controller<'a> {
             model,
             req: PlanRequest {
                 terminal: Terminal::All,
+                path_weight: cfg.path_weight,
                 min_tension_n: limits.min_tension_n.map(|t| t + cfg.tension_margin_n),
                 reel_bounds: limits
                     .max_speed_mps
@@ -169,10 +221,18 @@ impl<'a> Controller<'a> {
     }
 
     /// The estimate to re-plan from: the model fitted to the frames kept
-    /// ([`fit_window`], under the profile executed), or the
-    /// differentiator's while too few frames are in.
+    /// ([`fit_window`], under the profile executed), once they span 0.2 s
+    /// (`0.4 * observer_window_s`). No re-plan before: the differentiator's
+    /// rates from the first frames were off by up to 0.2 rad/s, and a
+    /// re-plan that cancels a libration that is not there excites one
+    /// (campaign ascent-0.8 draw 135: 94 mrad where open loop left 16).
     pub fn estimate(&self, frames: &RateEstimator) -> Option<Estimate> {
-        fit_window(self.model, &self.executed, &frames.frames()).or_else(|| frames.estimate())
+        let f = frames.frames();
+        let span = f.last().map_or(0.0, |l| l.0) - f.first().map_or(0.0, |l| l.0);
+        if span < 0.4 * self.cfg.observer_window_s {
+            return None;
+        }
+        fit_window(self.model, &self.executed, &f)
     }
 
     /// Whether a re-plan is due at `now_s`.
@@ -199,6 +259,10 @@ impl<'a> Controller<'a> {
             solve_ms: 0.0,
             total_ms: 0.0,
             terminal_residual: f64::NAN,
+            cost_to_go: f64::NAN,
+            form: Form::Hard,
+            in_force_rad: [f64::NAN; 2],
+            predicted_rad: [f64::NAN; 2],
             outcome: ReplanOutcome::Accepted,
         };
         record.outcome = match self.try_replan(&mut record) {
@@ -247,54 +311,97 @@ impl<'a> Controller<'a> {
         (self.executed, self.records)
     }
 
-    /// Predicts, re-solves and checks; the profile from the cut on.
+    /// Predicts, re-solves and checks; the profile from the cut on. The
+    /// hard form first, then the soft one; the first that keeps every limit
+    /// and leaves no more libration than the plan in force is the re-plan.
     fn try_replan(&self, record: &mut ReplanRecord) -> Result<SampledProfile, ReplanOutcome> {
-        let (est, cut_s) = (record.estimate, record.cut_s);
-        let tf = self.executed.duration_s();
         let failed = |reason: String| ReplanOutcome::Failed { reason };
-        let from_s = est.t_s.clamp(0.0, cut_s);
+        let a = self.predict_cut(record)?;
+        let cut_s = record.cut_s;
+        let in_force = residual::RestOf {
+            inner: &self.executed,
+            t0_s: cut_s,
+        };
+        record.in_force_rad = predicted_residual_rad(self.model, &in_force, a).map_err(|e| failed(e.to_string()))?;
+        let mut outcome = None;
+        for form in [Form::Hard, Form::Soft] {
+            match self.solve_and_check(record, form, a) {
+                Ok(profile) => return Ok(profile),
+                Err(o) => outcome = Some(o),
+            }
+        }
+        Err(outcome.expect("two forms tried"))
+    }
+
+    /// The state predicted at the cut from the estimate, under the profile executed.
+    fn predict_cut(&self, record: &mut ReplanRecord) -> Result<Angles, ReplanOutcome> {
+        let (est, cut_s) = (record.estimate, record.cut_s);
         let seg = integrate_segment(
             self.model,
             |t| self.executed.at(t),
-            from_s,
+            est.t_s.clamp(0.0, cut_s),
             cut_s,
             est.angles,
             2,
             Tolerances::default(),
         )
-        .map_err(|e| failed(e.to_string()))?;
+        .map_err(|e| ReplanOutcome::Failed { reason: e.to_string() })?;
         let a = seg.angles[seg.angles.len() - 1];
         let p = self.executed.at(cut_s);
         record.x0 = [a[0], a[1], a[2], a[3], p.l1_m, p.l1dot_mps];
-        let rest = PlanRequest {
-            tf_s: tf - cut_s,
-            ..self.req.clone()
+        Ok(a)
+    }
+
+    /// One SQP iteration in `form` from the predicted cut state `a`, then the
+    /// limit, tension and libration checks.
+    fn solve_and_check(
+        &self,
+        record: &mut ReplanRecord,
+        form: Form,
+        a: Angles,
+    ) -> Result<SampledProfile, ReplanOutcome> {
+        let failed = |reason: String| ReplanOutcome::Failed { reason };
+        let (cut_s, tf) = (record.cut_s, self.executed.duration_s());
+        let rest = match form {
+            Form::Hard => PlanRequest {
+                tf_s: tf - cut_s,
+                ..self.req.clone()
+            },
+            Form::Soft => PlanRequest {
+                tf_s: tf - cut_s,
+                terminal: Terminal::Penalty,
+                weights: SOFT_WEIGHTS,
+                ..self.req.clone()
+            },
         };
+        record.form = form;
         let (piece_cut, piece) = self.executed.piece_at(cut_s);
         let t = crate::clock::Stopwatch::start();
         let warm = Some((piece as &dyn Profile, cut_s - piece_cut));
-        // Late in a transit the four angles may not be reachable within the
-        // reel's limits (the QP is infeasible): the plan in force runs on. (A
-        // fallback that penalises the angles instead was tried: with the
-        // paper's weights it gave th2 up, and left 3 to 6 times the residual.)
         let plan = replan(
             self.model,
             &rest,
             (record.x0, self.cfg.intervals),
             warm,
             Solve::OneIteration,
-        )
-        .map_err(|e| failed(e.to_string()))?;
-        record.solve_ms = t.elapsed().as_secs_f64() * 1e3;
+        );
+        record.solve_ms += t.elapsed().as_secs_f64() * 1e3;
+        let plan = plan.map_err(|e| failed(e.to_string()))?;
         record.terminal_residual = plan.constraint_residual;
+        record.cost_to_go = plan.j;
         let profile = plan.profile();
         let samples = ((CHECK_SAMPLES as f64 * rest.tf_s / tf).ceil() as usize).max(201);
-        let (violations, _) = check_profile_from(self.model, &profile, &self.limits, samples, Some(a))
+        let (violations, traj) = check_profile_from(self.model, &profile, &self.limits, samples, Some(a))
             .map_err(|e| failed(e.to_string()))?;
         if !violations.is_empty() {
             return Err(ReplanOutcome::Rejected {
                 violations: violations.iter().map(ToString::to_string).collect(),
             });
+        }
+        record.predicted_rad = residual::left_at_rest_rad(self.model, &traj.after_stop);
+        let worse = (0..2).any(|j| record.predicted_rad[j] > record.in_force_rad[j] + WORSE_BY_RAD);
+        if worse {
+            return Err(ReplanOutcome::Worse);
         }
         Ok(profile)
     }

@@ -9,7 +9,7 @@
 //! bad CRCs, gaps, duplicates, silence, withheld acknowledgements.
 
 mod checks;
-mod probe;
+pub mod probe;
 pub mod pty;
 mod stalls;
 
@@ -55,6 +55,16 @@ pub struct CheckResult {
     pub name: &'static str,
     /// Its outcome.
     pub outcome: Outcome,
+}
+
+/// Checks that take long on a real-time target (the dead-link cycles: about
+/// 45 s): the README's test command leaves them to CI's conformance steps,
+/// which run every check on `tetherlab-sim` and on QEMU.
+pub const LONG_CHECKS: &[&str] = &["dead-link-recovery"];
+
+/// Names of every check but the [`LONG_CHECKS`], in the order they run.
+pub fn quick_check_names() -> Vec<&'static str> {
+    check_names().into_iter().filter(|c| !LONG_CHECKS.contains(c)).collect()
 }
 
 /// Names of every check, in the order they run.

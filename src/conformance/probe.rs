@@ -31,6 +31,12 @@ pub struct Probe<'t> {
     pub acking: bool,
     /// Send a heartbeat after 50 ms of silence (off: total silence).
     pub keepalive: bool,
+    /// Receive the MCU's data as the link does (in order, once) but
+    /// acknowledge none of it: every frame sent carries the ack of this value
+    /// (the moment holding began), as from a slow or careless host.
+    pub held_ack: Option<u8>,
+    /// Faults injected on the wire, both ways (data and ack frames; never resets).
+    pub faults: Option<WireFaults>,
     last_sent_s: f64,
     nonce: u8,
     /// The handshake's answer, once connected.
@@ -54,6 +60,8 @@ impl<'t> Probe<'t> {
             frames: Vec::new(),
             acking: true,
             keepalive: true,
+            held_ack: None,
+            faults: None,
             last_sent_s: 0.0,
             nonce: 0,
             id: None,
@@ -83,7 +91,25 @@ impl<'t> Probe<'t> {
     /// Raw bytes to the MCU.
     pub fn write(&mut self, bytes: &[u8]) -> Result<(), String> {
         self.last_sent_s = self.t.now_s();
-        self.t.write(bytes).map_err(|e| format!("write failed: {e}"))
+        let mut bytes = std::borrow::Cow::Borrowed(bytes);
+        if let Some(ack) = self.held_ack {
+            if let Some(restamped) = with_ack(&bytes, ack) {
+                bytes = std::borrow::Cow::Owned(restamped);
+            }
+        }
+        let copies = match self.faults.as_mut() {
+            Some(f) if is_link_frame(&bytes) => f.outgoing(bytes.to_mut()),
+            _ => 1,
+        };
+        for _ in 0..copies {
+            self.t.write(&bytes).map_err(|e| format!("write failed: {e}"))?;
+        }
+        Ok(())
+    }
+
+    /// Stops acknowledging the MCU's data (see [`Probe::held_ack`]).
+    pub fn hold_acks(&mut self) {
+        self.held_ack = Some(self.link.expected());
     }
 
     /// A frame with `seq`, the current ack and `payload`, built by hand.
@@ -95,6 +121,15 @@ impl<'t> Probe<'t> {
 
     /// The link reset of spec section 3.1: returns once the MCU echoed the nonce.
     pub fn reset(&mut self) -> Result<(), String> {
+        // No session until the echo: no heartbeat may go out meanwhile (it would
+        // take seq 0 of a session the MCU is about to forget, spec section 3.1).
+        let keepalive = std::mem::replace(&mut self.keepalive, false);
+        let r = self.reset_link();
+        self.keepalive = keepalive;
+        r
+    }
+
+    fn reset_link(&mut self) -> Result<(), String> {
         self.link = Link::new();
         self.inbox.clear();
         let start = self.now_s();
@@ -109,6 +144,8 @@ impl<'t> Probe<'t> {
                 let seen = self.frames.len();
                 self.pump(Duration::from_millis(5))?;
                 if self.frames[seen..].iter().any(|f| f.1.reset && f.1.ack == self.nonce) {
+                    // Both ends start at seq 0 now, whatever went before.
+                    self.link = Link::new();
                     self.inbox.clear();
                     return Ok(());
                 }
@@ -123,7 +160,10 @@ impl<'t> Probe<'t> {
         self.send(HostMessage::Identify {
             protocol_version: PROTOCOL_VERSION,
         })?;
-        let reply = self.expect("Identify", 1.0, |m| matches!(m, McuMessage::Identify { .. }))?;
+        // 2 s: QEMU on a loaded 2-core PC once gave no Identify within 1 s here
+        // (1 of 11 runs of the suite's test binary). How fast a target answers
+        // after a reset is `dead-link-recovery`'s check, with its own bound.
+        let reply = self.expect("Identify", 2.0, |m| matches!(m, McuMessage::Identify { .. }))?;
         let id = McuInfo::of(&reply).ok_or("the reply to Identify is not an Identify")?;
         self.link.set_peer_window(id.receive_window);
         self.id = Some(id);
@@ -141,7 +181,12 @@ impl<'t> Probe<'t> {
         let start = self.now_s();
         while !self.link.can_send() {
             if self.now_s() - start > 2.0 {
-                return Err("the send window stayed full for 2 s".into());
+                return Err(format!(
+                    "the send window stayed full for 2 s ({} frames in flight, {} retransmitted, {} frames from the MCU in the last second)",
+                    self.link.in_flight(),
+                    self.link.stats().retransmitted,
+                    self.frames.iter().filter(|f| f.0 > self.now_s() - 1.0).count()
+                ));
             }
             self.pump(Duration::from_millis(2))?;
         }
@@ -164,6 +209,9 @@ impl<'t> Probe<'t> {
             let Some(Ok(frame)) = self.decoder.push(b) else {
                 continue;
             };
+            if !frame.reset && self.faults.as_mut().is_some_and(WireFaults::drop_incoming) {
+                continue;
+            }
             self.frames.push((now, frame.clone()));
             if !self.acking {
                 // Not acknowledging: the MCU's acks of our frames are taken,
@@ -183,11 +231,11 @@ impl<'t> Probe<'t> {
                 self.inbox.push_back((now, m));
             }
         }
+        // Retransmissions go out also while not acknowledging (their ack is
+        // stale then: the MCU's data never reached the link's `expected`).
         let mut buf = [0u8; MAX_FRAME];
-        if self.acking {
-            while let Some(n) = self.link.poll((now * 1e6) as u64, &mut buf) {
-                self.write(&buf[..n])?;
-            }
+        while let Some(n) = self.link.poll((now * 1e6) as u64, &mut buf) {
+            self.write(&buf[..n])?;
         }
         if self.keepalive && self.now_s() - self.last_sent_s >= 0.05 {
             if self.link.can_send() {
@@ -250,4 +298,90 @@ impl<'t> Probe<'t> {
             _ => unreachable!("matched above"),
         }
     }
+}
+
+/// Faults on the wire, drawn from a seeded generator (the same seed gives the
+/// same faults): host frames dropped, duplicated or corrupted on the way
+/// out, MCU frames dropped on the way in. Resets are never touched.
+#[derive(Debug, Clone)]
+pub struct WireFaults {
+    /// Probability a frame is lost, each way.
+    pub drop: f64,
+    /// Probability a host frame is sent twice.
+    pub duplicate: f64,
+    /// Probability a host frame has a byte flipped (its CRC fails).
+    pub corrupt: f64,
+    state: u64,
+    /// Faults injected: dropped out, dropped in, duplicated, corrupted.
+    pub injected: [u32; 4],
+}
+
+impl WireFaults {
+    /// Faults at these rates, from `seed`.
+    pub fn new(drop: f64, duplicate: f64, corrupt: f64, seed: u64) -> Self {
+        Self {
+            drop,
+            duplicate,
+            corrupt,
+            state: seed.max(1),
+            injected: [0; 4],
+        }
+    }
+
+    /// A uniform draw in [0, 1) (xorshift64*).
+    fn uniform(&mut self) -> f64 {
+        self.state ^= self.state >> 12;
+        self.state ^= self.state << 25;
+        self.state ^= self.state >> 27;
+        (self.state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// How many copies of an outgoing frame go out (0: lost), corrupting it in place.
+    fn outgoing(&mut self, bytes: &mut [u8]) -> usize {
+        if self.uniform() < self.drop {
+            self.injected[0] += 1;
+            return 0;
+        }
+        if self.uniform() < self.corrupt && bytes.len() > 2 {
+            self.injected[3] += 1;
+            let k = bytes.len() / 2;
+            // Non-zero either way, so the frame's COBS framing survives and its CRC fails.
+            bytes[k] = if bytes[k] == 0x55 { 0xAA } else { 0x55 };
+        }
+        if self.uniform() < self.duplicate {
+            self.injected[2] += 1;
+            return 2;
+        }
+        1
+    }
+
+    /// Whether an incoming frame is lost.
+    fn drop_incoming(&mut self) -> bool {
+        let lost = self.uniform() < self.drop;
+        self.injected[1] += u32::from(lost);
+        lost
+    }
+}
+
+/// Whether `bytes` are one intact data or ack frame (not a reset, not crafted garbage).
+fn is_link_frame(bytes: &[u8]) -> bool {
+    decode_one(bytes).is_some_and(|f| !f.reset)
+}
+
+/// The frame in `bytes` with its ack replaced by `ack` (a reset: `None`).
+fn with_ack(bytes: &[u8], ack: u8) -> Option<Vec<u8>> {
+    let f = decode_one(bytes).filter(|f| !f.reset)?;
+    let mut buf = [0u8; MAX_FRAME];
+    let n = encode(f.seq, ack, &f.payload, &mut buf);
+    Some(buf[..n].to_vec())
+}
+
+/// `bytes` as exactly one intact frame.
+fn decode_one(bytes: &[u8]) -> Option<Frame> {
+    let mut d = Decoder::new();
+    let (last, body) = bytes.split_last()?;
+    if *last != 0 || body.contains(&0) {
+        return None;
+    }
+    bytes.iter().find_map(|&b| d.push(b)).and_then(Result::ok)
 }

@@ -3,7 +3,6 @@
 //! (`video.avi`, `frame_times.csv`), tracked, and handed to the logger (never
 //! dropped: a full channel is a fault) and to the live estimator (may drop).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -11,17 +10,18 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context;
 use opencv::core::{Size, Vector};
 use opencv::imgcodecs;
-use opencv::prelude::*;
 use tokio::sync::mpsc::error::TrySendError;
 use tokio::sync::{mpsc, oneshot};
 
 pub use super::records::CaptureRow;
 use super::records::LogMsg;
+use crate::csv_rows::{self, run::FrameTimeRow};
 use crate::vision::avi::AviWriter;
 use crate::vision::fixed::ShaftAngles;
 use crate::vision::pipeline::{Backlog, Pipelined};
+use crate::vision::pixels::Pixels;
 use crate::vision::source::{Frame, FrameClock, FrameSource};
-use crate::vision::track::Tracker;
+use crate::vision::track::{Lookahead, Tracker};
 use crate::vision::Calibration;
 
 use super::outcome::AbortReason;
@@ -84,7 +84,7 @@ struct Shaft {
 impl Shaft {
     /// The shaft feed's receiving end, for a fixed camera only: dropping it
     /// otherwise makes the telemetry handler's sends fail instead of piling up.
-    fn of(shared: &Shared, cal: &Calibration) -> Self {
+    fn of(shared: &Shared, cal: &Calibration, from_telemetry: bool) -> Self {
         Self {
             rx: shared
                 .shaft
@@ -92,9 +92,19 @@ impl Shaft {
                 .lock()
                 .ok()
                 .and_then(|mut r| r.take())
-                .filter(|_| cal.fixed.is_some()),
+                .filter(|_| cal.fixed.is_some() && from_telemetry),
             angles: ShaftAngles::default(),
             extrapolated: 0,
+        }
+    }
+
+    /// Warns of the frames whose table angle had to be extrapolated.
+    fn report(&self) {
+        if self.extrapolated > 0 {
+            tracing::warn!(
+                frames = self.extrapolated,
+                "a fixed camera's table angle was extrapolated: the main-shaft telemetry came more than 1 s late"
+            );
         }
     }
 
@@ -193,6 +203,9 @@ pub struct CaptureTask {
     pub open: Opener,
     /// What the reader does while tracking is behind.
     pub backlog: Backlog,
+    /// A fixed camera's table angle from the main-shaft telemetry (else
+    /// from the frames' fiducial: a recording played as the camera).
+    pub shaft_from_telemetry: bool,
     /// The camera's calibration.
     pub cal: Calibration,
     /// Tether length L [m], for the tracker's identity check.
@@ -253,6 +266,7 @@ impl CaptureTask {
         let Self {
             open,
             backlog,
+            shaft_from_telemetry,
             cal,
             tether_m,
             fps,
@@ -262,26 +276,19 @@ impl CaptureTask {
             live,
         } = self;
         let (cal, shared) = (&cal, &*shared);
-        // Decode on a thread of its own, three frames ahead of the tracking here.
-        // One decoder: a live camera's frame decodes in a fraction of its period,
-        // and the other core belongs to the link and the tracking.
-        let mut source = Pipelined::open(open, 3, 1, backlog)?;
+        let lookahead = Lookahead::new();
+        let (mut source, first) = open_camera(open, backlog, &lookahead, cal)?;
         let clock = source.clock();
-        let first = source.next_frame()?.context("the camera gave no frame")?;
-        let (w, h) = (first.image.cols(), first.image.rows());
-        anyhow::ensure!(
-            (w, h) == (cal.camera.width_px as i32, cal.camera.height_px as i32),
-            "the camera gives {w}x{h} px frames but the calibration says camera.width_px x camera.height_px = {}x{}",
-            cal.camera.width_px,
-            cal.camera.height_px
-        );
+        let (w, h) = first.pixels.size();
         if let Some(r) = ready.take() {
             let _ = r.send(Ok(()));
         }
         let mut tracker = Tracker::new(cal, Some(tether_m))?;
-        let mut shaft = Shaft::of(shared, cal);
+        tracker.publish_to(lookahead);
+        let mut shaft = Shaft::of(shared, cal, shaft_from_telemetry);
         let mut rec = Recorder::new(&dir, fps, Size::new(w, h));
         let mut prev: Option<(u64, f64)> = None;
+        let mut shed_before: Option<u64> = None;
         let mut next: Option<Frame> = Some(first);
         loop {
             let frame = match next.take() {
@@ -292,17 +299,24 @@ impl CaptureTask {
                 break;
             }
             let Some((t_run, exposure_host_s)) = frame_time(shared, &frame, clock) else {
+                warm_up(&mut tracker, frame);
                 report.before_run += 1;
                 continue;
             };
             if t_run > shared.until_s() {
                 break;
             }
+            // Frames shed before the run's window are not the run's (nor in its gaps).
+            shed_before.get_or_insert_with(|| source.shed());
             count_gap(fps, prev, &frame, t_run, report);
             prev = Some((frame.index, t_run));
             rec.write(&frame, t_run)?;
             let shaft_rad = cal.fixed.as_ref().and_then(|_| shaft.at(t_run));
-            let track = tracker.track_at(&frame.image, t_run, frame.index, shaft_rad)?;
+            let mut frame = frame;
+            // The tracker's own time is the camera's (before the run as in it);
+            // the row's is the run's.
+            let mut track = tracker.track_pixels(&mut frame.pixels, frame.t_s, frame.index, shaft_rad)?;
+            track.t_s = t_run;
             let row = CaptureRow {
                 track,
                 raw: track.angles(cal.table.reel_m),
@@ -314,14 +328,44 @@ impl CaptureTask {
                 break;
             }
         }
-        report.shed = source.shed();
-        if shaft.extrapolated > 0 {
-            tracing::warn!(
-                frames = shaft.extrapolated,
-                "a fixed camera's table angle was extrapolated: the main-shaft telemetry came more than 1 s late"
-            );
-        }
+        report.shed = source
+            .shed()
+            .saturating_sub(shed_before.unwrap_or_else(|| source.shed()));
+        shaft.report();
         rec.finish()
+    }
+}
+
+/// The camera opened on its reader thread, three frames ahead of the
+/// tracking here, one readier decoding each frame's predicted regions
+/// meanwhile (the other core belongs to the link and the tracking); and its
+/// first frame, whose size must be the calibration's.
+fn open_camera(
+    open: Opener,
+    backlog: Backlog,
+    lookahead: &Lookahead,
+    cal: &Calibration,
+) -> anyhow::Result<(Pipelined, Frame)> {
+    // OpenCV's thread pool costs more than it gives on the tracking's small regions.
+    opencv::core::set_num_threads(1)?;
+    let mut source = Pipelined::open(open, 3, 1, backlog, Some(lookahead.clone()))?;
+    let first = source.next_frame()?.context("the camera gave no frame")?;
+    let (w, h) = first.pixels.size();
+    anyhow::ensure!(
+        (w, h) == (cal.camera.width_px as i32, cal.camera.height_px as i32),
+        "the camera gives {w}x{h} px frames but the calibration says camera.width_px x camera.height_px = {}x{}",
+        cal.camera.width_px,
+        cal.camera.height_px
+    );
+    Ok((source, first))
+}
+
+/// A frame before the run: not the run's, but tracked, so that the markers
+/// are found (a search of the whole frame) before the recording starts. One
+/// that does not decode is not the run's error.
+fn warm_up(tracker: &mut Tracker, mut frame: Frame) {
+    if let Err(e) = tracker.track_pixels(&mut frame.pixels, frame.t_s, frame.index, None) {
+        tracing::debug!(frame = frame.index, error = %e, "a frame before the run was not tracked");
     }
 }
 
@@ -378,7 +422,7 @@ struct Recorder {
     fps: f64,
     size: Size,
     video: Option<AviWriter>,
-    times: Option<std::io::BufWriter<std::fs::File>>,
+    times: Option<csv::Writer<std::io::BufWriter<std::fs::File>>>,
 }
 
 impl Recorder {
@@ -400,24 +444,22 @@ impl Recorder {
                 AviWriter::create(&video, w, h, self.fps)
                     .with_context(|| format!("cannot create {}", video.display()))?,
             );
-            let times = self.path.join("frame_times.csv");
-            let mut t = std::io::BufWriter::new(
-                std::fs::File::create(&times).with_context(|| format!("cannot create {}", times.display()))?,
-            );
-            writeln!(t, "frame,t_s")?;
-            self.times = Some(t);
+            self.times = Some(csv_rows::create::<FrameTimeRow>(&self.path.join("frame_times.csv"))?);
         }
         if let (Some(v), Some(t)) = (self.video.as_mut(), self.times.as_mut()) {
-            match &f.jpeg {
-                Some(j) => v.write_jpeg(j)?,
-                None => {
+            match &f.pixels {
+                Pixels::Jpeg(_) => v.write_jpeg(f.pixels.jpeg_data().unwrap_or_default())?,
+                Pixels::Image(image) | &Pixels::Borrowed(image) => {
                     let mut buf = Vector::<u8>::new();
                     let params = Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, 95]);
-                    imgcodecs::imencode(".jpg", &f.image, &mut buf, &params)?;
+                    imgcodecs::imencode(".jpg", image, &mut buf, &params)?;
                     v.write_jpeg(buf.as_slice())?;
                 }
             }
-            writeln!(t, "{},{}", f.index, t_run)?;
+            t.serialize(FrameTimeRow {
+                frame: f.index,
+                t_s: t_run,
+            })?;
             t.flush()?;
         }
         Ok(())

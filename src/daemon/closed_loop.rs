@@ -52,6 +52,8 @@ pub struct ClosedLoopSummary {
     pub failed: usize,
     /// Dropped: broke a limit or the tension bound.
     pub rejected: usize,
+    /// Would have left more libration than the plan in force.
+    pub worse: usize,
     /// Dropped: the MCU refused it as too late, or the stream was ending.
     pub not_delivered: usize,
     /// Re-solve time (one SQP iteration) [ms]: p50, p99, max.
@@ -160,6 +162,7 @@ impl ClosedLoop {
             late: count(&|o| matches!(o, ReplanOutcome::Late { .. })),
             failed: count(&|o| matches!(o, ReplanOutcome::Failed { .. })),
             rejected: count(&|o| matches!(o, ReplanOutcome::Rejected { .. })),
+            worse: count(&|o| *o == ReplanOutcome::Worse),
             not_delivered: count(&|o| *o == ReplanOutcome::NotDelivered),
             solve_ms: pct(solved.iter().map(|r| r.solve_ms).collect()),
             total_ms: pct(solved.iter().map(|r| r.total_ms).collect()),

@@ -11,7 +11,7 @@ use std::time::Duration;
 use indicatif::{ProgressBar, ProgressStyle};
 use tokio::sync::watch;
 
-use super::phases::Phase;
+use crate::link::session::Phase;
 
 /// What the view shows.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -75,11 +75,17 @@ pub async fn show(mut status: watch::Receiver<Status>, enabled: bool) {
             1e3 * s.telemetry_age_s
         );
         ticks += 1;
-        if plain && ticks % PLAIN_EVERY_TICKS == 0 {
+        if plain && ticks.is_multiple_of(PLAIN_EVERY_TICKS) {
             println!("progress: {line}");
         }
         bar.set_message(line);
         bar.tick();
     }
     bar.finish_and_clear();
+}
+
+/// Every phase change is logged here, under one name: `phase`.
+pub(super) fn phase(status: &watch::Sender<Status>, p: Phase, t_s: Option<f64>) {
+    tracing::info!(phase = ?p, t_s, "state");
+    status.send_modify(|s| s.phase = p);
 }

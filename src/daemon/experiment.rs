@@ -8,10 +8,10 @@ use anyhow::bail;
 use firmware_protocol::message::Axis;
 use serde::Serialize;
 
-use super::csv_rows::CommandedRow;
 use super::rig::ResolvedRig;
 use super::rundir::{sha256_hex, RunDir};
 use crate::check::{check_profile, CHECK_SAMPLES};
+use crate::csv_rows::run::CommandedRow;
 use crate::dynamics::Model;
 use crate::link::scale::AxisScale;
 use crate::link::session::{shaft_motion, McuInfo, StreamConfig};
@@ -136,7 +136,7 @@ pub fn write_commanded(
             shaft_radps: shaft.rate_radps(t - t0),
         }
     });
-    dir.write("commanded.csv", &super::csv_rows::text(rows)?)
+    dir.write("commanded.csv", &crate::csv_rows::text(rows)?)
 }
 
 #[derive(Serialize)]
@@ -191,8 +191,11 @@ struct RunSection<'a> {
     started_utc: String,
     tetherlab_version: &'a str,
     protocol_version: u16,
-    firmware_version: u16,
-    mcu_clock_hz: u32,
+    /// The controller's, from its `Identify` (absent when it never answered).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    firmware_version: Option<u16>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    mcu_clock_hz: Option<u32>,
     serial_port: String,
     camera: &'a str,
 }
@@ -235,12 +238,31 @@ pub struct RunMeta<'a> {
     pub simulator: Vec<[String; 2]>,
 }
 
+/// Writes the run's record of `req` (`run.toml`, `profile.csv`): first as
+/// it starts, without the controller's identity (`info` None), so a run that
+/// never reaches its controller keeps it; again once the controller answered.
+pub fn record_request(
+    req: &super::RunRequest,
+    dir: &RunDir,
+    (port, camera): (&str, &str),
+    info: Option<&McuInfo>,
+) -> anyhow::Result<()> {
+    let meta = RunMeta {
+        name: &req.name,
+        kind: req.kind(),
+        port,
+        camera,
+        simulator: req.simulator.clone(),
+    };
+    write_run_toml(dir, meta, &req.rig, info, &req.profile_path, &req.profile)
+}
+
 /// Writes `run.toml`, and copies the profile into `profile.csv`.
 pub fn write_run_toml(
     dir: &RunDir,
     meta: RunMeta,
     rig: &ResolvedRig,
-    info: &McuInfo,
+    info: Option<&McuInfo>,
     profile_path: &Path,
     profile: &dyn Profile,
 ) -> anyhow::Result<()> {
@@ -254,8 +276,8 @@ pub fn write_run_toml(
             started_utc: crate::clock::utc_now_rfc3339(),
             tetherlab_version: env!("CARGO_PKG_VERSION"),
             protocol_version: firmware_protocol::PROTOCOL_VERSION,
-            firmware_version: info.firmware_version,
-            mcu_clock_hz: info.clock_hz,
+            firmware_version: info.map(|i| i.firmware_version),
+            mcu_clock_hz: info.map(|i| i.clock_hz),
             serial_port: meta.port.to_string(),
             camera: meta.camera,
         },

@@ -14,18 +14,19 @@
 
 pub mod capture;
 pub mod closed_loop;
-pub mod csv_rows;
 pub mod display;
 pub mod events;
+pub mod executed;
 pub mod experiment;
+mod handler;
+pub mod motion_record;
 pub mod outcome;
-pub mod phases;
 pub mod records;
 pub mod rig;
 pub mod rundir;
 pub mod summary;
 mod supervisor;
-mod tasks;
+mod task;
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -38,6 +39,7 @@ use crate::clock::Clock;
 use crate::link::MotionLink;
 use crate::lockstep::Lockstep;
 use crate::vision::live::LiveCamera;
+use crate::vision::paced::PacedRecording;
 use crate::vision::socket::SocketCamera;
 
 pub use outcome::{AbortReason, Refused, RunStatus};
@@ -55,6 +57,9 @@ pub enum CameraEndpoint {
     Device(CameraDevice),
     /// A frame stream on a Unix socket (the simulated rig's camera).
     Socket(PathBuf),
+    /// A recording played as a live camera, in real time at its own frame
+    /// rate ([`crate::vision::paced::PacedRecording`]).
+    Recording(PathBuf),
 }
 
 impl CameraEndpoint {
@@ -89,6 +94,24 @@ pub struct RunRequest {
     pub pace: Option<Arc<Lockstep>>,
     /// Re-plan the transit from the live angles (`--closed-loop`).
     pub closed_loop: Option<crate::closed_loop::LoopConfig>,
+    /// How long the run's endpoints may take to come up: the simulated rig
+    /// or QEMU to print its pty, the camera to give its first frame.
+    pub start_timeout: Duration,
+}
+
+/// The default of [`RunRequest::start_timeout`]: a loaded lab PC starts a
+/// simulator in well under a second, a camera in a few.
+pub const START_TIMEOUT: Duration = Duration::from_secs(30);
+
+impl RunRequest {
+    /// `run` (the rig) or `dry-run` (the simulated rig), as the records name it.
+    pub fn kind(&self) -> &'static str {
+        if self.dry_run {
+            "dry-run"
+        } else {
+            "run"
+        }
+    }
 }
 
 /// What a run talks to, chosen by its caller: `run` passes the rig's serial
@@ -107,6 +130,10 @@ pub struct Endpoints<L> {
     /// What the camera's reader does while tracking is behind: a live
     /// camera sheds frames; a lockstep or manual-clock run keeps every one.
     pub backlog: Backlog,
+    /// Whether the frames show this rig: a recording played as the camera
+    /// does not, so a fixed camera's table angle comes from its fiducial,
+    /// not from this rig's main-shaft telemetry.
+    pub frames_show_the_rig: bool,
 }
 
 impl<L> std::fmt::Debug for Endpoints<L> {
@@ -125,14 +152,17 @@ impl CameraEndpoint {
             Self::Device(CameraDevice::Index(i)) => format!("index {i}"),
             Self::Device(CameraDevice::Path(p)) => p.clone(),
             Self::Socket(p) => format!("unix:{}", p.display()),
+            Self::Recording(p) => format!("recording:{}", p.display()),
         }
     }
 
-    /// Opens it on the capture thread; a live camera stamps its frames on `clock` (the run's).
-    pub fn opener(&self, rig: &ResolvedRig, clock: Clock) -> Opener {
+    /// Opens it on the capture thread; a live camera stamps its frames on
+    /// `clock` (the run's); a socket is waited for up to `timeout`.
+    pub fn opener(&self, rig: &ResolvedRig, clock: Clock, timeout: Duration) -> Opener {
         let cam = rig.config.camera.clone();
         match self.clone() {
-            Self::Socket(p) => Box::new(move || Ok(Box::new(SocketCamera::connect(&p, Duration::from_secs(10))?) as _)),
+            Self::Socket(p) => Box::new(move || Ok(Box::new(SocketCamera::connect(&p, timeout)?) as _)),
+            Self::Recording(p) => Box::new(move || Ok(Box::new(PacedRecording::open(&p, clock)?) as _)),
             Self::Device(d) => Box::new(move || {
                 let dev = match &d {
                     CameraDevice::Index(i) => Ok(*i),
@@ -163,19 +193,55 @@ impl RunOutcome {
 /// Runs the experiment in `dir` on a tokio runtime of its own, over
 /// `endpoints`. Errors before any motion (connection, checks) are returned;
 /// a run that started always returns its outcome, aborted or not, with
-/// every file closed.
+/// every file closed. Whichever way it ends, `summary.json` says how: an
+/// error no other reason covers ends the run as [`AbortReason::Host`].
 pub fn execute<L: MotionLink + Send + 'static>(
     req: &RunRequest,
     dir: &RunDir,
     endpoints: Endpoints<L>,
 ) -> anyhow::Result<RunOutcome> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
+    let mut summary = Summary::started(req.kind());
+    summary.write(dir)?;
+    let ran = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
-        .build()?;
-    let summary = rt.block_on(supervisor::run(req, dir, endpoints))?;
+        .build()
+        .map_err(anyhow::Error::from)
+        .and_then(|rt| rt.block_on(supervisor::run(req, dir, endpoints, &mut summary)));
+    if let Err(e) = ran {
+        if summary.status == RunStatus::Running {
+            summary.end(Some(AbortReason::Host {
+                detail: format!("{e:#}"),
+            }));
+        }
+        if let Err(w) = summary.write(dir) {
+            tracing::error!(error = %format!("{w:#}"), "cannot write the summary");
+        }
+        return Err(e);
+    }
     Ok(RunOutcome {
         dir: dir.path.clone(),
         summary,
     })
+}
+
+/// A run whose endpoints did not start (the serial device, the simulated
+/// rig, QEMU): records what was asked (`run.toml` without the controller's
+/// identity, `profile.csv`, `calibration.toml`) and a `summary.json` that
+/// says why ([`AbortReason::StartUp`]), and returns `e` with the directory
+/// named. `endpoints` names what was to be opened, for `run.toml`.
+pub fn not_started(req: &RunRequest, dir: &RunDir, endpoints: (&str, &str), e: anyhow::Error) -> anyhow::Error {
+    let mut summary = Summary::started(req.kind());
+    summary.end(Some(AbortReason::StartUp {
+        detail: format!("{e:#}"),
+    }));
+    tracing::error!(error = %format!("{e:#}"), "the run's endpoints did not start");
+    let recorded = dir
+        .write("calibration.toml", &req.rig.calibration_text)
+        .and_then(|()| experiment::record_request(req, dir, endpoints, None))
+        .and_then(|()| summary.write(dir));
+    if let Err(w) = recorded {
+        tracing::error!(error = %format!("{w:#}"), "the run's record is incomplete");
+    }
+    e.context(format!("run directory: {}", dir.path.display()))
 }

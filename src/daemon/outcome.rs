@@ -40,6 +40,13 @@ pub enum AbortReason {
         /// An emergency stop (a second Ctrl-C) rather than a controlled one.
         emergency: bool,
     },
+    /// The run's endpoints could not be started or opened: the serial
+    /// device, the simulated rig or QEMU (not started, exited, or no pty
+    /// printed within the start-up allowance). Nothing was sent to an MCU.
+    StartUp {
+        /// What failed, with its context.
+        detail: String,
+    },
     /// Refused before any motion: a check, the connection, the camera.
     BeforeMotion {
         /// What was refused, with its context.
@@ -85,6 +92,13 @@ pub enum AbortReason {
         /// What happened.
         detail: String,
     },
+    /// The host's own software failed where no other reason applies (a task
+    /// that panicked, a file that could not be written): the records are as
+    /// far as they got.
+    Host {
+        /// The error, with its context.
+        detail: String,
+    },
 }
 
 impl AbortReason {
@@ -124,6 +138,7 @@ impl fmt::Display for AbortReason {
                 f.write_str("stopped by the operator (Ctrl-C): reel halted, table ramped down")
             }
             Self::Operator { emergency: true } => f.write_str("emergency stop by the operator (a second Ctrl-C)"),
+            Self::StartUp { detail } => write!(f, "the run's endpoints did not start: {detail}"),
             Self::BeforeMotion { detail } => write!(f, "refused before any motion: {detail}"),
             Self::Placement { detail } => write!(f, "placing the rig failed before the table turned: {detail}"),
             Self::Link { detail } => write!(f, "link: {detail}"),
@@ -132,6 +147,7 @@ impl fmt::Display for AbortReason {
             Self::Check { detail } => write!(f, "{detail}"),
             Self::Camera { detail } => write!(f, "camera: {detail}"),
             Self::Logger { detail } => write!(f, "logger: {detail}"),
+            Self::Host { detail } => write!(f, "the host failed: {detail}"),
         }
     }
 }

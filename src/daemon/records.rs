@@ -3,6 +3,7 @@
 //! module, so the capture and the logger depend on it and not on each other.
 
 use crate::link::events::Telemetry;
+use crate::vision::source::FrameTruth;
 use crate::vision::track::FrameTrack;
 
 /// One tracked frame on the run's time axis.
@@ -12,8 +13,8 @@ pub struct CaptureRow {
     pub track: FrameTrack,
     /// Raw th1, th2 [rad].
     pub raw: [Option<f64>; 2],
-    /// Simulator truth `[L1, th1, th2]`.
-    pub truth: Option<[f64; 3]>,
+    /// What the frame showed, in truth (a simulated camera).
+    pub truth: Option<FrameTruth>,
     /// Exposure in host seconds (for latency).
     pub exposure_host_s: f64,
 }
@@ -25,4 +26,6 @@ pub enum LogMsg {
     Telemetry(Telemetry, f64, f64, f64),
     /// A tracked frame.
     Frame(CaptureRow),
+    /// A row of the executed motion (`motion.csv`).
+    Motion(crate::csv_rows::run::MotionRow),
 }

@@ -3,7 +3,6 @@
 //! or an abort leaves everything acquired so far readable.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -11,17 +10,67 @@ use firmware_protocol::message::Axis;
 use sha2::{Digest, Sha256};
 use tokio::sync::mpsc;
 
-use super::csv_rows::{self, TelemetryRow, TruthRow};
 use super::records::CaptureRow;
 pub use super::records::LogMsg;
+use crate::csv_rows::run::MotionRow;
+use crate::csv_rows::{
+    self,
+    run::{TelemetryRow, TrackingRow, TruthRow},
+};
 use crate::link::session::Telemetry;
-use crate::vision::replay::TRACKING_HEADER;
 
 /// A run's directory.
 #[derive(Debug, Clone)]
 pub struct RunDir {
     /// Its path.
     pub path: PathBuf,
+    /// The host's lock on it (`host.lock`), held while the run lives: a
+    /// reader that can take it knows a `running` run's host is gone.
+    _host: Option<std::sync::Arc<File>>,
+}
+
+/// File name of the host's lock in a run directory.
+const HOST_LOCK: &str = "host.lock";
+
+/// A run directory whose host died before it ended (`summary.json` says
+/// `running` and nobody holds its lock).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Interrupted {
+    /// When its last record was written (UTC, RFC 3339): the newest file in it.
+    pub last_record_utc: String,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the run was interrupted: its host died before it ended (last record {})",
+            self.last_record_utc
+        )
+    }
+}
+
+/// Whether the run in `dir` was interrupted (its host died mid-run); `None`
+/// for a run that ended, one still running, or a directory without a summary.
+pub fn interrupted(dir: &Path) -> Option<Interrupted> {
+    let summary = std::fs::read_to_string(dir.join("summary.json")).ok()?;
+    let status = serde_json::from_str::<serde_json::Value>(&summary).ok()?["status"].clone();
+    if status != "running" {
+        return None;
+    }
+    // A live host holds the lock; a dead one's lock went with it (or never was).
+    if let Ok(f) = File::open(dir.join(HOST_LOCK)) {
+        if f.try_lock().is_err() {
+            return None;
+        }
+    }
+    let newest = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok()?.metadata().ok()?.modified().ok())
+        .max()?;
+    Some(Interrupted {
+        last_record_utc: humantime::format_rfc3339_seconds(newest).to_string(),
+    })
 }
 
 impl RunDir {
@@ -39,7 +88,14 @@ impl RunDir {
             path = runs_dir.join(format!("{stamp}-{name}-{k}"));
         }
         std::fs::create_dir_all(&path).with_context(|| format!("cannot create {}", path.display()))?;
-        Ok(Self { path })
+        let lock = File::create(path.join(HOST_LOCK))
+            .with_context(|| format!("cannot create {HOST_LOCK} in {}", path.display()))?;
+        lock.lock()
+            .with_context(|| format!("cannot lock {HOST_LOCK} in {}", path.display()))?;
+        Ok(Self {
+            path,
+            _host: Some(std::sync::Arc::new(lock)),
+        })
     }
 
     /// A file in it.
@@ -78,15 +134,9 @@ pub struct Logged {
 /// Runs the logger until every sender is gone (a blocking loop: run it on
 /// its own thread). Flushes after each burst of messages.
 pub fn logger(dir: &RunDir, mut rx: mpsc::Receiver<LogMsg>, truth: bool) -> anyhow::Result<Logged> {
-    let open = |name: &str, header: &str| -> anyhow::Result<BufWriter<File>> {
-        let p = dir.file(name);
-        let mut w = BufWriter::new(File::create(&p).with_context(|| format!("cannot create {}", p.display()))?);
-        writeln!(w, "{header}")?;
-        w.flush()?;
-        Ok(w)
-    };
     let mut tele = csv_rows::create::<TelemetryRow>(&dir.file("telemetry.csv"))?;
-    let mut track = open("tracking.csv", TRACKING_HEADER)?;
+    let mut track = csv_rows::create::<TrackingRow>(&dir.file("tracking.csv"))?;
+    let mut motion = csv_rows::create::<MotionRow>(&dir.file("motion.csv"))?;
     let mut truth_w = if truth {
         Some(csv_rows::create::<TruthRow>(&dir.file("truth.csv"))?)
     } else {
@@ -115,21 +165,18 @@ pub fn logger(dir: &RunDir, mut rx: mpsc::Receiver<LogMsg>, truth: bool) -> anyh
                     out.telemetry.push((t_run, t));
                 }
                 LogMsg::Frame(r) => {
-                    write_track_row(&mut track, &r)?;
-                    if let (Some(w), Some([l1_m, theta1_rad, theta2_rad])) = (truth_w.as_mut(), r.truth) {
-                        w.serialize(TruthRow {
-                            t_s: r.track.t_s,
-                            l1_m,
-                            theta1_rad,
-                            theta2_rad,
-                        })?;
+                    track.serialize(live_tracking_row(&r))?;
+                    if let (Some(w), Some(truth)) = (truth_w.as_mut(), r.truth) {
+                        w.serialize(TruthRow::of(r.track.frame, r.track.t_s, &truth, true))?;
                     }
                     out.frames.push(r);
                 }
+                LogMsg::Motion(row) => motion.serialize(row)?,
             }
         }
         tele.flush()?;
         track.flush()?;
+        motion.flush()?;
         if let Some(w) = truth_w.as_mut() {
             w.flush()?;
         }
@@ -139,11 +186,10 @@ pub fn logger(dir: &RunDir, mut rx: mpsc::Receiver<LogMsg>, truth: bool) -> anyh
 
 /// One live `tracking.csv` row: the replay's columns, the filtered ones left
 /// empty (they need the whole series; the summary fills them in at the end).
-fn write_track_row(w: &mut impl Write, r: &CaptureRow) -> std::io::Result<()> {
-    let row = crate::vision::replay::Row {
+fn live_tracking_row(r: &CaptureRow) -> TrackingRow {
+    TrackingRow::from(&crate::vision::replay::Row {
         track: r.track,
         raw: r.raw,
         filtered: [None, None],
-    };
-    crate::vision::replay::write_tracking_row(w, &row)
+    })
 }

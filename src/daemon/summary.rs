@@ -54,6 +54,39 @@ pub struct Summary {
     pub closed_loop: Option<super::closed_loop::ClosedLoopSummary>,
 }
 
+impl Summary {
+    /// The summary of a run of `kind` that has just started (`running`).
+    pub fn started(kind: &str) -> Self {
+        Self {
+            kind: kind.into(),
+            ..Self::default()
+        }
+    }
+
+    /// The run's end, the one place its status is set: completed with no
+    /// reason, or aborted. A second abort (closing the records failed after
+    /// the run had aborted) keeps the first as the typed reason and adds
+    /// itself to the words.
+    pub fn end(&mut self, abort: Option<AbortReason>) {
+        let Some(why) = abort else {
+            self.status = RunStatus::Completed;
+            return;
+        };
+        self.reason = Some(match self.reason.take().filter(|_| self.abort.is_some()) {
+            Some(first) => format!("{first}; then {why}"),
+            None => why.to_string(),
+        });
+        self.status = RunStatus::Aborted;
+        self.abort.get_or_insert(why);
+    }
+
+    /// Writes `summary.json` into `dir`, replacing it whole (a crash leaves
+    /// the last one written): the one place it is written.
+    pub fn write(&self, dir: &RunDir) -> anyhow::Result<()> {
+        dir.replace("summary.json", &serde_json::to_string_pretty(self)?)
+    }
+}
+
 /// The link as the simulated MCU saw it, (`mcu_link` in `summary.json` of a
 /// dry-run; `tetherlab-sim --report`). Measured on the MCU's clock, where the
 /// watchdog counts.
@@ -184,6 +217,9 @@ pub struct Inputs<'a> {
     pub profile: &'a dyn Profile,
     /// With the closed loop: the plan it started from (drawn beside the realised one).
     pub original: Option<&'a dyn Profile>,
+    /// The reel as it moved (`motion.csv`), what the model's prediction is
+    /// fed; `None`: the commanded `profile`.
+    pub executed: Option<&'a dyn Profile>,
     /// The reel's scale: the MCU's steps per metre, and L1 at position 0
     /// (the profile's start, placed by hand, or the home switch's, homed).
     pub reel: AxisScale,
@@ -251,7 +287,7 @@ fn compare_with_model(inp: &Inputs, s: &mut Summary, rows: &[Row]) -> anyhow::Re
     let (tf, frames) = (inp.profile.duration_s(), &inp.logged.frames);
     let traj = simulate(
         inp.model,
-        inp.profile,
+        inp.executed.unwrap_or(inp.profile),
         &SimOptions {
             samples: 2001,
             observe_s: inp.observe_s,
@@ -279,7 +315,7 @@ fn compare_with_model(inp: &Inputs, s: &mut Summary, rows: &[Row]) -> anyhow::Re
             rms(frames
                 .iter()
                 .filter(|f| (0.0..=end).contains(&f.track.t_s))
-                .filter_map(|f| Some(f.truth?[j + 1] - model_at(f.track.t_s, j))))
+                .filter_map(|f| Some(f.truth?.theta_rad[j] - model_at(f.track.t_s, j))))
             .unwrap_or(f64::NAN)
         });
     }
@@ -320,7 +356,7 @@ fn truth_comparison(frames: &[CaptureRow], rows: &[Row]) -> Option<TruthComparis
     }
     let d = |j: usize, filtered: bool| {
         rms(pairs.iter().filter_map(|(f, r)| {
-            let truth = f.truth?[j + 1];
+            let truth = f.truth?.theta_rad[j];
             let v = if filtered { r.filtered[j]? } else { r.raw[j]? };
             Some(v - truth)
         }))
@@ -354,11 +390,11 @@ fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyho
         ..Series::default()
     };
     for f in inp.logged.frames.iter().filter(|f| shown(f.track.t_s)) {
-        if let Some([l1, a, b]) = f.truth {
+        if let Some(t) = f.truth {
             truth.t_orbits.push(f.track.t_s / period);
-            truth.l1_over_l.push(l1 / l);
-            truth.theta1_deg.push(a.to_degrees());
-            truth.theta2_deg.push(b.to_degrees());
+            truth.l1_over_l.push(t.l1_m / l);
+            truth.theta1_deg.push(t.theta_rad[0].to_degrees());
+            truth.theta2_deg.push(t.theta_rad[1].to_degrees());
         }
     }
     if !truth.t_orbits.is_empty() {
@@ -404,4 +440,30 @@ fn plot(inp: &Inputs, rows: &[Row], traj: &crate::simulate::Trajectory) -> anyho
         &series,
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_end_sets_the_status_once_and_a_second_abort_keeps_the_first_as_the_reason() {
+        let mut s = Summary::started("dry-run");
+        assert_eq!(s.status, RunStatus::Running);
+        s.end(None);
+        assert_eq!(
+            (s.status, s.abort.is_none(), s.reason.is_none()),
+            (RunStatus::Completed, true, true)
+        );
+
+        let mut s = Summary::started("run");
+        s.end(Some(AbortReason::Operator { emergency: false }));
+        s.end(Some(AbortReason::Logger {
+            detail: "disk full".into(),
+        }));
+        assert_eq!(s.status, RunStatus::Aborted);
+        assert_eq!(s.abort, Some(AbortReason::Operator { emergency: false }));
+        let reason = s.reason.expect("words");
+        assert!(reason.contains("; then ") && reason.contains("disk full"), "{reason}");
+    }
 }

@@ -15,18 +15,21 @@ use tracing::{error, info, warn};
 
 use super::capture::{CaptureReport, CaptureRow, CaptureTask, Shared};
 use super::closed_loop::ClosedLoop;
+use super::display::phase;
 use super::display::{self, Status};
 use super::events::EventsFile;
-use super::experiment::{verify, write_commanded, write_run_toml, RunMeta};
-use super::outcome::{AbortReason, PlacementFailed, Refused, RunStatus};
-use super::phases::{phase, Phase};
-use super::rundir::{logger, LogMsg, Logged, RunDir};
+use super::experiment::{record_request, verify, write_commanded};
+use super::handler::{event_handler, timing};
+use super::motion_record::Recorded;
+use super::outcome::{AbortReason, PlacementFailed, Refused};
+use super::rundir::{LogMsg, Logged, RunDir};
 use super::summary::{self, Summary};
-use super::tasks::{estimate, event_handler, timing, Plan};
+use super::task::{EstimatorTask, LoggerTask, Running};
 use super::{Endpoints, RunRequest};
 use crate::clock::Stopwatch;
 use crate::dynamics::Model;
 use crate::link::scale::{AxisScale, RigScale};
+use crate::link::session::Phase;
 use crate::link::session::{Rig, StreamEnd, StreamReport, StreamStats};
 use crate::link::MotionLink;
 use crate::profile::Profile;
@@ -49,8 +52,8 @@ struct Prepared<L> {
 /// The run's workers: the capture thread and the logger (both own their
 /// channels' receiving ends), and the operator view.
 struct Workers {
-    capture: std::thread::JoinHandle<CaptureReport>,
-    logger: tokio::task::JoinHandle<anyhow::Result<Logged>>,
+    capture: Running<CaptureReport>,
+    logger: Running<anyhow::Result<Logged>>,
     view: tokio::task::JoinHandle<()>,
     status: watch::Sender<Status>,
 }
@@ -67,9 +70,13 @@ impl Workers {
         let (status, status_rx) = watch::channel(Status::default());
         let view = tokio::spawn(display::show(status_rx, req.progress));
         phase(&status, Phase::Connect, None);
-        let capture = capture.spawn(ready)?;
-        let (log_dir, dry) = (dir.clone(), req.dry_run);
-        let logger = tokio::task::spawn_blocking(move || logger(&log_dir, log_rx, dry));
+        let capture = Running::Thread(capture.spawn(ready)?);
+        let logger = LoggerTask {
+            dir: dir.clone(),
+            rx: log_rx,
+            truth: req.dry_run,
+        }
+        .spawn();
         Ok(Self {
             capture,
             logger,
@@ -88,18 +95,18 @@ struct Motion<L> {
     wall_s: f64,
 }
 
+/// Runs the experiment; `summary` is the caller's, so that whatever way this
+/// ends, the caller can write it (see [`super::execute`]).
 pub(super) async fn run<L: MotionLink + Send + 'static>(
     req: &RunRequest,
     dir: &RunDir,
     ep: Endpoints<L>,
-) -> anyhow::Result<Summary> {
+    summary: &mut Summary,
+) -> anyhow::Result<()> {
     let _events = EventsFile::start(&dir.file("events.jsonl"))?;
-    let mut summary = Summary {
-        kind: if req.dry_run { "dry-run" } else { "run" }.into(),
-        ..Summary::default()
-    };
-    write_summary(dir, &summary)?;
     dir.write("calibration.toml", &req.rig.calibration_text)?;
+    let names = (ep.link_name.as_str(), ep.camera_name.as_str());
+    record_request(req, dir, names, None)?;
     info!(dir = %dir.path.display(), rig = %req.rig.origin, profile = %req.profile_path.display(), "run starts");
 
     let shared = Arc::new(Shared::new());
@@ -111,6 +118,7 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     let capture = CaptureTask {
         open: ep.camera,
         backlog: ep.backlog,
+        shaft_from_telemetry: ep.frames_show_the_rig,
         cal: req.rig.calibration.clone(),
         tether_m: req.rig.l_m(),
         fps: req.rig.config.camera.fps,
@@ -121,15 +129,16 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     };
     let workers = Workers::start(req, dir, capture, ready_tx, log_rx)?;
 
-    let names = (ep.link_name.as_str(), ep.camera_name.as_str());
-    let prepared = match before_motion(req, dir, ep.link, names, ready_rx, &stop_rx, &workers.status).await {
+    // Every motion command and report into motion.csv, below the session.
+    let link = Recorded::new(ep.link, log_tx.clone(), shared.clone());
+    let prepared = match before_motion(req, dir, link, names, ready_rx, &stop_rx, &workers.status).await {
         Ok(p) => p,
         Err(e) => {
-            refuse(&mut summary, &e);
+            refuse(summary, &e);
             shared.stop.store(true, Ordering::SeqCst);
             drop(log_tx);
             let _ = close_workers(workers.capture, workers.logger, Duration::from_secs(5)).await;
-            write_summary(dir, &summary)?;
+            summary.write(dir)?;
             drop(workers.status);
             let _ = workers.view.await;
             return Err(e);
@@ -138,7 +147,13 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     let reel = prepared.scale.reel;
     let rig_s = prepared.plan.motion.duration_s();
     let tap = prepared.closed.as_ref().map(ClosedLoop::frames);
-    let estimator = tokio::spawn(estimate(live_rx, workers.status.clone(), prepared.rig.clock(), tap));
+    let estimator = EstimatorTask {
+        rx: live_rx,
+        status: workers.status.clone(),
+        clock: prepared.rig.clock(),
+        closed_loop: tap,
+    }
+    .spawn();
     let (motion, closed_loop) = stream(req, prepared, stop_rx, log_tx, &workers.status, &shared).await?;
     let done = Done {
         motion,
@@ -154,7 +169,7 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
 struct Done<L> {
     motion: Motion<L>,
     closed_loop: Option<ClosedLoop>,
-    estimator: tokio::task::JoinHandle<Vec<f64>>,
+    estimator: Running<Vec<f64>>,
     /// The experiment on the rig's clock, spin-up to rest [s].
     rig_s: f64,
     /// The reel's scale, its origin from the placement.
@@ -163,56 +178,54 @@ struct Done<L> {
 
 /// Closes the workers, then writes the summary: the one place a run that
 /// moved writes its final `summary.json`.
-async fn record<L>(
+async fn record<L: MotionLink>(
     req: &RunRequest,
     dir: &RunDir,
-    mut summary: Summary,
-    done: Done<L>,
+    summary: &mut Summary,
+    done: Done<Recorded<L>>,
     workers: Workers,
-) -> anyhow::Result<Summary> {
+) -> anyhow::Result<()> {
     let Done {
-        motion,
+        mut motion,
         closed_loop,
         estimator,
         rig_s,
         reel,
     } = done;
     let clock_hz = f64::from(motion.rig.info.clock_hz);
-    let status = if motion.abort.is_none() {
-        RunStatus::Completed
-    } else {
-        RunStatus::Aborted
-    };
-    summary.status = status;
-    summary.reason = motion.abort.as_ref().map(ToString::to_string);
-    summary.abort = motion.abort.clone();
+    summary.end(motion.abort.clone());
+    let status = summary.status;
     let Workers {
         capture,
         logger,
         view,
         status: status_tx,
     } = workers;
+    // The motion is over: its record's sender goes, so the logger can end.
+    motion.rig.link_mut().close_record();
     let (cap_report, logged) = match close_workers(capture, logger, Duration::from_secs(120)).await {
         Ok(v) => v,
         Err(e) => {
             // The files are as complete as the workers left them; say so and stop here.
-            logger_failed(&mut summary, &e);
-            write_summary(dir, &summary)?;
-            return Ok(summary);
+            logger_failed(summary, &e);
+            return summary.write(dir);
         }
     };
-    let latency = estimator.await.unwrap_or_default();
+    let latency = estimator
+        .stop("live estimator", Duration::from_secs(5))
+        .await
+        .unwrap_or_default();
     // The loop's thread ends once the estimator (its frames' source) has.
-    let executed = closed_loop.and_then(|c| finish_closed_loop(c, &mut summary));
+    let executed = closed_loop.and_then(|c| finish_closed_loop(c, summary));
     drop(motion.rig);
     drop(status_tx);
     let _ = view.await;
 
     summary.timing = timing(rig_s, &motion.stats, motion.wall_s, &latency, clock_hz, status);
-    analyse(req, dir, &mut summary, executed.as_ref(), reel, (&logged, &cap_report));
-    write_summary(dir, &summary)?;
+    analyse(req, dir, summary, executed.as_ref(), reel, (&logged, &cap_report));
+    summary.write(dir)?;
     info!(status = %summary.status, "run ends");
-    Ok(summary)
+    Ok(())
 }
 
 /// The run's figures against the model and the truth, into `summary`
@@ -226,6 +239,14 @@ fn analyse(
     (logged, capture): (&Logged, &CaptureReport),
 ) {
     let model = Model::new(&req.rig.params);
+    let commanded = executed.map_or(&req.profile as &dyn Profile, |e| e as &dyn Profile);
+    let moved = match super::executed::Executed::read(&dir.file("motion.csv")) {
+        Ok(e) => e.reel_profile(0.0, commanded.duration_s(), super::executed::INTEGRATION_KNOTS_S),
+        Err(e) => {
+            warn!(error = %e, "the executed motion does not replay: the model is fed the commanded profile");
+            None
+        }
+    };
     let inputs = summary::Inputs {
         dir,
         cal: &req.rig.calibration,
@@ -236,8 +257,9 @@ fn analyse(
         },
         model: &model,
         // What the reel was commanded: with the closed loop, the re-plans from their cuts.
-        profile: executed.map_or(&req.profile as &dyn Profile, |e| e as &dyn Profile),
+        profile: commanded,
         original: executed.map(|_| &req.profile as &dyn Profile),
+        executed: moved.as_ref().map(|m| m as &dyn Profile),
         reel,
         observe_s: req.rig.observe_s(),
         logged,
@@ -264,9 +286,7 @@ fn refuse(summary: &mut Summary, e: &anyhow::Error) {
     } else {
         AbortReason::BeforeMotion { detail }
     };
-    summary.status = RunStatus::Aborted;
-    summary.reason = Some(why.to_string());
-    summary.abort = Some(why);
+    summary.end(Some(why));
 }
 
 /// Closing the capture or the logger failed: the run is aborted, its records as far as they got.
@@ -275,14 +295,7 @@ fn logger_failed(summary: &mut Summary, e: &anyhow::Error) {
     let why = AbortReason::Logger {
         detail: format!("closing the capture and the logger failed: {e:#}"),
     };
-    summary.status = RunStatus::Aborted;
-    summary.reason = Some(
-        summary
-            .reason
-            .take()
-            .map_or(why.to_string(), |r| format!("{r}; then {why}")),
-    );
-    summary.abort.get_or_insert(why);
+    summary.end(Some(why));
 }
 
 /// The closed loop's records: the executed profile, or `None` (with a warning) if incomplete.
@@ -319,11 +332,7 @@ async fn stream<L: MotionLink + Send + 'static>(
     } = p;
     let cfg = req.rig.stream_config();
     let (estop_tx, estop_rx) = oneshot::channel::<AbortReason>();
-    let units = Plan {
-        scale,
-        release_lead_s: cfg.release_lead_s,
-    };
-    let mut on_event = event_handler(shared.clone(), log_tx, status_tx.clone(), units, rig.clock());
+    let mut on_event = event_handler(shared.clone(), log_tx, status_tx.clone(), scale, rig.clock());
     let wall_start = Stopwatch::start();
     let streamer = tokio::spawn(async move {
         let result = tokio::select! {
@@ -352,15 +361,18 @@ async fn stream<L: MotionLink + Send + 'static>(
         ),
         Err(e) => (Some(e), StreamStats::default()),
     };
-    phase(
-        status_tx,
-        if abort.is_none() {
-            Phase::Finished
-        } else {
-            Phase::Aborted
-        },
-        None,
-    );
+    // The core reports its end; an emergency stop ends the stream before it can.
+    if !matches!(status_tx.borrow().phase, Phase::Finished | Phase::Aborted) {
+        phase(
+            status_tx,
+            if abort.is_none() {
+                Phase::Finished
+            } else {
+                Phase::Aborted
+            },
+            None,
+        );
+    }
     if let Some(why) = &abort {
         // Record up to now only.
         match shared.run_clock.lock().ok().and_then(|g| *g) {
@@ -398,28 +410,21 @@ async fn before_motion<L: MotionLink>(
         firmware = rig.info.firmware_version,
         "motion controller connected"
     );
-    tokio::time::timeout(Duration::from_secs(10), camera_ready)
+    // The run is recorded before it is judged, the controller's identity
+    // as soon as it answered: a refused run keeps its run.toml and its
+    // profile beside the summary that says why.
+    record_request(req, dir, (link_name, camera_name), Some(&rig.info))?;
+    tokio::time::timeout(req.start_timeout, camera_ready)
         .await
-        .context("the camera gave no frame within 10 s")?
+        .with_context(|| {
+            format!(
+                "the camera gave no frame within {:.0} s",
+                req.start_timeout.as_secs_f64()
+            )
+        })?
         .context("the camera thread ended")??;
     info!(camera = camera_name, "camera streaming");
     phase(status, Phase::Verify, None);
-    // The run is recorded before it is judged: a refused run keeps its
-    // run.toml and its profile beside the summary that says why.
-    write_run_toml(
-        dir,
-        RunMeta {
-            name: &req.name,
-            kind: if req.dry_run { "dry-run" } else { "run" },
-            port: link_name,
-            camera: camera_name,
-            simulator: req.simulator.clone(),
-        },
-        &req.rig,
-        &rig.info,
-        &req.profile_path,
-        &req.profile,
-    )?;
     let refused = |e: anyhow::Error| e.context(Refused("refused before any motion".into()));
     verify(&req.rig, &rig.info, &req.profile_path, &req.profile).map_err(refused)?;
     let cfg = req.rig.stream_config();
@@ -569,21 +574,14 @@ fn spawn_signal_handler(stop: watch::Sender<bool>, shared: Arc<Shared>) {
     });
 }
 
+/// Stops the capture (it ends at the run's stop or window's end), then the
+/// logger (it ends when the capture's and the streamer's senders are gone).
 async fn close_workers(
-    capture: std::thread::JoinHandle<CaptureReport>,
-    logger: tokio::task::JoinHandle<anyhow::Result<Logged>>,
+    capture: Running<CaptureReport>,
+    logger: Running<anyhow::Result<Logged>>,
     wait: Duration,
 ) -> anyhow::Result<(CaptureReport, Logged)> {
-    let cap = tokio::task::spawn_blocking(move || capture.join());
-    let cap = match tokio::time::timeout(wait, cap).await {
-        Ok(Ok(Ok(r))) => r,
-        Ok(_) => anyhow::bail!("the capture thread panicked"),
-        Err(_) => anyhow::bail!("the capture thread did not finish within {wait:?}"),
-    };
-    let logged = logger.await.context("the logger panicked")??;
+    let cap = capture.stop("capture thread", wait).await?;
+    let logged = logger.stop("logger", wait).await??;
     Ok((cap, logged))
-}
-
-fn write_summary(dir: &RunDir, s: &Summary) -> anyhow::Result<()> {
-    dir.replace("summary.json", &serde_json::to_string_pretty(s)?)
 }

@@ -110,11 +110,9 @@ impl AxisStream {
 
     /// Queues `plan` behind what is pending (its start clock must be the end of the last segment).
     pub fn append(&mut self, plan: &StepPlan) {
-        let mut t = plan.start_clock;
+        let mut begin = plan.start_clock;
         let n = plan.segments.len();
-        for (i, s) in plan.segments.iter().enumerate() {
-            let begin = t;
-            t = (t as i64 + s.duration_ticks()) as u64;
+        for (i, (s, end)) in plan.segments.iter().zip(plan.segment_ends()).enumerate() {
             let dir = if s.dir > 0 {
                 Direction::Forward
             } else {
@@ -128,7 +126,8 @@ impl AxisStream {
                 add: s.add,
                 more: i + 1 < n,
             };
-            self.pending.push_back((msg, begin, t));
+            self.pending.push_back((msg, begin, end));
+            begin = end;
         }
     }
 

@@ -1,6 +1,5 @@
-//! What a running stream reports: the placed plan, MCU telemetry, timed
-//! actions, clock fits and its own timing health (it knows no phases:
-//! `daemon::phases` derives them).
+//! What a running stream reports: the placed plan, its phases, MCU
+//! telemetry, timed actions, clock fits and its own timing health.
 
 use firmware_protocol::message::{Action, PerAxis};
 
@@ -11,6 +10,14 @@ use super::session::StreamReport;
 pub enum StreamEvent {
     /// The motion is planned; all clocks are known. Sent before anything moves.
     Planned(StreamReport),
+    /// The experiment entered `phase` (the stream core's view of its state).
+    Phase {
+        /// The new phase.
+        phase: super::session::Phase,
+        /// Its scheduled start on the MCU clock [ticks], for a motion phase
+        /// entered on the clock (not for a stop or the end).
+        start_clock: Option<f64>,
+    },
     /// A stop was requested at MCU clock `clock` [ticks]: the reel halts,
     /// the table ramps down behind its queued segments.
     Stopping {

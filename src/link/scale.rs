@@ -26,6 +26,15 @@ impl AxisScale {
         }
     }
 
+    /// An axis as a record states it: `steps_per_unit` (per metre or per
+    /// radian) and the value at position 0 (`motion.csv`'s `scale` rows).
+    pub fn recorded(steps_per_unit: f64, value_at_zero: f64) -> Self {
+        Self {
+            steps_per_unit,
+            origin: value_at_zero,
+        }
+    }
+
     /// A rotary axis of `steps_per_rev`, at angle 0 at position 0.
     pub fn rotary(steps_per_rev: f64) -> Self {
         Self {
@@ -45,6 +54,11 @@ impl AxisScale {
             },
             Axis::Reel | Axis::Slider => Self::linear(spu, origin),
         }
+    }
+
+    /// Steps per metre, or per radian.
+    pub fn steps_per_unit(&self) -> f64 {
+        self.steps_per_unit
     }
 
     /// The value at position `steps` [m or rad].

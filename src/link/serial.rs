@@ -20,6 +20,7 @@ use tokio::sync::mpsc;
 
 use super::{LinkError, MotionLink};
 use crate::clock::{Clock, WallClock};
+use crate::realtime::lateness::PassTimer;
 
 /// Host silence after which the I/O thread sends a `Heartbeat`. Well inside
 /// the MCU's 250 ms watchdog: a host stalled for 200 ms (the stall budget,
@@ -28,6 +29,9 @@ const HEARTBEAT_EVERY: Duration = Duration::from_millis(20);
 
 /// The largest MCU receive window the host can use (the protocol allows < 128).
 const MAX_HOST_WINDOW: usize = 64;
+
+/// The sections of one pass of the I/O thread, timed to explain a late one.
+const SECTIONS: [&str; 5] = ["outgoing", "heartbeat", "backlog", "poll", "read"];
 
 /// What the I/O thread reports.
 #[derive(Debug)]
@@ -224,20 +228,19 @@ fn io_thread(
     if let Err(e) = send(&mut io.port, &[0]).and_then(|()| reset_link(&mut io.port, &mut io.decoder)) {
         return close(e);
     }
-    let mut pass = Instant::now();
+    let mut pass = PassTimer::start(&SECTIONS);
     loop {
-        let late = pass.elapsed();
-        pass = Instant::now();
-        if late > Duration::from_millis(40) {
-            tracing::warn!(late_ms = late.as_secs_f64() * 1e3, "the serial thread ran late");
+        let last = std::mem::replace(&mut pass, PassTimer::start(&SECTIONS));
+        if last.elapsed() > Duration::from_millis(40) {
+            let why = last.explain();
+            tracing::warn!(
+                late_ms = last.elapsed().as_secs_f64() * 1e3,
+                stolen_ms = why.stolen_ms,
+                why = %why,
+                "the serial thread ran late"
+            );
         }
-        let step = io
-            .take_outgoing(&mut out)
-            .and_then(|()| io.heartbeat())
-            .and_then(|()| io.send_backlog())
-            .and_then(|()| io.poll())
-            .and_then(|()| io.read(&events, &clock));
-        match step {
+        match io.pass(&mut out, &events, &clock, &mut pass) {
             Ok(()) => {}
             Err(Stop::Quiet) => return,
             Err(Stop::Closed(e)) => return close(e),
@@ -297,6 +300,27 @@ impl IoThread {
         self.start.elapsed().as_micros() as u64
     }
 
+    /// One pass of the thread's loop, its sections timed in `timer`.
+    fn pass(
+        &mut self,
+        out: &mut mpsc::Receiver<HostMessage>,
+        events: &mpsc::UnboundedSender<Event>,
+        clock: &Clock,
+        timer: &mut PassTimer,
+    ) -> Result<(), Stop> {
+        self.take_outgoing(out)?;
+        timer.mark();
+        self.heartbeat()?;
+        timer.mark();
+        self.send_backlog()?;
+        timer.mark();
+        self.poll()?;
+        timer.mark();
+        self.read(events, clock)?;
+        timer.mark();
+        Ok(())
+    }
+
     /// Everything the session queued, behind what waits already.
     fn take_outgoing(&mut self, out: &mut mpsc::Receiver<HostMessage>) -> Result<(), Stop> {
         loop {
@@ -349,10 +373,13 @@ impl IoThread {
         Ok(())
     }
 
-    /// Retransmissions and acks due; a link with no acks for too long is dead.
+    /// Every retransmission and ack due, in one pass (as the firmware does):
+    /// one frame per pass would space a go-back-N batch by the read timeout,
+    /// 16 ms or more for a full window on a busy PC, and under heavy loss the
+    /// reel's queue drained behind it. A link with no acks for too long is dead.
     fn poll(&mut self) -> Result<(), Stop> {
         let now = self.now_us();
-        if let Some(n) = self.link.poll(now, &mut self.frame) {
+        while let Some(n) = self.link.poll(now, &mut self.frame) {
             send(&mut self.port, &self.frame[..n])?;
         }
         if self.link.dead() {

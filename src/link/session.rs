@@ -22,12 +22,14 @@ use crate::profile::Profile;
 
 mod core;
 mod homing;
+mod phase;
 mod replace;
 mod stream;
 
 pub use self::core::{ClampRelease, Outbox, StreamCore, StreamState, Tick};
 
 pub use homing::Homed;
+pub use phase::{Phase, Schedule};
 pub use replace::{Replacement, Replacements};
 
 /// What the MCU reported in the handshake.

@@ -40,6 +40,17 @@ pub struct StepPlan {
     pub ideal: Vec<(u64, i64)>,
 }
 
+impl StepPlan {
+    /// Each segment's last step [MCU ticks], in order: where the MCU's queue
+    /// of this plan runs out if that segment is the last one queued.
+    pub fn segment_ends(&self) -> impl Iterator<Item = u64> + '_ {
+        self.segments.iter().scan(self.start_clock, |t, s| {
+            *t = (*t as i64 + s.duration_ticks()) as u64;
+            Some(*t)
+        })
+    }
+}
+
 /// Step times of `n(t)` over `[0, duration_s]`, sampled every `dt_s`:
 /// `(t [s], +1 | -1)` at each half-integer crossing, in order.
 pub fn step_times(n: impl Fn(f64) -> f64, duration_s: f64, dt_s: f64) -> Vec<(f64, i8)> {

@@ -284,21 +284,9 @@ pub const A: [[f64; 16]; 16] = [
         0.0,
     ],
 ];
-/// Weights of the 8th-order solution.
-pub const B: [f64; 12] = [
-    0.054293734116568765,
-    0.0,
-    0.0,
-    0.0,
-    0.0,
-    4.450312892752409,
-    1.8915178993145003,
-    -5.801203960010585,
-    0.3111643669578199,
-    -0.1521609496625161,
-    0.20136540080403034,
-    0.04471061572777259,
-];
+/// Weights of the 8th-order solution: the FSAL stage's row of `A` (its
+/// first `N_STAGES` entries), so the two cannot disagree.
+pub const B: [f64; N_STAGES] = fsal_row(&A[N_STAGES]);
 /// Stage times c_i.
 pub const C: [f64; 16] = [
     0.0,
@@ -425,3 +413,14 @@ pub const D: [[f64; 16]; 4] = [
         -149.72683625798564,
     ],
 ];
+
+/// The first `N_STAGES` entries of `row`.
+const fn fsal_row(row: &[f64; N_STAGES_EXTENDED]) -> [f64; N_STAGES] {
+    let mut b = [0.0; N_STAGES];
+    let mut i = 0;
+    while i < N_STAGES {
+        b[i] = row[i];
+        i += 1;
+    }
+    b
+}

@@ -14,7 +14,7 @@ mod replan;
 mod sqp;
 pub mod transcription;
 
-pub use output::{write_profile_csv, PlanReport, TerminalState, PROFILE_HEADER};
+pub use output::{write_profile_csv, PlanReport, TerminalState};
 pub use problem::orbit_equivalent_scales;
 pub use replan::{replan, Solve, Spliced};
 
@@ -61,6 +61,13 @@ pub struct PlanRequest {
     pub weights: [f64; 4],
     /// Optional path constraint T(t) >= this [N].
     pub min_tension_n: Option<f64>,
+    /// Weight of the libration along the way, `w int (th1^2 + th2^2) dt`
+    /// over the control nodes [1/s, the units of `weights` per second]; 0
+    /// for the paper's objective. The closed loop's re-plans use it: a plan
+    /// that swings the tethers far to cancel a libration relies on the
+    /// model most, and the rig is not the model.
+    #[serde(default)]
+    pub path_weight: f64,
     /// Optional path constraints of the reel (L1 range, speed, acceleration),
     /// at the control nodes. A closed-loop re-plan uses them: its corrections
     /// near the end would otherwise overshoot the end margin.
@@ -110,6 +117,7 @@ impl PlanRequest {
             terminal: Terminal::Paper,
             weights: Self::PAPER_WEIGHTS,
             min_tension_n: None,
+            path_weight: 0.0,
             reel_bounds: None,
             guess: Guess::Cubic,
             initial_intervals: 25,

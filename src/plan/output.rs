@@ -9,10 +9,6 @@ use crate::check::Violation;
 use crate::dynamics::ModelParams;
 use crate::simulate::Trajectory;
 
-/// Header of a planned profile CSV (readable by `tetherlab simulate --profile`).
-pub const PROFILE_HEADER: &str =
-    "t_s,L1_m,L1dot_mps,L1ddot_mps2,theta1_rad,theta2_rad,theta1dot_radps,theta2dot_radps,T_N";
-
 /// Terminal state at tf [rad, rad/s, m, m/s].
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct TerminalState {
@@ -112,16 +108,11 @@ impl Plan {
     }
 }
 
-/// Writes the transit part of `traj` as a profile CSV with [`PROFILE_HEADER`].
-pub fn write_profile_csv(mut out: impl Write, traj: &Trajectory) -> std::io::Result<()> {
-    writeln!(out, "{PROFILE_HEADER}")?;
-    for s in &traj.samples[..=traj.tf_index] {
-        let (p, a) = (&s.profile, &s.angles);
-        writeln!(
-            out,
-            "{},{},{},{},{},{},{},{},{}",
-            s.t_s, p.l1_m, p.l1dot_mps, p.l1ddot_mps2, a[0], a[1], a[2], a[3], s.t_n
-        )?;
-    }
-    out.flush()
+/// Writes the transit part of `traj` as a planned profile CSV
+/// ([`crate::csv_rows::motion::PlanRow`]; readable by `tetherlab simulate --profile`).
+pub fn write_profile_csv(out: impl Write, traj: &Trajectory) -> std::io::Result<()> {
+    let rows = traj.samples[..=traj.tf_index]
+        .iter()
+        .map(crate::csv_rows::motion::plan_row);
+    crate::csv_rows::write_all(out, rows)
 }

@@ -2,7 +2,7 @@
 //! objective, terminal constraints and the optional tension path
 //! constraint, with their derivatives with respect to the scaled controls.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, RowDVector};
 
 use super::transcription::{chain_rule, evaluate, gradient_xu, reel_force, Evaluation, Grid, X};
 use super::{PlanRequest, ReelBounds, Terminal};
@@ -39,7 +39,7 @@ pub struct Problem<'a> {
 pub struct Linearisation {
     /// Objective J (orbit-equivalent units).
     pub j: f64,
-    /// Terminal part of J.
+    /// Terminal part of J, with the path weight's libration along the way.
     pub j_terminal: f64,
     /// Control part of J.
     pub j_control: f64,
@@ -126,7 +126,8 @@ impl<'a> Problem<'a> {
     /// `derivatives`, only the values are meaningful (cheaper).
     pub fn linearise(&self, p: &DVector<f64>, derivatives: bool) -> Linearisation {
         let u = self.controls(p);
-        let need_nodes = derivatives && (self.req.min_tension_n.is_some() || self.req.reel_bounds.is_some());
+        let need_nodes = derivatives
+            && (self.req.min_tension_n.is_some() || self.req.reel_bounds.is_some() || self.req.path_weight > 0.0);
         let eval = evaluate(
             self.model,
             &self.grid,
@@ -141,17 +142,7 @@ impl<'a> Problem<'a> {
         let sf = &eval.final_sens * self.u_ref;
         let q = self.control_matrix();
         let j_control = p.dot(&(&q * p));
-        let mut j_terminal = 0.0;
-        let mut rows_r = Vec::new();
-        let mut r = Vec::new();
-        for i in 0..4 {
-            if !self.hard[i] {
-                let sw = self.w_eff[i].sqrt();
-                j_terminal += self.w_eff[i] * xf[i] * xf[i];
-                r.push(sw * xf[i]);
-                rows_r.push(sf.row(i) * sw);
-            }
-        }
+        let (j_terminal, r, rows_r) = self.least_squares_rows(&eval, &sf);
         // Normalised equality constraints: L1 / D, L1dot tf / D, angles [rad], rates / n.
         let d = (self.l1_target_m - self.x0[4]).abs();
         let n = self.model.orbit_rate_radps;
@@ -246,6 +237,37 @@ impl<'a> Problem<'a> {
     }
 
     /// `T(t_k) - T_min` at the nodes and its Jacobian in p.
+    /// The least-squares rows of J besides the control's: the penalised
+    /// terminal angles, then the path weight's angles at every node after
+    /// the first. Returns their sum of squares, the rows and their
+    /// derivatives with respect to p (`sf`: `d x(tf) / dp`).
+    fn least_squares_rows(&self, eval: &Evaluation, sf: &DMatrix<f64>) -> (f64, Vec<f64>, Vec<RowDVector<f64>>) {
+        let xf = eval.nodes[eval.nodes.len() - 1];
+        let (mut j, mut r, mut rows) = (0.0, Vec::new(), Vec::new());
+        for i in 0..4 {
+            if !self.hard[i] {
+                let sw = self.w_eff[i].sqrt();
+                j += self.w_eff[i] * xf[i] * xf[i];
+                r.push(sw * xf[i]);
+                rows.push(sf.row(i) * sw);
+            }
+        }
+        if self.req.path_weight > 0.0 {
+            let sw = (self.req.path_weight * self.grid.h_s()).sqrt();
+            for (k, x) in eval.nodes.iter().enumerate().skip(1) {
+                for a in 0..2 {
+                    j += sw * sw * x[a] * x[a];
+                    r.push(sw * x[a]);
+                    rows.push(match eval.node_sens.get(k) {
+                        Some(sens) => sens.row(a) * (sw * self.u_ref),
+                        None => sf.row(a) * 0.0,
+                    });
+                }
+            }
+        }
+        (j, r, rows)
+    }
+
     fn tension(&self, eval: &Evaluation, u: &DVector<f64>, derivatives: bool) -> (DVector<f64>, DMatrix<f64>) {
         let Some(t_min) = self.req.min_tension_n else {
             return (DVector::zeros(0), DMatrix::zeros(0, self.n_vars()));

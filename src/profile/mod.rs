@@ -55,13 +55,11 @@ impl Direction {
 /// Writes `profile` as a profile CSV (`t_s,L1_m,L1dot_mps,L1ddot_mps2`),
 /// `rows` uniform in time with both ends, as `check-profile`, `simulate`,
 /// `run` and `dry-run` read it.
-pub fn write_csv(mut out: impl std::io::Write, profile: &dyn Profile, rows: usize) -> std::io::Result<()> {
-    writeln!(out, "t_s,L1_m,L1dot_mps,L1ddot_mps2")?;
+pub fn write_csv(out: impl std::io::Write, profile: &dyn Profile, rows: usize) -> std::io::Result<()> {
     let (n, tf) = (rows.max(2) - 1, profile.duration_s());
-    for k in 0..=n {
+    let rows = (0..=n).map(|k| {
         let t = tf * k as f64 / n as f64;
-        let p = profile.at(t);
-        writeln!(out, "{t},{},{},{}", p.l1_m, p.l1dot_mps, p.l1ddot_mps2)?;
-    }
-    out.flush()
+        crate::csv_rows::motion::profile_row(t, &profile.at(t))
+    });
+    crate::csv_rows::write_all(out, rows)
 }

@@ -9,7 +9,7 @@ mod integrate;
 mod output;
 
 pub use integrate::{integrate_segment, Angles, IntegrationError, Segment, Tolerances};
-pub use output::{write_trajectory_csv, Summary, TRAJECTORY_HEADER};
+pub use output::{write_trajectory_csv, Summary};
 
 use nalgebra::Vector3;
 

@@ -6,10 +6,6 @@ use serde::Serialize;
 
 use super::Trajectory;
 
-/// Header of `trajectory.csv`.
-pub const TRAJECTORY_HEADER: &str =
-    "t_s,t_orbits,L1_m,L1dot_mps,L1ddot_mps2,theta1_rad,theta2_rad,theta1dot_radps,theta2dot_radps,T_N,T2_N";
-
 /// Key numbers of a transit, as printed by `tetherlab simulate --json`.
 /// Rates "at tf" are before the stop step unless the key says `after_stop`.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -87,27 +83,12 @@ impl Summary {
     }
 }
 
-/// Writes the trajectory as CSV with [`TRAJECTORY_HEADER`], full precision.
-pub fn write_trajectory_csv(mut out: impl Write, traj: &Trajectory, orbit_period_s: f64) -> std::io::Result<()> {
-    writeln!(out, "{TRAJECTORY_HEADER}")?;
-    for s in &traj.samples {
-        let p = &s.profile;
-        let a = &s.angles;
-        writeln!(
-            out,
-            "{},{},{},{},{},{},{},{},{},{},{}",
-            s.t_s,
-            s.t_s / orbit_period_s,
-            p.l1_m,
-            p.l1dot_mps,
-            p.l1ddot_mps2,
-            a[0],
-            a[1],
-            a[2],
-            a[3],
-            s.t_n,
-            s.t2_n
-        )?;
-    }
-    out.flush()
+/// Writes the trajectory as `trajectory.csv`
+/// ([`crate::csv_rows::motion::TrajectoryRow`]), full precision.
+pub fn write_trajectory_csv(out: impl Write, traj: &Trajectory, orbit_period_s: f64) -> std::io::Result<()> {
+    let rows = traj
+        .samples
+        .iter()
+        .map(|s| crate::csv_rows::motion::trajectory_row(s, orbit_period_s));
+    crate::csv_rows::write_all(out, rows)
 }

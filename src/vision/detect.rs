@@ -72,6 +72,31 @@ impl Detector {
         })
     }
 
+    /// The same detector for an image shrunk `denom` times: its area bounds
+    /// divided by `denom²` (at least 1 px).
+    pub fn shrunk(&self, denom: i32) -> opencv::Result<Self> {
+        let k = f64::from(denom * denom);
+        let markers = Markers {
+            hsv_ranges: self.markers.hsv_ranges.clone(),
+            area_px: [
+                (self.markers.area_px[0] / k).max(1.0),
+                (self.markers.area_px[1] / k).max(1.0),
+            ],
+        };
+        Self::with_channel(&markers, self.channel)
+    }
+
+    /// Blobs in `region`, the pixels of the frame's rectangle `at` (from
+    /// [`super::pixels::Pixels::regions`]), in frame coordinates: the same
+    /// numbers, to the last bit, as [`Detector::detect`] gives for a blob
+    /// inside `at` of the whole frame.
+    pub fn detect_at(&mut self, region: &Mat, at: Rect) -> opencv::Result<Vec<Blob>> {
+        if region.empty() {
+            return Ok(Vec::new());
+        }
+        self.detect_in(region, at.x, at.y)
+    }
+
     /// Blobs inside `roi` of a BGR frame (the whole frame if `roi` is `None`).
     pub fn detect(&mut self, bgr: &Mat, roi: Option<Rect>) -> opencv::Result<Vec<Blob>> {
         let full = Rect::new(0, 0, bgr.cols(), bgr.rows());
@@ -80,7 +105,20 @@ impl Detector {
             return Ok(Vec::new());
         }
         let view = Mat::roi(bgr, r)?;
-        imgproc::cvt_color_def(&view, &mut self.hsv, imgproc::COLOR_BGR2HSV)?;
+        self.detect_in(&view, r.x, r.y)
+    }
+
+    /// Blobs in `view`, whose pixel (0, 0) is the frame's `(x0, y0)`; the
+    /// centroids' moments are summed in frame coordinates, so that a blob
+    /// measures the same in any view that holds it.
+    fn detect_in(
+        &mut self,
+        view: &(impl MatTraitConst + opencv::core::ToInputArray),
+        x0: i32,
+        y0: i32,
+    ) -> opencv::Result<Vec<Blob>> {
+        let r = Rect::new(x0, y0, view.cols(), view.rows());
+        imgproc::cvt_color_def(view, &mut self.hsv, imgproc::COLOR_BGR2HSV)?;
         for (i, range) in self.markers.hsv_ranges.iter().enumerate() {
             let lo = Scalar::new(
                 f64::from(range[0][0]),
@@ -136,16 +174,16 @@ impl Detector {
                         continue;
                     }
                     m0 += red;
-                    mu += red * f64::from(x);
-                    mv += red * f64::from(y);
+                    mu += red * f64::from(x0 + x);
+                    mv += red * f64::from(y0 + y);
                 }
             }
             if m0 <= 0.0 {
                 continue;
             }
             out.push(Blob {
-                u_px: f64::from(r.x) + mu / m0,
-                v_px: f64::from(r.y) + mv / m0,
+                u_px: mu / m0,
+                v_px: mv / m0,
                 area_px: area,
             });
         }

@@ -32,6 +32,9 @@ pub enum JpegError {
     /// The data ends before the image's size is declared.
     #[error("not a decodable JPEG: no frame header (cut short?)")]
     NoImage,
+    /// libjpeg refused it while decoding part of it ([`super::bands`]).
+    #[error("not a decodable JPEG: {0}")]
+    Partial(String),
     /// The image could not be allocated.
     #[error("allocating the image: {0}")]
     Image(#[from] opencv::Error),
@@ -49,6 +52,59 @@ impl JpegDecoder {
     /// Frames so far that decoded only with a warning (see [`JpegDecoder::decode`]).
     pub fn damaged(&self) -> u64 {
         self.damaged
+    }
+
+    /// Counts `warnings` of a partial decode ([`super::bands`]) as a damaged
+    /// frame (warned of the first time, as [`JpegDecoder::decode`] does).
+    pub fn count_damaged(&mut self, warnings: u32) {
+        if warnings == 0 {
+            return;
+        }
+        if self.damaged == 0 {
+            tracing::warn!(
+                warnings,
+                "a camera frame decoded with libjpeg warnings (corrupt data); later ones are counted, not logged"
+            );
+        }
+        self.damaged += 1;
+    }
+
+    /// Decodes `jpeg` at `1/denom` of its size (1, 2, 4 or 8) in the DCT
+    /// domain (libjpeg-turbo's scaling; 1/8 uses the DC coefficients alone).
+    pub fn decode_scaled(&mut self, jpeg: &[u8], denom: usize) -> Result<Mat, JpegError> {
+        let h = self.tj.read_header(jpeg)?;
+        if h.width == 0 || h.height == 0 {
+            return Err(JpegError::NoImage);
+        }
+        let (w, ht) = (h.width.div_ceil(denom), h.height.div_ceil(denom));
+        let mut image = Mat::new_rows_cols_with_default(ht as i32, w as i32, CV_8UC3, Scalar::all(0.0))?;
+        let out = Image {
+            pixels: image.data_bytes_mut()?,
+            width: w,
+            pitch: 3 * w,
+            height: ht,
+            format: PixelFormat::BGR,
+        };
+        match self.tj.decompress(jpeg, out) {
+            Ok(()) => Ok(image),
+            // A frame with a libjpeg warning: decoded tolerantly (and counted), then shrunk.
+            Err(_) => {
+                let whole = self.decode(jpeg)?;
+                Ok(shrink(&whole, denom as i32)?)
+            }
+        }
+    }
+
+    /// Width and height of `jpeg` [px], from its headers alone.
+    pub fn size(&mut self, jpeg: &[u8]) -> Result<(i32, i32), JpegError> {
+        let h = self.tj.read_header(jpeg)?;
+        if h.width == 0 || h.height == 0 {
+            return Err(JpegError::NoImage);
+        }
+        Ok((
+            i32::try_from(h.width).unwrap_or(i32::MAX),
+            i32::try_from(h.height).unwrap_or(i32::MAX),
+        ))
     }
 
     /// Decodes `jpeg` into a BGR image (grayscale JPEGs are expanded to BGR).
@@ -90,6 +146,22 @@ impl JpegDecoder {
             }
         }
     }
+}
+
+/// `m` shrunk `denom` times by area averaging (what a DCT-scaled decode
+/// approximates, for frames that cannot have one).
+pub(crate) fn shrink(m: &Mat, denom: i32) -> opencv::Result<Mat> {
+    let mut out = Mat::default();
+    let f = 1.0 / f64::from(denom);
+    opencv::imgproc::resize(
+        m,
+        &mut out,
+        opencv::core::Size::new(0, 0),
+        f,
+        f,
+        opencv::imgproc::INTER_AREA,
+    )?;
+    Ok(out)
 }
 
 #[cfg(test)]

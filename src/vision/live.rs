@@ -8,6 +8,7 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
 
+use super::pixels::Pixels;
 use super::source::{Frame, FrameClock, FrameSource, SourceError};
 
 /// An open camera.
@@ -88,11 +89,10 @@ impl FrameSource for LiveCamera {
         }
         self.read += 1;
         Ok(Some(Frame {
-            image,
+            pixels: Pixels::Image(image),
             index: self.read - 1,
             t_s,
             truth: None,
-            jpeg: None,
         }))
     }
 

@@ -3,6 +3,7 @@
 //! sources, and offline replay into angle time series.
 
 pub mod avi;
+pub mod bands;
 pub mod board;
 pub mod calibrate;
 pub mod calibration;
@@ -10,9 +11,12 @@ pub mod detect;
 pub mod fixed;
 pub mod jpeg;
 pub mod live;
+pub mod paced;
 pub mod pipeline;
+pub mod pixels;
 pub mod pose;
 pub mod replay;
+pub mod restart;
 pub mod socket;
 pub mod source;
 pub mod track;

@@ -1,7 +1,7 @@
-//! Decode beside tracking: a [`FrameSource`] adapter that reads frames on a
-//! thread of its own and decodes them on one or more others, a few frames
-//! ahead of the consumer, so a camera's decode and the tracker use every core
-//! (a replay decodes on as many threads as there are cores). What happens when the
+//! Reading beside tracking: a [`FrameSource`] adapter that reads frames on a
+//! thread of its own and readies them (a JPEG's headers read; its pixels are
+//! decoded by the tracker, only where it looks: [`super::pixels`]) on one or
+//! more others, a few frames ahead of the consumer. What happens when the
 //! consumer falls behind is the caller's choice ([`Backlog`]):
 //! - [`Backlog::Shed`] (a live camera): frames beyond the queue are read but
 //!   not decoded and dropped; their numbers are missing from the stream, so
@@ -15,6 +15,7 @@ use std::sync::Arc;
 
 use super::jpeg::JpegDecoder;
 use super::source::{Fetched, Frame, FrameClock, FrameSource, SourceError};
+use super::track::Lookahead;
 
 /// What to do with frames while the consumer is behind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,15 +50,24 @@ impl Pipelined {
     /// Opens the source with `open` on a new reader thread, which hands the
     /// frames in turn to `decoders` decoding threads and keeps up to `depth`
     /// frames in flight. Errors of the open are returned here.
-    pub fn open(open: OpenSource, depth: usize, decoders: usize, backlog: Backlog) -> anyhow::Result<Self> {
+    /// With a `lookahead` from the tracker, each readier also decodes its
+    /// frame's predicted regions ([`Lookahead`]).
+    pub fn open(
+        open: OpenSource,
+        depth: usize,
+        decoders: usize,
+        backlog: Backlog,
+        lookahead: Option<Lookahead>,
+    ) -> anyhow::Result<Self> {
         let (depth, n) = (depth.max(1), decoders.max(1));
         let (mut to_decoders, mut decoded) = (Vec::new(), Vec::new());
         for i in 0..n {
             let (tx, rx) = mpsc::sync_channel(1);
             let (out_tx, out_rx) = mpsc::sync_channel(depth.div_ceil(n));
+            let look = lookahead.clone();
             std::thread::Builder::new()
                 .name(format!("decode-{i}"))
-                .spawn(move || decode(&rx, &out_tx))?;
+                .spawn(move || decode(&rx, &out_tx, look.as_ref()))?;
             to_decoders.push(tx);
             decoded.push(out_rx);
         }
@@ -95,12 +105,14 @@ impl Pipelined {
         depth: usize,
         decoders: usize,
         backlog: Backlog,
+        lookahead: Option<Lookahead>,
     ) -> anyhow::Result<Self> {
         Self::open(
             Box::new(move || Ok(Box::new(src) as Box<dyn FrameSource>)),
             depth,
             decoders,
             backlog,
+            lookahead,
         )
     }
 
@@ -170,18 +182,31 @@ fn read_ahead(
     }
 }
 
-/// A decoder: decodes what is still encoded, passes the rest on.
-fn decode(rx: &Receiver<Result<Fetched, SourceError>>, tx: &SyncSender<Result<Frame, SourceError>>) {
+/// A readier: reads the headers of what is still encoded (and decodes the
+/// regions `lookahead` predicts), passes the rest on.
+fn decode(
+    rx: &Receiver<Result<Fetched, SourceError>>,
+    tx: &SyncSender<Result<Frame, SourceError>>,
+    lookahead: Option<&Lookahead>,
+) {
     // Made at the first JPEG: a source of decoded frames needs none.
     let mut jpeg: Option<JpegDecoder> = None;
     for item in rx {
         let out = item.and_then(|f| match (f, &mut jpeg) {
-            (f, Some(d)) => f.decoded(d),
+            (f, Some(d)) => f.into_frame(d),
             (Fetched::Frame(f), None) => Ok(f),
             (Fetched::Encoded(e), None) => match JpegDecoder::new() {
-                Ok(d) => e.decode(jpeg.insert(d)),
+                Ok(d) => e.into_frame(jpeg.insert(d)),
                 Err(source) => Err(e.error(source)),
             },
+        });
+        let out = out.map(|mut f| {
+            if let (Some(l), Some(d)) = (lookahead, jpeg.as_mut()) {
+                // A region that does not decode is decoded again, and its
+                // error reported, by the tracker.
+                let _ = f.pixels.prefetch(&l.rects_at(f.t_s), d);
+            }
+            f
         });
         if tx.send(out).is_err() {
             return;
@@ -228,7 +253,7 @@ mod tests {
     impl FrameSource for Jpegs {
         fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
             let mut jpeg = JpegDecoder::new().expect("decoder");
-            self.fetch()?.map(|f| f.decoded(&mut jpeg)).transpose()
+            self.fetch()?.map(|f| f.into_frame(&mut jpeg)).transpose()
         }
         fn fetch(&mut self) -> Result<Option<Fetched>, SourceError> {
             if self.next == self.n {
@@ -245,7 +270,6 @@ mod tests {
                 index: k as u64,
                 t_s: k as f64 / 60.0,
                 truth: None,
-                keep_jpeg: true,
                 origin: "test".into(),
             })))
         }
@@ -273,6 +297,22 @@ mod tests {
         (src, skipped)
     }
 
+    /// Every frame of `src`: number, time and decoded pixels.
+    fn decoded(src: &mut dyn FrameSource) -> Vec<(u64, f64, Vec<u8>)> {
+        let mut dec = JpegDecoder::new().expect("decoder");
+        let mut out = Vec::new();
+        while let Some(mut f) = src.next_frame().expect("frame") {
+            let bytes = f
+                .image(&mut dec)
+                .expect("decodes")
+                .data_bytes()
+                .expect("bytes")
+                .to_vec();
+            out.push((f.index, f.t_s, bytes));
+        }
+        out
+    }
+
     #[test]
     fn several_decoders_give_every_frame_in_order_as_one_thread_does() {
         let dir = tempfile::tempdir().expect("tmp");
@@ -282,29 +322,22 @@ mod tests {
             w.write_jpeg(&jpeg(k)).expect("write");
         }
         w.finish().expect("finish");
-        let mut one = VideoFile::open(&path, None).expect("open");
-        let mut want = Vec::new();
-        while let Some(f) = one.next_frame().expect("frame") {
-            want.push((f.index, f.t_s, f.image.data_bytes().expect("bytes").to_vec()));
-        }
+        let want = decoded(&mut VideoFile::open(&path, None).expect("open"));
         assert_eq!(want.len(), 25);
         let mut three =
-            Pipelined::wrap(VideoFile::open(&path, None).expect("open"), 4, 3, Backlog::Block).expect("pipe");
-        let mut got = Vec::new();
-        while let Some(f) = three.next_frame().expect("frame") {
-            got.push((f.index, f.t_s, f.image.data_bytes().expect("bytes").to_vec()));
-        }
+            Pipelined::wrap(VideoFile::open(&path, None).expect("open"), 4, 3, Backlog::Block, None).expect("pipe");
+        let got = decoded(&mut three);
         assert!(got == want, "the same frames, pixels and times, in the same order");
     }
 
     #[test]
     fn an_error_comes_after_the_frames_before_it_and_ends_the_stream() {
         let (src, _) = jpegs(7, true);
-        let mut p = Pipelined::wrap(src, 3, 2, Backlog::Block).expect("pipe");
+        let mut p = Pipelined::wrap(src, 3, 2, Backlog::Block, None).expect("pipe");
         for k in 0..7 {
             let f = p.next_frame().expect("a frame").expect("not the end");
             assert_eq!(f.index, k);
-            assert!(f.jpeg.is_some(), "kept to be recorded");
+            assert!(f.pixels.jpeg_data().is_some(), "kept to be recorded");
         }
         assert!(p.next_frame().is_err(), "then the error");
         assert!(p.next_frame().expect("no more").is_none());
@@ -313,7 +346,7 @@ mod tests {
     #[test]
     fn shedding_drops_frames_undecoded_while_the_consumer_is_behind_and_keeps_order() {
         let (src, skipped) = jpegs(200, false);
-        let mut p = Pipelined::wrap(src, 3, 2, Backlog::Shed).expect("pipe");
+        let mut p = Pipelined::wrap(src, 3, 2, Backlog::Shed, None).expect("pipe");
         let first = p.next_frame().expect("frame").expect("first");
         // The consumer stalls; every frame is available at once, so the
         // reader fills the queue and sheds the rest.

@@ -10,12 +10,9 @@ use serde::Serialize;
 
 use super::calibration::Calibration;
 use super::fixed::ShaftAngles;
-use super::source::{FrameSource, SourceError};
-use super::track::{FrameTrack, Tracker};
+use super::source::{Frame, FrameSource, SourceError};
+use super::track::{FrameTrack, Lookahead, Tracker};
 use crate::filter::LowPass;
-
-/// Header of `tracking.csv`.
-pub const TRACKING_HEADER: &str = "t_s,frame,climber_found,climber_u_px,climber_v_px,climber_x_m,climber_y_m,sub_found,sub_u_px,sub_v_px,sub_x_m,sub_y_m,theta1_raw_rad,theta2_raw_rad,theta1_rad,theta2_rad";
 
 /// Replay settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -75,6 +72,9 @@ pub enum ReplayError {
     /// OpenCV failed on a frame.
     #[error("OpenCV: {0}")]
     OpenCv(#[from] opencv::Error),
+    /// A frame could not be tracked (its JPEG did not decode, or OpenCV failed).
+    #[error("tracking: {0}")]
+    Track(#[from] super::track::TrackError),
     /// The recording does not match the calibration.
     #[error("frame {frame} is {w}x{h} px but the calibration says camera.width_px x camera.height_px = {cw}x{ch}")]
     Size {
@@ -103,33 +103,39 @@ pub enum ReplayError {
 /// Tracks every frame of `source`, then filters. `on_frame` sees each frame
 /// and its tracking (for progress bars and annotated video). A fixed
 /// camera's table angle comes from `shaft` (a run's telemetry) when given,
-/// else from its fiducial.
+/// else from its fiducial. The tracker publishes its states to `lookahead`
+/// (the one the source's readers decode ahead with, [`super::pipeline`]).
 pub fn replay(
     source: &mut dyn FrameSource,
     cal: &Calibration,
     opts: &ReplayOptions,
     shaft: Option<&ShaftAngles>,
-    mut on_frame: impl FnMut(&Mat, &FrameTrack) -> Result<(), ReplayError>,
+    lookahead: Option<Lookahead>,
+    mut on_frame: impl FnMut(&mut Frame, &FrameTrack) -> Result<(), ReplayError>,
 ) -> Result<(Vec<Row>, ReplaySummary), ReplayError> {
     let fixed = cal.fixed.as_ref();
     if fixed.is_some() && shaft.is_none() && fixed.and_then(|f| f.fiducial.as_ref()).is_none() {
         return Err(ReplayError::FixedMounting);
     }
     let mut tracker = Tracker::new(cal, opts.tether_m)?;
+    if let Some(l) = lookahead {
+        tracker.publish_to(l);
+    }
     let mut tracks = Vec::new();
-    while let Some(f) = source.next_frame()? {
-        if f.image.cols() != cal.camera.width_px as i32 || f.image.rows() != cal.camera.height_px as i32 {
+    while let Some(mut f) = source.next_frame()? {
+        let (w, h) = f.pixels.size();
+        if w != cal.camera.width_px as i32 || h != cal.camera.height_px as i32 {
             return Err(ReplayError::Size {
                 frame: f.index,
-                w: f.image.cols(),
-                h: f.image.rows(),
+                w,
+                h,
                 cw: cal.camera.width_px,
                 ch: cal.camera.height_px,
             });
         }
         let shaft_rad = fixed.and(shaft).and_then(|s| s.at(f.t_s));
-        let t = tracker.track_at(&f.image, f.t_s, f.index, shaft_rad)?;
-        on_frame(&f.image, &t)?;
+        let t = tracker.track_pixels(&mut f.pixels, f.t_s, f.index, shaft_rad)?;
+        on_frame(&mut f, &t)?;
         tracks.push(t);
     }
     filter_tracks(tracks, cal, opts)
@@ -154,8 +160,9 @@ pub fn filter_tracks(
     let dt = dts.get(dts.len() / 2).copied().unwrap_or(1.0 / 30.0).max(1e-9);
     let mut gaps = Vec::new();
     for w in tracks.windows(2) {
-        let by_number = w[1].frame - w[0].frame - 1;
-        let by_time = ((w[1].t_s - w[0].t_s) / dt).round() as u64 - 1;
+        // Saturating: frames out of order or closer than the spacing are no gap.
+        let by_number = w[1].frame.saturating_sub(w[0].frame).saturating_sub(1);
+        let by_time = (((w[1].t_s - w[0].t_s) / dt).round() as u64).saturating_sub(1);
         let missing = by_number.max(by_time);
         if missing > 0 {
             gaps.push((w[0].frame, missing));
@@ -210,37 +217,10 @@ pub fn filter_tracks(
     Ok((rows, summary))
 }
 
-/// Writes `tracking.csv` rows (empty cells where unknown).
-pub fn write_tracking_csv(mut out: impl Write, rows: &[Row]) -> std::io::Result<()> {
-    writeln!(out, "{TRACKING_HEADER}")?;
-    for r in rows {
-        write_tracking_row(&mut out, r)?;
-    }
-    out.flush()
-}
-
-/// Writes one `tracking.csv` row (no header).
-pub fn write_tracking_row(mut out: impl Write, r: &Row) -> std::io::Result<()> {
-    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
-    let t = &r.track;
-    let m = |o: Option<super::track::Observation>| match o {
-        // A fixed camera's marker without a table angle: found, not placed.
-        Some(o) if !o.x_m.is_finite() => format!("1,{},{},,", o.u_px, o.v_px),
-        Some(o) => format!("1,{},{},{},{}", o.u_px, o.v_px, o.x_m, o.y_m),
-        None => "0,,,,".into(),
-    };
-    writeln!(
-        out,
-        "{},{},{},{},{},{},{},{}",
-        t.t_s,
-        t.frame,
-        m(t.climber),
-        m(t.sub),
-        opt(r.raw[0]),
-        opt(r.raw[1]),
-        opt(r.filtered[0]),
-        opt(r.filtered[1])
-    )
+/// Writes `tracking.csv` ([`crate::csv_rows::run::TrackingRow`]: empty
+/// cells where unknown).
+pub fn write_tracking_csv(out: impl Write, rows: &[Row]) -> std::io::Result<()> {
+    crate::csv_rows::write_all(out, rows.iter().map(crate::csv_rows::run::TrackingRow::from))
 }
 
 /// Draws the tracked markers and their identities on a copy of `frame`.
@@ -274,6 +254,21 @@ mod tests {
     use super::*;
     use crate::vision::track::Observation;
 
+    const OPTS: ReplayOptions = ReplayOptions {
+        cutoff_hz: 5.0,
+        order: 4,
+        tether_m: None,
+    };
+
+    /// A 64x48 co-rotating camera whose pixels are table metres.
+    fn identity_calibration() -> Calibration {
+        Calibration::from_toml_str(
+            "[camera]\nmounting = \"co-rotating\"\nwidth_px = 64\nheight_px = 48\n[table]\npixel_to_table = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nreel_m = [0.70, 0.0]\n",
+            "test",
+        )
+        .expect("calibration")
+    }
+
     fn at(x_m: f64, y_m: f64) -> Observation {
         Observation {
             u_px: 0.0,
@@ -286,11 +281,7 @@ mod tests {
 
     #[test]
     fn theta1_is_reported_while_the_subsatellite_is_hidden_and_theta2_is_not() {
-        let cal = Calibration::from_toml_str(
-            "[camera]\nmounting = \"co-rotating\"\nwidth_px = 64\nheight_px = 48\n[table]\npixel_to_table = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nreel_m = [0.70, 0.0]\n",
-            "test",
-        )
-        .expect("calibration");
+        let cal = identity_calibration();
         // th1 = 0.05 sin(t), the climber 0.2 m from the reel; the subsatellite
         // hidden from frame 100 to 149.
         let tracks: Vec<FrameTrack> = (0..300u32)
@@ -307,11 +298,7 @@ mod tests {
                 }
             })
             .collect();
-        let opts = ReplayOptions {
-            cutoff_hz: 5.0,
-            order: 4,
-            tether_m: None,
-        };
+        let opts = OPTS;
         let (rows, _) = filter_tracks(tracks, &cal, &opts).expect("filters");
         for r in &rows {
             let want = 0.05 * r.track.t_s.sin();
@@ -332,5 +319,32 @@ mod tests {
             );
             assert_eq!(r.filtered[1].is_none(), hidden, "frame {}", r.track.frame);
         }
+    }
+
+    #[test]
+    fn frames_closer_than_their_spacing_or_out_of_order_are_no_gap() {
+        let cal = identity_calibration();
+        // Frame 6 stamped a microsecond after frame 5 (handed on late by a
+        // busy reader), frame 9's number before frame 8's; a real gap after 12.
+        let t_of = |k: u64| match k {
+            6 => 5.0 / 60.0 + 1e-6,
+            _ => k as f64 / 60.0,
+        };
+        let frames: Vec<u64> = (0..13).chain([9, 16, 17, 18]).collect();
+        let tracks: Vec<FrameTrack> = frames
+            .iter()
+            .map(|&k| FrameTrack {
+                t_s: t_of(k),
+                frame: k,
+                climber: Some(at(0.5, 0.0)),
+                sub: Some(at(0.35, 0.0)),
+                psi_rad: None,
+            })
+            .collect();
+        let opts = OPTS;
+        let (_, summary) = filter_tracks(tracks, &cal, &opts).expect("filters");
+        // No gap wraps round to 2^64 frames (which allocated a series of them):
+        // 5 -> 6 is none, 6 -> 7 spans two periods by time (one missing), 9 -> 16 six.
+        assert_eq!(summary.gaps, vec![(6, 1), (9, 6)]);
     }
 }

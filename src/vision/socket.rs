@@ -1,16 +1,17 @@
 //! A camera stream over a Unix socket: how the simulated rig's synthetic
 //! camera reaches the daemon (a real camera is opened through OpenCV by
 //! [`super::live`]). The frames are JPEG images, each behind a fixed
-//! 52-byte little-endian header:
+//! 84-byte little-endian header:
 //!
 //! | offset | field | type | meaning |
 //! |---|---|---|---|
-//! | 0 | magic | `b"TLF1"` | |
+//! | 0 | magic | `b"TLF2"` | |
 //! | 4 | index | u64 | frame number; a gap means dropped frames |
 //! | 12 | t_s | f64 | exposure time on the motion controller's clock [s] |
-//! | 20 | flags | u32 | bit 0: the truth fields are valid |
+//! | 20 | flags | u32 | bit 0: the truth fields are valid; bits 1, 2: the climber, the subsatellite in view |
 //! | 24 | l1_m, theta1_rad, theta2_rad | 3 x f64 | the true state shown (simulator only) |
-//! | 48 | len | u32 | JPEG bytes that follow |
+//! | 48 | climber_x_m, climber_y_m, sub_x_m, sub_y_m | 4 x f64 | the markers on the table (simulator only) |
+//! | 80 | len | u32 | JPEG bytes that follow |
 
 use std::io::{ErrorKind, Read};
 use std::os::unix::net::UnixStream;
@@ -19,11 +20,11 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use super::jpeg::JpegDecoder;
-use super::source::{EncodedFrame, Fetched, Frame, FrameClock, FrameSource, SourceError};
+use super::source::{EncodedFrame, Fetched, Frame, FrameClock, FrameSource, FrameTruth, SourceError};
 
 /// Header size [bytes].
-pub const HEADER_LEN: usize = 52;
-const MAGIC: &[u8; 4] = b"TLF1";
+pub const HEADER_LEN: usize = 84;
+const MAGIC: &[u8; 4] = b"TLF2";
 /// No frame for this long is a failed camera.
 const READ_TIMEOUT: Duration = Duration::from_secs(5);
 /// Largest JPEG accepted [bytes] (a corrupt length must not allocate gigabytes).
@@ -36,8 +37,8 @@ pub struct FrameHeader {
     pub index: u64,
     /// Exposure time on the MCU clock [s].
     pub t_s: f64,
-    /// `[L1 m, th1 rad, th2 rad]` when known.
-    pub truth: Option<[f64; 3]>,
+    /// What the frame shows, when known (a simulator).
+    pub truth: Option<FrameTruth>,
     /// JPEG bytes that follow.
     pub len: u32,
 }
@@ -48,11 +49,22 @@ pub fn encode_header(h: &FrameHeader) -> [u8; HEADER_LEN] {
     b[..4].copy_from_slice(MAGIC);
     b[4..12].copy_from_slice(&h.index.to_le_bytes());
     b[12..20].copy_from_slice(&h.t_s.to_le_bytes());
-    b[20..24].copy_from_slice(&u32::from(h.truth.is_some()).to_le_bytes());
-    for (i, v) in h.truth.unwrap_or_default().iter().enumerate() {
+    let t = h.truth.unwrap_or_default();
+    let flags = u32::from(h.truth.is_some()) | u32::from(t.visible[0]) << 1 | u32::from(t.visible[1]) << 2;
+    b[20..24].copy_from_slice(&flags.to_le_bytes());
+    let values = [
+        t.l1_m,
+        t.theta_rad[0],
+        t.theta_rad[1],
+        t.climber_m[0],
+        t.climber_m[1],
+        t.sub_m[0],
+        t.sub_m[1],
+    ];
+    for (i, v) in values.iter().enumerate() {
         b[24 + 8 * i..32 + 8 * i].copy_from_slice(&v.to_le_bytes());
     }
-    b[48..52].copy_from_slice(&h.len.to_le_bytes());
+    b[80..84].copy_from_slice(&h.len.to_le_bytes());
     b
 }
 
@@ -66,8 +78,14 @@ pub fn decode_header(b: &[u8; HEADER_LEN]) -> Option<FrameHeader> {
     Some(FrameHeader {
         index: u64::from_le_bytes(b[4..12].try_into().unwrap_or_default()),
         t_s: f64_at(12),
-        truth: (flags & 1 == 1).then(|| [f64_at(24), f64_at(32), f64_at(40)]),
-        len: u32::from_le_bytes(b[48..52].try_into().unwrap_or_default()),
+        truth: (flags & 1 == 1).then(|| FrameTruth {
+            l1_m: f64_at(24),
+            theta_rad: [f64_at(32), f64_at(40)],
+            climber_m: [f64_at(48), f64_at(56)],
+            sub_m: [f64_at(64), f64_at(72)],
+            visible: [flags & 2 != 0, flags & 4 != 0],
+        }),
+        len: u32::from_le_bytes(b[80..84].try_into().unwrap_or_default()),
     })
 }
 
@@ -111,7 +129,7 @@ impl SocketCamera {
                 Err(e) if start.elapsed() >= wait => {
                     return Err(SourceError::Device {
                         device: name,
-                        reason: e.to_string(),
+                        reason: format!("no frame stream within {:.0} s ({e})", wait.as_secs_f64()),
                     })
                 }
                 Err(_) => std::thread::sleep(Duration::from_millis(20)),
@@ -157,7 +175,7 @@ impl FrameSource for SocketCamera {
     }
 
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        self.fetch()?.map(|f| f.decoded(&mut self.jpeg)).transpose()
+        self.fetch()?.map(|f| f.into_frame(&mut self.jpeg)).transpose()
     }
 
     fn fetch(&mut self) -> Result<Option<Fetched>, SourceError> {
@@ -169,7 +187,6 @@ impl FrameSource for SocketCamera {
             index: h.index,
             t_s: h.t_s,
             truth: h.truth,
-            keep_jpeg: true,
             origin: self.origin.clone(),
         })))
     }
@@ -192,7 +209,13 @@ mod tests {
         let h = FrameHeader {
             index: 1234,
             t_s: 5.25,
-            truth: Some([0.1, -0.02, 0.03]),
+            truth: Some(FrameTruth {
+                l1_m: 0.1,
+                theta_rad: [-0.02, 0.03],
+                climber_m: [0.6, -0.01],
+                sub_m: [0.3, 0.02],
+                visible: [true, false],
+            }),
             len: 999,
         };
         let b = encode_header(&h);

@@ -12,24 +12,40 @@ use opencv::videoio::{self, VideoCapture};
 
 use super::avi::{AviError, MjpegAvi};
 use super::jpeg::{JpegDecoder, JpegError};
+use super::pixels::Pixels;
+
+/// What a simulated camera's frame shows, in truth (a real camera has none):
+/// the state and where the markers are, in the table frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameTruth {
+    /// L1 [m].
+    pub l1_m: f64,
+    /// th1, th2 [rad].
+    pub theta_rad: [f64; 2],
+    /// The climber's marker on the table [m].
+    pub climber_m: [f64; 2],
+    /// The subsatellite's marker on the table [m].
+    pub sub_m: [f64; 2],
+    /// Whether the climber, the subsatellite is in view (not occluded).
+    pub visible: [bool; 2],
+}
 
 /// A frame and when it was taken.
 #[derive(Debug)]
 pub struct Frame {
-    /// BGR image.
-    pub image: Mat,
+    /// Its pixels: decoded, or the camera's JPEG (recorded as is, decoded
+    /// only where the tracker looks).
+    pub pixels: Pixels<'static>,
     /// Frame number in the recording (gaps mean dropped frames).
     pub index: u64,
     /// Time [s] on the source's [`FrameClock`].
     pub t_s: f64,
-    /// The true `[L1 m, th1 rad, th2 rad]` shown, from a simulated camera only.
-    pub truth: Option<[f64; 3]>,
-    /// The JPEG the image was decoded from, when the camera sends JPEG (recorded as is).
-    pub jpeg: Option<Vec<u8>>,
+    /// What the frame shows, in truth: from a simulated camera only.
+    pub truth: Option<FrameTruth>,
 }
 
-/// A frame as its camera encoded it, to be decoded on any thread
-/// ([`super::pipeline::Pipelined`] decodes several at once).
+/// A frame as its camera encoded it, its headers not yet read (a reader
+/// thread hands it on; [`super::pipeline::Pipelined`]).
 #[derive(Debug)]
 pub struct EncodedFrame {
     /// The JPEG.
@@ -39,23 +55,21 @@ pub struct EncodedFrame {
     /// As [`Frame::t_s`].
     pub t_s: f64,
     /// As [`Frame::truth`].
-    pub truth: Option<[f64; 3]>,
-    /// Whether the decoded [`Frame::jpeg`] keeps the JPEG (to record it as is).
-    pub keep_jpeg: bool,
+    pub truth: Option<FrameTruth>,
     /// The source, for errors.
     pub origin: Arc<str>,
 }
 
 impl EncodedFrame {
-    /// Decodes it with `jpeg`.
-    pub fn decode(self, jpeg: &mut JpegDecoder) -> Result<Frame, SourceError> {
-        let image = jpeg.decode(&self.jpeg).map_err(|e| self.error(e))?;
+    /// The frame, its size read from the JPEG's headers with `jpeg` (its
+    /// pixels are decoded later, where they are needed).
+    pub fn into_frame(self, jpeg: &mut JpegDecoder) -> Result<Frame, SourceError> {
+        let (w, h) = jpeg.size(&self.jpeg).map_err(|e| self.error(e))?;
         Ok(Frame {
-            image,
+            pixels: Pixels::jpeg(self.jpeg, w, h),
             index: self.index,
             t_s: self.t_s,
             truth: self.truth,
-            jpeg: self.keep_jpeg.then_some(self.jpeg),
         })
     }
 
@@ -69,12 +83,19 @@ impl EncodedFrame {
     }
 }
 
+impl Frame {
+    /// The whole frame, decoded (with `jpeg` if it was still JPEG).
+    pub fn image(&mut self, jpeg: &mut JpegDecoder) -> Result<&Mat, JpegError> {
+        self.pixels.whole(jpeg)
+    }
+}
+
 impl Fetched {
-    /// The frame, decoded with `jpeg` if it is still encoded.
-    pub fn decoded(self, jpeg: &mut JpegDecoder) -> Result<Frame, SourceError> {
+    /// The frame (its headers read with `jpeg` if it is still encoded).
+    pub fn into_frame(self, jpeg: &mut JpegDecoder) -> Result<Frame, SourceError> {
         match self {
             Self::Frame(f) => Ok(f),
-            Self::Encoded(e) => e.decode(jpeg),
+            Self::Encoded(e) => e.into_frame(jpeg),
         }
     }
 }
@@ -307,7 +328,6 @@ impl VideoFile {
                     index,
                     t_s,
                     truth: None,
-                    keep_jpeg: false,
                     origin: self.path.clone(),
                 })
             }
@@ -322,11 +342,10 @@ impl VideoFile {
                 }
                 let (index, t_s) = self.stamp(self.read)?;
                 Fetched::Frame(Frame {
-                    image,
+                    pixels: Pixels::Image(image),
                     index,
                     t_s,
                     truth: None,
-                    jpeg: None,
                 })
             }
         };
@@ -360,7 +379,7 @@ impl VideoFile {
 
 impl FrameSource for VideoFile {
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        self.read_next()?.map(|f| f.decoded(&mut self.jpeg)).transpose()
+        self.read_next()?.map(|f| f.into_frame(&mut self.jpeg)).transpose()
     }
 
     fn fetch(&mut self) -> Result<Option<Fetched>, SourceError> {

@@ -3,13 +3,28 @@
 //! identity by the chain geometry, and honest gaps.
 
 use opencv::calib3d;
-use opencv::core::{self, Mat, Point2d, Vector};
+use opencv::core::{self, Mat, Point2d, Rect, Vector};
 use opencv::prelude::*;
+
+use std::sync::{Arc, Mutex};
 
 use nalgebra::Matrix3;
 
 use super::calibration::{angles, apply, theta1, Calibration, Markers};
 use super::detect::{roi_around, Blob, Detector};
+use super::jpeg::{JpegDecoder, JpegError};
+use super::pixels::Pixels;
+
+/// Why a frame could not be tracked.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackError {
+    /// OpenCV failed.
+    #[error(transparent)]
+    OpenCv(#[from] opencv::Error),
+    /// The frame's JPEG did not decode.
+    #[error(transparent)]
+    Jpeg(#[from] JpegError),
+}
 
 /// One marker in one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,6 +69,14 @@ impl FrameTrack {
     }
 }
 
+/// The fixed camera's fiducial when last seen: its recorded pixel and the
+/// table angle it gave.
+#[derive(Debug, Clone, Copy)]
+struct Seen {
+    at: State,
+    psi_rad: f64,
+}
+
 #[derive(Debug, Clone, Copy)]
 struct State {
     t_s: f64,
@@ -62,6 +85,43 @@ struct State {
     du: f64,
     dv: f64,
     area: f64,
+}
+
+/// The tracker's latest track states (markers and a fixed camera's
+/// fiducial), shared with the threads that ready frames ahead of it: they
+/// decode each frame's predicted regions ([`Pixels::prefetch`]) while the
+/// tracker works on the frames before, so on two cores decoding and tracking
+/// overlap. Only speed depends on it: the tracker serves its own regions from
+/// what was prefetched where that holds them, and decodes the rest.
+#[derive(Debug, Clone, Default)]
+pub struct Lookahead(Arc<Mutex<(Vec<State>, i32)>>);
+
+impl Lookahead {
+    /// Nothing tracked yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The regions to decode of a frame taken at `t_s`: around each state's
+    /// prediction, twice the tracker's search window (the states may be a
+    /// few frames old).
+    pub fn rects_at(&self, t_s: f64) -> Vec<Rect> {
+        let Ok(g) = self.0.lock() else { return Vec::new() };
+        let (states, half) = &*g;
+        states
+            .iter()
+            .map(|s| {
+                let (u, v) = predict(s, t_s);
+                roi_around(u, v, 2 * half)
+            })
+            .collect()
+    }
+
+    fn publish(&self, states: Vec<State>, half_px: i32) {
+        if let Ok(mut g) = self.0.lock() {
+            *g = (states, half_px);
+        }
+    }
 }
 
 /// Tracks the climber and subsatellite markers through a recording.
@@ -74,8 +134,16 @@ pub struct Tracker {
     state: [Option<State>; 2],
     /// Undistorted pixel to table, for the frame being tracked.
     map: Option<Matrix3<f64>>,
-    /// A fixed camera's fiducial finder and the last table angle it gave.
-    fiducial: Option<(Detector, Option<f64>)>,
+    /// A fixed camera's fiducial finder and where it last saw the fiducial.
+    fiducial: Option<(Detector, Option<Seen>)>,
+    /// Decodes what a JPEG frame's tracking looks at.
+    jpeg: JpegDecoder,
+    /// Where its states go for the readers ahead ([`Tracker::publish_to`]).
+    lookahead: Option<Lookahead>,
+    /// The smallest marker seen, and the fiducial's last area [px]: how far
+    /// a search for a lost one may shrink the frame ([`search`]).
+    marker_area_px: Option<f64>,
+    fiducial_area_px: Option<f64>,
     /// Half-size of the search window around a prediction [px].
     pub roi_half_px: i32,
     /// Largest distance from the prediction accepted [px].
@@ -113,9 +181,18 @@ impl Tracker {
             state: [None, None],
             map: cal.pixel_to_table_map(None),
             fiducial,
+            jpeg: JpegDecoder::new().map_err(|e| opencv::Error::new(core::StsError, e.to_string()))?,
+            lookahead: None,
+            marker_area_px: None,
+            fiducial_area_px: None,
             roi_half_px: 40,
             gate_px: 25.0,
         })
+    }
+
+    /// Publishes the track states to `lookahead` after each frame.
+    pub fn publish_to(&mut self, lookahead: Lookahead) {
+        self.lookahead = Some(lookahead);
     }
 
     /// Table position [m] of a recorded (distorted) pixel, through the map
@@ -141,55 +218,152 @@ impl Tracker {
 
     /// Tracks one BGR frame of a co-rotating camera, or of a fixed one whose
     /// fiducial gives the table angle.
-    pub fn track(&mut self, bgr: &Mat, t_s: f64, frame: u64) -> opencv::Result<FrameTrack> {
+    pub fn track(&mut self, bgr: &Mat, t_s: f64, frame: u64) -> Result<FrameTrack, TrackError> {
         self.track_at(bgr, t_s, frame, None)
     }
 
     /// Tracks one BGR frame; `shaft_rad`, the main shaft's angle at the
     /// frame's time (telemetry), places a fixed camera's table. Without it a
     /// fixed camera's fiducial does; a co-rotating camera needs neither.
-    pub fn track_at(&mut self, bgr: &Mat, t_s: f64, frame: u64, shaft_rad: Option<f64>) -> opencv::Result<FrameTrack> {
-        let psi = match &self.cal.fixed {
-            None => None,
-            Some(f) => match shaft_rad {
-                Some(a) => Some(f.psi_rad(a)),
-                None => self.psi_from_fiducial(bgr)?,
-            },
+    pub fn track_at(
+        &mut self,
+        bgr: &Mat,
+        t_s: f64,
+        frame: u64,
+        shaft_rad: Option<f64>,
+    ) -> Result<FrameTrack, TrackError> {
+        let mut px = Pixels::Borrowed(bgr);
+        self.track_pixels(&mut px, t_s, frame, shaft_rad)
+    }
+
+    /// Tracks one frame as its camera gave it, decoding of a JPEG only what
+    /// it looks at: the regions around each marker's (and a fixed camera's
+    /// fiducial's) prediction, in one pass, and the whole frame only to
+    /// search for one lost. `shaft_rad` as in [`Tracker::track_at`].
+    pub fn track_pixels(
+        &mut self,
+        px: &mut Pixels,
+        t_s: f64,
+        frame: u64,
+        shaft_rad: Option<f64>,
+    ) -> Result<FrameTrack, TrackError> {
+        let fixed = self.cal.fixed.is_some();
+        let want_fiducial = fixed && shaft_rad.is_none() && self.fiducial.is_some();
+        let fid_rect = want_fiducial
+            .then(|| self.fiducial.as_ref().and_then(|(_, seen)| *seen))
+            .flatten()
+            .map(|s| {
+                let (u, v) = predict(&s.at, t_s);
+                roi_around(u, v, self.roi_half_px)
+            });
+        let marker_rects: Vec<Option<Rect>> = self
+            .state
+            .iter()
+            .map(|s| {
+                s.map(|s| {
+                    let (u, v) = predict(&s, t_s);
+                    roi_around(u, v, self.roi_half_px)
+                })
+            })
+            .collect();
+        let rects: Vec<Rect> = fid_rect.iter().chain(marker_rects.iter().flatten()).copied().collect();
+        let mut regions = px.regions(&rects, &mut self.jpeg)?.into_iter();
+        let fid_region = fid_rect.and_then(|_| regions.next());
+        let psi = match (&self.cal.fixed, shaft_rad) {
+            (None, _) => None,
+            (Some(f), Some(a)) => Some(f.psi_rad(a)),
+            (Some(_), None) => self.psi_from_fiducial(px, fid_region, t_s)?,
         };
-        if self.cal.fixed.is_some() {
+        if fixed {
             self.map = self.cal.pixel_to_table_map(psi);
         }
-        let mut t = self.track_mapped(bgr, t_s, frame)?;
+        let mut near: [Option<Vec<Blob>>; 2] = [None, None];
+        for (slot, r) in near.iter_mut().zip(&marker_rects) {
+            if r.is_some() {
+                if let Some((rect, img)) = regions.next() {
+                    *slot = Some(self.detector.detect_at(&img, rect)?);
+                }
+            }
+        }
+        let mut t = self.track_mapped(px, near, t_s, frame)?;
         t.psi_rad = psi;
+        if let Some(l) = &self.lookahead {
+            let fid = self.fiducial.as_ref().and_then(|(_, seen)| seen.map(|s| s.at));
+            l.publish(
+                self.state.iter().flatten().copied().chain(fid).collect(),
+                self.roi_half_px,
+            );
+        }
         Ok(t)
     }
 
-    /// The table angle from the fiducial's blob (the largest one), near the last.
-    fn psi_from_fiducial(&mut self, bgr: &Mat) -> opencv::Result<Option<f64>> {
+    /// The table angle from the fiducial's blob: the largest near where it was
+    /// last seen (`region`), else the largest in the whole frame.
+    fn psi_from_fiducial(
+        &mut self,
+        px: &mut Pixels,
+        region: Option<(Rect, Mat)>,
+        t_s: f64,
+    ) -> Result<Option<f64>, TrackError> {
         let (Some(f), Some(k)) = (self.cal.fixed.as_ref(), self.cal.camera_matrix()) else {
             return Ok(None);
         };
         let Some(fid) = &f.fiducial else { return Ok(None) };
-        let Some((det, last)) = &mut self.fiducial else {
+        let Some((det, seen)) = &mut self.fiducial else {
             return Ok(None);
         };
-        let last = *last;
-        let blobs = det.detect(bgr, None)?;
-        let Some(b) = blobs.iter().max_by(|a, b| a.area_px.total_cmp(&b.area_px)) else {
+        let last = *seen;
+        let largest = |blobs: Vec<Blob>| blobs.into_iter().max_by(|a, b| a.area_px.total_cmp(&b.area_px));
+        let mut blob = match region {
+            Some((rect, img)) => largest(det.detect_at(&img, rect)?),
+            None => None,
+        };
+        if blob.is_none() {
+            let area = last.map(|s| s.at.area).or(self.fiducial_area_px);
+            blob = largest(search(px, &mut self.jpeg, det, area, self.roi_half_px)?);
+        }
+        let Some(b) = blob else {
+            self.forget_fiducial(t_s);
             return Ok(None);
         };
         let (u, v) = self.undistort(b.u_px, b.v_px)?;
-        let (psi, miss_px) = f.psi_from_point(&k, fid.table_m, u, v, last);
-        // The fiducial sweeps a circle: a blob a few pixels off it is not the fiducial.
-        let psi = (miss_px < 3.0).then_some(psi);
-        if let Some((_, last)) = &mut self.fiducial {
-            *last = psi;
+        let (mut psi, mut miss_px) = f.psi_from_point(&k, fid.table_m, u, v, last.map(|s| s.psi_rad));
+        if miss_px >= 3.0 && last.is_some() {
+            // The table turned further than the search near the last angle
+            // covers (frames lost, or a recording played again): all round.
+            (psi, miss_px) = f.psi_from_point(&k, fid.table_m, u, v, None);
         }
-        Ok(psi)
+        // The fiducial sweeps a circle: a blob a few pixels off it is not the fiducial.
+        if miss_px >= 3.0 {
+            self.forget_fiducial(t_s);
+            return Ok(None);
+        }
+        let at = moved(last.map(|s| s.at), b, t_s);
+        self.fiducial_area_px = Some(b.area_px);
+        if let Some((_, seen)) = &mut self.fiducial {
+            *seen = Some(Seen { at, psi_rad: psi });
+        }
+        Ok(Some(psi))
     }
 
-    fn track_mapped(&mut self, bgr: &Mat, t_s: f64, frame: u64) -> opencv::Result<FrameTrack> {
-        let chosen = self.choose(bgr, t_s)?;
+    /// The fiducial not seen at `t_s`: its last sighting is kept for half a
+    /// second (a prediction to search near), then the search is the whole frame.
+    fn forget_fiducial(&mut self, t_s: f64) {
+        if let Some((_, seen)) = &mut self.fiducial {
+            if seen.is_some_and(|s| t_s - s.at.t_s > 0.5) {
+                *seen = None;
+            }
+        }
+    }
+
+    fn track_mapped(
+        &mut self,
+        px: &mut Pixels,
+        near: [Option<Vec<Blob>>; 2],
+        t_s: f64,
+        frame: u64,
+    ) -> Result<FrameTrack, TrackError> {
+        let chosen = self.choose(px, near, t_s)?;
         let mut obs = [None, None];
         for (i, c) in chosen.into_iter().enumerate() {
             obs[i] = self.update(i, c, t_s)?;
@@ -203,35 +377,53 @@ impl Tracker {
         })
     }
 
-    /// Each marker's blob: searched near its prediction, then in the whole
-    /// frame for one lost (re-acquired only if the chain agrees with the
-    /// other marker still tracked), never one blob for both.
-    fn choose(&mut self, bgr: &Mat, t_s: f64) -> opencv::Result<[Option<Blob>; 2]> {
+    /// Each marker's blob: among those `near` its prediction, then in the
+    /// whole frame for one lost: within three gates of its prediction (a
+    /// marker that left its search window, or reappeared from behind the
+    /// other puck), and once its track is forgotten (half a second) wherever
+    /// the chain's geometry agrees with the other marker still tracked;
+    /// never one blob for both.
+    fn choose(
+        &mut self,
+        px: &mut Pixels,
+        near: [Option<Vec<Blob>>; 2],
+        t_s: f64,
+    ) -> Result<[Option<Blob>; 2], TrackError> {
         let mut chosen: [Option<Blob>; 2] = [None, None];
-        for (slot, state) in chosen.iter_mut().zip(self.state) {
-            if let Some(s) = state {
+        for ((slot, state), blobs) in chosen.iter_mut().zip(self.state).zip(&near) {
+            if let (Some(s), Some(blobs)) = (state, blobs) {
                 let (pu, pv) = predict(&s, t_s);
-                let blobs = self.detector.detect(bgr, Some(roi_around(pu, pv, self.roi_half_px)))?;
-                *slot = best(&blobs, pu, pv, s.area, self.gate_px);
+                *slot = best(blobs, pu, pv, s.area, self.gate_px);
             }
         }
         if chosen.iter().any(Option::is_none) {
-            let blobs = self.detector.detect(bgr, None)?;
-            if self.state.iter().all(Option::is_none)
-                || chosen.iter().all(Option::is_none) && self.state.iter().any(Option::is_none)
-            {
-                chosen = self.acquire(&blobs)?;
+            let blobs = search(
+                px,
+                &mut self.jpeg,
+                &mut self.detector,
+                self.marker_area_px,
+                self.roi_half_px,
+            )?;
+            let pair = self.acquire(&blobs)?;
+            // Near its prediction first (a marker that moved a little more than its window).
+            for (slot, state) in chosen.iter_mut().zip(self.state) {
+                if let (None, Some(s)) = (*slot, state) {
+                    let (pu, pv) = predict(&s, t_s);
+                    *slot = best(&blobs, pu, pv, s.area, 3.0 * self.gate_px);
+                }
+            }
+            if chosen.iter().all(Option::is_none) {
+                // Both gone from where they were going (the view changed: one
+                // puck can hide the other, not both), or nothing tracked yet:
+                // the pair the chain's geometry picks.
+                chosen = pair;
             } else {
-                let pair = self.acquire(&blobs)?;
                 for i in 0..2 {
-                    if chosen[i].is_some() {
-                        continue;
-                    }
-                    if let Some(s) = self.state[i] {
-                        let (pu, pv) = predict(&s, t_s);
-                        chosen[i] = best(&blobs, pu, pv, s.area, 3.0 * self.gate_px);
-                    } else if let (Some(mine), Some(other), Some(tracked)) = (pair[i], pair[1 - i], chosen[1 - i]) {
-                        // Re-acquire one marker only if the chain agrees with the one still tracked.
+                    // Re-acquire a forgotten marker only if the chain agrees
+                    // with the one still tracked (a distractor seldom does).
+                    if let (None, None, Some(mine), Some(other), Some(tracked)) =
+                        (chosen[i], self.state[i], pair[i], pair[1 - i], chosen[1 - i])
+                    {
                         if (other.u_px - tracked.u_px).hypot(other.v_px - tracked.v_px) < 2.0 {
                             chosen[i] = Some(mine);
                         }
@@ -259,22 +451,8 @@ impl Tracker {
             return Ok(None);
         };
         let [x, y] = self.to_table(b.u_px, b.v_px)?;
-        let (du, dv) = self.state[i].map_or((0.0, 0.0), |s| {
-            let dt = t_s - s.t_s;
-            if dt > 0.0 {
-                ((b.u_px - s.u) / dt, (b.v_px - s.v) / dt)
-            } else {
-                (0.0, 0.0)
-            }
-        });
-        self.state[i] = Some(State {
-            t_s,
-            u: b.u_px,
-            v: b.v_px,
-            du,
-            dv,
-            area: b.area_px,
-        });
+        self.state[i] = Some(moved(self.state[i], b, t_s));
+        self.marker_area_px = Some(self.marker_area_px.map_or(b.area_px, |a| a.min(b.area_px)));
         Ok(Some(Observation {
             u_px: b.u_px,
             v_px: b.v_px,
@@ -313,6 +491,82 @@ impl Tracker {
             Some((score, i, j)) if self.tether_m.is_none() || score < 0.1 => [Some(blobs[i]), Some(blobs[j])],
             _ => [None, None],
         })
+    }
+}
+
+/// How far from its prediction a blob found is a jump, not motion [px].
+const JUMP_PX: f64 = 75.0;
+
+/// The least area a marker keeps on the shrunk frame of a search [px]
+/// (a disc of 2 px radius: the detector's 3x3 opening keeps it).
+const COARSE_MIN_AREA_PX: f64 = 12.0;
+
+/// Blobs of `det` anywhere in the frame. The frame is searched shrunk (in
+/// the DCT domain for a JPEG) by the largest of 8, 4, 2 that keeps a blob of
+/// `area_px` at [`COARSE_MIN_AREA_PX`] or more, and each blob found there is
+/// measured at full resolution in the region around it (as tracking
+/// measures), so a search costs a small fraction of a whole decode and
+/// detection. Without an area seen yet, a frame of 2000 px or more across
+/// is searched at half size, a smaller one whole.
+fn search(
+    px: &mut Pixels,
+    dec: &mut JpegDecoder,
+    det: &mut Detector,
+    area_px: Option<f64>,
+    half_px: i32,
+) -> Result<Vec<Blob>, TrackError> {
+    let denom = match area_px {
+        Some(a) => [8, 4, 2]
+            .into_iter()
+            .find(|&d| a / f64::from(d * d) >= COARSE_MIN_AREA_PX)
+            .unwrap_or(1),
+        None if px.size().0 >= 2000 => 2,
+        None => 1,
+    };
+    if denom == 1 {
+        return Ok(det.detect(px.whole(dec)?, None)?);
+    }
+    let small = px.coarse(denom, dec)?;
+    let coarse = det.shrunk(denom)?.detect(&small, None)?;
+    let full = |x: f64| (x + 0.5) * f64::from(denom) - 0.5;
+    let rects: Vec<Rect> = coarse
+        .iter()
+        .map(|b| roi_around(full(b.u_px), full(b.v_px), half_px))
+        .collect();
+    let mut out: Vec<Blob> = Vec::new();
+    for (rect, img) in px.regions(&rects, dec)? {
+        for b in det.detect_at(&img, rect)? {
+            if !out.iter().any(|o| (o.u_px - b.u_px).hypot(o.v_px - b.v_px) < 2.0) {
+                out.push(b);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The track state of a blob `b` seen at `t_s`, its image velocity from the last state.
+fn moved(last: Option<State>, b: Blob, t_s: f64) -> State {
+    // Found far from where it was going (re-acquired after a jump): no
+    // velocity from the jump, or the next prediction would miss as far.
+    let jumped = last.is_some_and(|s| {
+        let (pu, pv) = predict(&s, t_s);
+        (b.u_px - pu).hypot(b.v_px - pv) > JUMP_PX
+    });
+    let (du, dv) = last.filter(|_| !jumped).map_or((0.0, 0.0), |s| {
+        let dt = t_s - s.t_s;
+        if dt > 0.0 {
+            ((b.u_px - s.u) / dt, (b.v_px - s.v) / dt)
+        } else {
+            (0.0, 0.0)
+        }
+    });
+    State {
+        t_s,
+        u: b.u_px,
+        v: b.v_px,
+        du,
+        dv,
+        area: b.area_px,
     }
 }
 

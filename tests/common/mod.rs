@@ -106,6 +106,28 @@ pub fn descent(dir: &std::path::Path, tf_s: f64) -> std::path::PathBuf {
     p
 }
 
+/// `tetherlab dry-run --config cfg --profile profile --runs-dir runs --name name`, output piped.
+pub fn dry_run_command(
+    cfg: &std::path::Path,
+    profile: &std::path::Path,
+    runs: &std::path::Path,
+    name: &str,
+) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_tetherlab"));
+    c.arg("dry-run")
+        .arg("--config")
+        .arg(cfg)
+        .arg("--profile")
+        .arg(profile)
+        .arg("--runs-dir")
+        .arg(runs)
+        .arg("--name")
+        .arg(name)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    c
+}
+
 /// The run directory a `run` or `dry-run` printed (`run directory: ...`).
 pub fn run_dir(out: &Output) -> std::path::PathBuf {
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -194,5 +216,40 @@ pub fn wait_for_reel(runs: &std::path::Path, steps: i64, patience: std::time::Du
             "the reel did not reach {steps} steps within {patience:?}"
         );
         std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// Two CPU-bound threads at normal priority (one per core) until dropped.
+pub struct BusyLoops(
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    Vec<std::thread::JoinHandle<u64>>,
+);
+
+impl BusyLoops {
+    /// `n` loops.
+    pub fn start(n: usize) -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let threads = (0..n)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    }
+                    x
+                })
+            })
+            .collect();
+        Self(stop, threads)
+    }
+}
+
+impl Drop for BusyLoops {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.1.drain(..) {
+            let _ = t.join();
+        }
     }
 }

@@ -7,23 +7,36 @@ Writes tests/data/cv_synthetic/: video.avi (MJPG), frame_times.csv, truth.csv an
 calibration.toml (the matching calibration: intrinsics, distortion, and the
 homography undistorted pixel -> table derived from the pose).
 Run from the repo root: python3 tests/data/gen_synthetic_video.py
+(`--truth-only` rewrites truth.csv alone, from the same analytic motion,
+without OpenCV or NumPy: the recording itself is unchanged).
+
+truth.csv has tetherlab's one truth layout (src/csv_rows/run.rs, TruthRow):
+frame,t_s,L1_m,theta1_rad,theta2_rad,climber_x_m,climber_y_m,sub_x_m,sub_y_m,
+climber_visible,sub_visible,recorded.
 """
 import math
 import pathlib
+import sys
 
-import cv2
-import numpy as np
+try:
+    import cv2
+    import numpy as np
+except ImportError:  # --truth-only needs neither
+    cv2 = np = None
 
 OUT = pathlib.Path(__file__).resolve().parent / "cv_synthetic"
 W, H, FPS, N = 1280, 1024, 30.0, 36
 SS = 4  # supersampling of the renderer
 R_REEL, L = 0.70, 0.40
-K = np.array([[2200.0, 0, 650.0], [0, 2210.0, 500.0], [0, 0, 1]])
-DIST = np.array([-0.08, 0.03, 0.0005, -0.0004, 0.0])
-# Camera 1.1 m above the point (0.45, 0) of the table, tilted by ~6 degrees.
-rvec = np.array([0.06, -0.09, 1.5708])
-R, _ = cv2.Rodrigues(rvec)
-tvec = -R @ np.array([0.40, 0.0, -1.1])
+OCCLUDED_SUB = range(12, 16)
+DROPPED = {20}
+if cv2 is not None:
+    K = np.array([[2200.0, 0, 650.0], [0, 2210.0, 500.0], [0, 0, 1]])
+    DIST = np.array([-0.08, 0.03, 0.0005, -0.0004, 0.0])
+    # Camera 1.1 m above the point (0.45, 0) of the table, tilted by ~6 degrees.
+    rvec = np.array([0.06, -0.09, 1.5708])
+    R, _ = cv2.Rodrigues(rvec)
+    tvec = -R @ np.array([0.40, 0.0, -1.1])
 
 
 def project(pts_xy):
@@ -39,7 +52,20 @@ def positions(t):
     l1 = 0.10 + 0.2 * t / (N / FPS)
     c = (R_REEL - l1 * math.cos(th1), -l1 * math.sin(th1))
     s = (c[0] - (L - l1) * math.cos(th2), c[1] - (L - l1) * math.sin(th2))
-    return th1, th2, c, s
+    return l1, th1, th2, c, s
+
+
+def write_truth():
+    """truth.csv: every frame, recorded or not, in tetherlab's truth layout."""
+    with open(OUT / "truth.csv", "w") as tr:
+        tr.write("frame,t_s,L1_m,theta1_rad,theta2_rad,climber_x_m,climber_y_m,sub_x_m,sub_y_m,"
+                 "climber_visible,sub_visible,recorded\n")
+        for k in range(N):
+            t = k / FPS
+            l1, th1, th2, c, s = positions(t)
+            cells = [k, t, l1, th1, th2, c[0], c[1], s[0], s[1], 1,
+                     0 if k in OCCLUDED_SUB else 1, 0 if k in DROPPED else 1]
+            tr.write(",".join(repr(v) for v in cells) + "\n")
 
 
 def disc(canvas, centre, radius, bgr):
@@ -54,20 +80,17 @@ def main():
     rng = np.random.default_rng(7)
     writer = cv2.VideoWriter(str(OUT / "video.avi"), cv2.VideoWriter_fourcc(*"MJPG"), FPS, (W, H))
     assert writer.isOpened()
-    occluded_sub = range(12, 16)
-    dropped = {20}
-    with open(OUT / "frame_times.csv", "w") as ft, open(OUT / "truth.csv", "w") as tr:
+    write_truth()
+    with open(OUT / "frame_times.csv", "w") as ft:
         ft.write("frame,t_s\n")
-        tr.write("frame,t_s,theta1_rad,theta2_rad,climber_visible,sub_visible,recorded\n")
         for k in range(N):
             t = k / FPS
-            th1, th2, c, s = positions(t)
-            tr.write(f"{k},{t!r},{th1!r},{th2!r},1,{0 if k in occluded_sub else 1},{0 if k in dropped else 1}\n")
-            if k in dropped:
+            _, _, _, c, s = positions(t)
+            if k in DROPPED:
                 continue
             canvas = np.full((H * SS, W * SS, 3), (20, 18, 16), np.uint8)
             disc(canvas, c, 0.008, (40, 35, 220))
-            if k not in occluded_sub:
+            if k not in OCCLUDED_SUB:
                 disc(canvas, s, 0.008, (40, 35, 220))
             disc(canvas, (0.45, 0.12), 0.0015, (60, 60, 200))   # a small reddish spot
             disc(canvas, (0.62, -0.22), 0.012, (50, 40, 210))   # a reflection off the chain
@@ -94,4 +117,8 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    if "--truth-only" in sys.argv[1:]:
+        write_truth()
+        print(f"wrote {OUT / 'truth.csv'}")
+    else:
+        main()

@@ -29,6 +29,11 @@ impl Actions {
         self.waiting.insert(at, s)
     }
 
+    /// Actions waiting: each will report `ActionRan` when it runs.
+    pub fn len(&self) -> usize {
+        self.waiting.len()
+    }
+
     pub fn next_due(&self) -> Option<u64> {
         self.waiting.first().map(|s| s.clock)
     }

@@ -45,7 +45,7 @@ impl Firmware {
                 self.next_telemetry = now;
             }
             // Allowed while shut down: a controlled-stop path must not meet errors, and there is nothing to stop.
-            HostMessage::Halt { axis } => self.axes[axis.index()].stop(),
+            HostMessage::Halt { axis } => self.axes[axis].stop(),
             HostMessage::Schedule { clock, action } => self.schedule(clock, action, now, board)?,
             HostMessage::CancelAction { action } => self.actions.cancel(action),
             _ if shut => return Err(RefuseReason::ShutDown),
@@ -79,7 +79,7 @@ impl Firmware {
     fn handle_motion<B: Board>(&mut self, msg: HostMessage, now: u64, board: &mut B) -> Result<(), RefuseReason> {
         match msg {
             HostMessage::ResetStepClock { axis, clock } => {
-                let a = &mut self.axes[axis.index()];
+                let a = &mut self.axes[axis];
                 if !self.cfg.axes[axis].present {
                     self.shut_down(ShutdownReason::AxisAbsent, now, board);
                 } else if a.is_busy() {
@@ -94,7 +94,7 @@ impl Firmware {
                 interval,
                 max_steps,
             } => {
-                let a = &mut self.axes[axis.index()];
+                let a = &mut self.axes[axis];
                 if a.is_busy() && self.cfg.axes[axis].present {
                     return Err(RefuseReason::AxisBusy);
                 }
@@ -102,7 +102,7 @@ impl Firmware {
                     self.shut_down(reason, now, board);
                 }
             }
-            HostMessage::ReplaceAfter { axis, .. } if self.axes[axis.index()].is_homing() => {
+            HostMessage::ReplaceAfter { axis, .. } if self.axes[axis].is_homing() => {
                 return Err(RefuseReason::AxisBusy)
             }
             HostMessage::ReplaceAfter { axis, clock } => {
@@ -110,16 +110,14 @@ impl Firmware {
                 if clock < now + u64::from(self.cfg.clock_hz / 1000) {
                     return Err(RefuseReason::TooLate);
                 }
-                let (last_step_clock, position) = self.axes[axis.index()].truncate_after(clock);
+                let (last_step_clock, position) = self.axes[axis].truncate_after(clock);
                 self.reply(McuMessage::Replaced {
                     axis,
                     last_step_clock,
                     position,
                 });
             }
-            HostMessage::QueueStep { axis, .. } if self.axes[axis.index()].is_homing() => {
-                return Err(RefuseReason::AxisBusy)
-            }
+            HostMessage::QueueStep { axis, .. } if self.axes[axis].is_homing() => return Err(RefuseReason::AxisBusy),
             HostMessage::QueueStep {
                 axis,
                 dir,
@@ -128,7 +126,7 @@ impl Firmware {
                 add,
                 more,
             } => {
-                if let Err(reason) = self.axes[axis.index()].queue(dir, interval, count, add, more, now) {
+                if let Err(reason) = self.axes[axis].queue(dir, interval, count, add, more, now) {
                     self.shut_down(reason, now, board);
                 }
             }

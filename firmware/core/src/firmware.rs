@@ -3,7 +3,7 @@
 
 use firmware_protocol::frame::{encode_reset, Decoder, Frame};
 use firmware_protocol::link::{Link, Received};
-use firmware_protocol::message::{self, Action, Axis as AxisId, FaultFlags, McuMessage, PerAxis, ShutdownReason, AXES};
+use firmware_protocol::message::{self, Action, Axis as AxisId, FaultFlags, McuMessage, PerAxis, ShutdownReason};
 use firmware_protocol::{HOST_RECEIVE_WINDOW, MAX_FRAME};
 
 use crate::actions::{Actions, Scheduled};
@@ -11,8 +11,15 @@ use crate::axis::{Axis, HomeEvent};
 use crate::config::{FirmwareConfig, MAX_RECEIVE_WINDOW};
 use crate::hal::Board;
 
-/// Messages waiting for room in the send window.
+/// Messages waiting for room in the send window (spec section 3.2: sized
+/// with the reservation below so that no message is ever dropped).
 const TX_QUEUE: usize = 32;
+
+/// Room a host data frame needs in the send queue before it is taken out of
+/// the receive buffer (and so acknowledged): one message now (its reply, an
+/// action run at once, or a shutdown) and one report later (the `ActionRan`
+/// of an action it scheduled, or the `Homed` of a homing it started).
+const PER_FRAME: usize = 2;
 
 /// Buffered host frames handled by one [`Firmware::advance`].
 const RX_PER_ADVANCE: usize = 2;
@@ -29,8 +36,16 @@ pub struct Stats {
     pub refused: u32,
     /// Link resets obeyed.
     pub link_resets: u32,
-    /// Messages dropped because the send queue was full.
+    /// Messages dropped because the send queue was full: never, by the
+    /// reservation (a link reset empties the queue by the spec, uncounted).
     pub tx_dropped: u32,
+    /// Times a host data frame waited in the receive buffer, unacknowledged,
+    /// for room in the send queue (back-pressure on a host that does not
+    /// acknowledge the MCU's frames).
+    pub rx_held: u32,
+    /// Retransmitted host frames dropped because their first copy was still
+    /// buffered (not an overrun: the host kept its window).
+    pub rx_held_copies: u32,
     /// The longest time between two intact host frames in a session [ticks]:
     /// how close the host came to the watchdog, measured where it counts.
     pub longest_host_silence_ticks: u64,
@@ -46,7 +61,7 @@ pub struct Firmware {
     tx: heapless::Deque<McuMessage, TX_QUEUE>,
     in_session: bool,
     pub(crate) identified: bool,
-    pub(crate) axes: [Axis; AXES],
+    pub(crate) axes: PerAxis<Axis>,
     pub(crate) actions: Actions,
     pub(crate) shutdown: Option<ShutdownReason>,
     last_host_frame: u64,
@@ -102,7 +117,7 @@ impl Firmware {
             tx: heapless::Deque::new(),
             in_session: false,
             identified: false,
-            axes: cfg.axes.0.map(|c| Axis::new(c, cfg.clock_hz)),
+            axes: cfg.axes.map(|c| Axis::new(c, cfg.clock_hz)),
             actions: Actions::default(),
             shutdown: Some(ShutdownReason::Reset),
             last_host_frame: now,
@@ -135,7 +150,7 @@ impl Firmware {
 
     /// Executed position of an axis [steps].
     pub fn position(&self, axis: AxisId) -> i32 {
-        self.axes[axis.index()].position()
+        self.axes[axis].position()
     }
 
     /// MCU clock of the last intact host frame.
@@ -176,7 +191,7 @@ impl Firmware {
     /// `now`, each at its own clock and in time order; then sends what is due.
     pub fn advance<B: Board>(&mut self, now: u64, board: &mut B) {
         // A few host frames per call: a burst of them must not hold up the steps due meanwhile.
-        self.process_rx(now, board, RX_PER_ADVANCE);
+        self.process_rx(now, board, RX_PER_ADVANCE, false);
         self.estop = board.estop_active();
         self.limit_switches = board.limit_switches();
         if self.shutdown.is_none() {
@@ -203,8 +218,9 @@ impl Firmware {
 
     /// The next clock at which [`Firmware::advance`] has work (the alarm).
     pub fn next_wake(&self) -> Option<u64> {
-        if !self.rx.is_empty() {
-            // Host frames still buffered: at once.
+        if !self.rx.is_empty() && self.room_for_a_frame() {
+            // Host frames still buffered: at once. (Held back, they wait for
+            // the host's acknowledgements, which come with bytes: a receive.)
             return Some(0);
         }
         let mut t = self.next_event(u64::MAX);
@@ -259,9 +275,31 @@ impl Firmware {
         }
     }
 
-    /// The buffered host data frames, in order.
-    fn process_rx<B: Board>(&mut self, now: u64, board: &mut B, most: usize) {
+    /// Reports the send queue must always have room for: the `ActionRan` of
+    /// every waiting action, the `Homed` of every homing axis, one `Shutdown`
+    /// and one (coalesced) telemetry sample.
+    fn reserved(&self) -> usize {
+        self.actions.len() + self.axes.iter().filter(|a| a.is_homing()).count() + 2
+    }
+
+    /// Whether the next host data frame may be processed: the send queue can
+    /// take everything it may cause without breaking the reservation.
+    fn room_for_a_frame(&self) -> bool {
+        self.tx.len() + self.reserved() + PER_FRAME <= TX_QUEUE
+    }
+
+    /// The buffered host data frames, in order, while the send queue has room
+    /// for what they cause (`force`: all of them, before a link reset).
+    fn process_rx<B: Board>(&mut self, now: u64, board: &mut B, most: usize, force: bool) {
         for _ in 0..most {
+            if self.rx.is_empty() {
+                break;
+            }
+            if !force && !self.room_for_a_frame() {
+                // Left unacknowledged: the host's window holds it back until the queue drains.
+                self.stats.rx_held += 1;
+                break;
+            }
             let Some(frame) = self.rx.pop_front() else { break };
             if let Received::Data(payload) = self.link.receive(&frame, self.us(now)) {
                 let payload: heapless::Vec<u8, { firmware_protocol::MAX_PAYLOAD }> =
@@ -273,8 +311,8 @@ impl Firmware {
 
     /// Stops all motion, cancels every queue and timed action, drivers off, reports it.
     pub(crate) fn shut_down<B: Board>(&mut self, reason: ShutdownReason, clock: u64, board: &mut B) {
-        for a in &mut self.axes {
-            a.stop();
+        for a in AxisId::ALL {
+            self.axes[a].stop();
         }
         self.actions.clear();
         if self.drivers_on {
@@ -319,8 +357,8 @@ impl Firmware {
         }
         McuMessage::Telemetry {
             clock,
-            position: PerAxis(core::array::from_fn(|i| self.axes[i].position())),
-            queue_depth: PerAxis(core::array::from_fn(|i| self.axes[i].queue_depth())),
+            position: PerAxis::from_fn(|a| self.axes[a].position()),
+            queue_depth: PerAxis::from_fn(|a| self.axes[a].queue_depth()),
             faults,
             limit_switches: self.limit_switches,
             clamp_hold: self.clamp_hold,
@@ -332,16 +370,18 @@ impl Firmware {
     }
 
     fn present_mask(&self) -> u8 {
-        (0..AXES)
-            .filter(|&i| self.cfg.axes.0[i].present)
-            .fold(0, |m, i| m | 1 << i)
+        AxisId::ALL
+            .into_iter()
+            .filter(|&a| self.cfg.axes[a].present)
+            .fold(0, |m, a| m | a.bit())
     }
 
     /// Axes homing, bit i = axis i: their own switches do not shut down.
     fn homing_mask(&self) -> u8 {
-        (0..AXES)
-            .filter(|&i| self.axes[i].is_homing())
-            .fold(0, |m, i| m | 1 << i)
+        AxisId::ALL
+            .into_iter()
+            .filter(|&a| self.axes[a].is_homing())
+            .fold(0, |m, a| m | a.bit())
     }
 
     fn watchdog_deadline(&self) -> u64 {
@@ -358,7 +398,7 @@ impl Firmware {
         let mut out = [0u8; MAX_FRAME];
         if frame.reset {
             // Everything before the reset in the byte stream is executed first.
-            self.process_rx(now, board, usize::MAX);
+            self.process_rx(now, board, usize::MAX, true);
             if self.shutdown.is_none() && self.motion_pending() {
                 self.shut_down(ShutdownReason::SessionReset, now, board);
             }
@@ -377,6 +417,10 @@ impl Firmware {
             board.transmit(&out[..n]);
         } else if frame.payload.is_empty() {
             let _ = self.link.receive(&frame, self.us(now));
+        } else if self.rx.iter().any(|f| f.seq == frame.seq) {
+            // A retransmission of a frame still buffered (held back, section 3.2):
+            // the first copy will be processed and acknowledged.
+            self.stats.rx_held_copies += 1;
         } else if self.rx.len() >= self.cfg.window() || self.rx.push_back(frame).is_err() {
             self.stats.rx_overruns += 1;
         }
@@ -395,16 +439,16 @@ impl Firmware {
     }
 
     fn run_event<B: Board>(&mut self, t: u64, board: &mut B) {
-        if let Some(i) = self.axes.iter().position(|a| a.next_due() == Some(t)) {
+        if let Some(axis) = AxisId::ALL.into_iter().find(|&a| self.axes[a].next_due() == Some(t)) {
             if !self.drivers_on {
                 return self.shut_down(ShutdownReason::DriversOff, t, board);
             }
-            if self.axes[i].is_homing() {
-                let closed = board.limit_switches() & (1 << i) != 0;
-                match self.axes[i].home_event(closed, t) {
-                    Some(HomeEvent::Step(forward)) => board.step(AXIS_IDS[i], forward, t),
+            if self.axes[axis].is_homing() {
+                let closed = board.limit_switches() & axis.bit() != 0;
+                match self.axes[axis].home_event(closed, t) {
+                    Some(HomeEvent::Step(forward)) => board.step(axis, forward, t),
                     Some(HomeEvent::Done(found, steps)) => self.reply(McuMessage::Homed {
-                        axis: AXIS_IDS[i],
+                        axis,
                         found,
                         steps,
                         clock: t,
@@ -413,8 +457,8 @@ impl Firmware {
                 }
                 return;
             }
-            if let Some(s) = self.axes[i].step() {
-                board.step(AXIS_IDS[i], s.forward, t);
+            if let Some(s) = self.axes[axis].step() {
+                board.step(axis, s.forward, t);
                 if s.underrun {
                     return self.shut_down(ShutdownReason::QueueUnderrun, t, board);
                 }
@@ -456,5 +500,3 @@ impl Firmware {
         self.rate.us(ticks)
     }
 }
-
-const AXIS_IDS: [AxisId; AXES] = [AxisId::Reel, AxisId::MainShaft, AxisId::Slider];

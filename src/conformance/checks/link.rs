@@ -103,9 +103,9 @@ pub(super) fn retransmission(p: &mut Probe) -> Result<Done, String> {
     ensure(gaps.len() >= 8, || {
         format!("only {} retransmissions in 2.5 s", gaps.len())
     })?;
-    ensure(gaps.iter().all(|&g| g >= 0.025 - j && g <= 0.2 + j), || {
+    ensure(gaps.iter().all(|&g| g >= 0.010 - j && g <= 0.2 + j), || {
         format!(
-            "retransmission intervals outside [25, 200] ms: {gaps:.3?} (PC frozen {:.1} ms meanwhile)",
+            "retransmission intervals outside [10, 200] ms: {gaps:.3?} (PC frozen {:.1} ms meanwhile)",
             frozen_s * 1e3
         )
     })?;

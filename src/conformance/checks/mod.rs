@@ -4,6 +4,7 @@ use firmware_protocol::message::{Action, Axis, Direction, HostMessage, McuMessag
 
 use super::probe::{Identity, Probe};
 
+mod backpressure;
 mod homing;
 mod link;
 mod motion;
@@ -11,6 +12,7 @@ mod replace;
 mod safety;
 mod session;
 
+use backpressure::*;
 use homing::*;
 use link::*;
 use motion::*;
@@ -41,6 +43,9 @@ pub(super) const ALL: &[(&str, Check)] = &[
     ("fail-safes", fail_safes),
     ("host-restart", host_restart),
     ("window", window),
+    ("held-acks", held_acks),
+    ("pipelined-faults", pipelined_faults),
+    ("dead-link-recovery", dead_link_recovery),
     ("homing", homing),
     ("replace", replace),
 ];

@@ -100,7 +100,10 @@ pub(super) fn telemetry_grid(p: &mut Probe) -> Result<Done, String> {
         ensure(clocks.len() >= 20, || {
             format!("{period_ms} ms: only {} samples", clocks.len())
         })?;
-        let off_grid = clocks.iter().filter(|&&c| (c - clocks[0]) % period != 0).count();
+        let off_grid = clocks
+            .iter()
+            .filter(|&&c| !(c - clocks[0]).is_multiple_of(period))
+            .count();
         ensure(off_grid == 0, || {
             format!("{period_ms} ms: {off_grid} samples off the grid")
         })?;

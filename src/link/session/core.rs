@@ -10,11 +10,18 @@
 //! `Running { steady: true }` → (everything sent and run) `Done(Completed)`;
 //! a stop request from `Running` → `Stopping` → `Done(Stopped)`. Any check
 //! that fails returns its [`LinkError`] and leaves the core `Aborted`.
+//!
+//! The experiment's [`Phase`] is a view of that state and of the MCU clock
+//! the core was last told of: spin-up, release, transit, observe follow the
+//! schedule while `Running`, `Stopping` is the stop, and the end is
+//! `Finished` (completed) or `Aborted` (stopped, or a check failed). Each
+//! change goes out as [`StreamEvent::Phase`].
 
 use std::collections::VecDeque;
 
 use firmware_protocol::message::{Action, Axis, AxisCaps, HostMessage, McuMessage, PerAxis, RefuseReason};
 
+use super::phase::{self, Event as PhaseEvent, Phase, Schedule};
 use super::replace::{replaced_plan, InFlight, MIN_CUT_AHEAD_S};
 use super::{refused, shutdown, Release, Replacement, StreamConfig, StreamEnd, StreamEvent, StreamReport, StreamStats};
 use crate::clock::{ClockFit, McuHz};
@@ -91,11 +98,24 @@ pub struct StreamCore {
     /// L1 [m] and MCU position [steps] at the reel plan's start, from the first telemetry.
     reel_origin: Option<(f64, i32)>,
     stats: StreamStats,
+    /// Where the motion phases start on the MCU clock.
+    schedule: Schedule,
+    /// The experiment's phase (see the module documentation).
+    phase: Phase,
 }
 
 /// The longest wait for `Replaced` or `Refused` after a `ReplaceAfter` [s of
 /// host time]: the link retransmits, so a missing answer is a dead link.
 pub const REPLACE_ANSWER_S: f64 = 1.0;
+
+/// The longest wait for the clamp release's `ActionRan` after its schedule [s
+/// of MCU time]. The report is never lost (spec section 3.2), but a link
+/// that must retransmit delivers it late: under 1 % byte corruption a report
+/// behind a window of telemetry was seen 0.5 s late. The link itself delivers
+/// it or declares itself dead within 8 expiries of at most 200 ms (1.6 s);
+/// past this bound the release was not run. Whether it ran on time is
+/// checked from the report's own clock, however late it comes.
+pub const RELEASE_REPORT_S: f64 = 2.0;
 
 /// `ReplaceAfter`'s command index (spec section 4.1).
 const REPLACE_AFTER: u8 = 12;
@@ -119,6 +139,12 @@ impl StreamCore {
         if let Some(fit) = now.fit {
             out.events.push(StreamEvent::ClockFit(fit));
         }
+        // The spin-up is the phase of a placed plan, its start still ahead.
+        let phases = Schedule::of(&report, cfg.release_lead_s);
+        out.events.push(StreamEvent::Phase {
+            phase: Phase::SpinUp,
+            start_clock: Some(phases.spin_up),
+        });
         out.send.push(schedule(0, Action::Clamp { hold: true }));
         let period_ticks = u32::try_from(hz.ticks(cfg.telemetry_period_s))
             .unwrap_or(u32::MAX)
@@ -160,6 +186,8 @@ impl StreamCore {
             in_flight: None,
             reel_origin: None,
             stats,
+            schedule: phases,
+            phase: Phase::SpinUp,
         };
         (core, out)
     }
@@ -167,6 +195,11 @@ impl StreamCore {
     /// Where the stream is.
     pub fn state(&self) -> StreamState {
         self.state
+    }
+
+    /// The experiment's phase, a view of the state (see the module documentation).
+    pub fn phase(&self) -> Phase {
+        self.phase
     }
 
     /// The clamp release.
@@ -183,13 +216,13 @@ impl StreamCore {
     /// the segments now due. `Ok(true)` once the stream is done.
     pub fn on_tick(&mut self, now: Tick, out: &mut Outbox) -> Result<bool, LinkError> {
         let r = self.tick(now, out);
-        self.abort_on_error(r)
+        self.abort_on_error(r, out)
     }
 
     /// A message from the MCU (a `Clock` reply belongs to the pacer, not here).
     pub fn on_message(&mut self, msg: McuMessage, at_s: f64, out: &mut Outbox) -> Result<(), LinkError> {
         let r = self.message(msg, at_s, out);
-        self.abort_on_error(r)
+        self.abort_on_error(r, out)
     }
 
     /// A closed-loop re-plan: `ReplaceAfter` at its cut, or refused at once
@@ -248,11 +281,27 @@ impl StreamCore {
         (self.report, end, self.stats)
     }
 
-    fn abort_on_error<T>(&mut self, r: Result<T, LinkError>) -> Result<T, LinkError> {
+    fn abort_on_error<T>(&mut self, r: Result<T, LinkError>, out: &mut Outbox) -> Result<T, LinkError> {
         if r.is_err() {
             self.state = StreamState::Aborted;
+            self.advance(PhaseEvent::Ended { completed: false }, out);
         }
         r
+    }
+
+    /// Moves the phase on by `ev`, reporting a change (at its scheduled start
+    /// when the clock moved it).
+    fn advance(&mut self, ev: PhaseEvent, out: &mut Outbox) {
+        let q = phase::next(self.phase, &self.schedule, ev);
+        if q == self.phase {
+            return;
+        }
+        self.phase = q;
+        let start_clock = match ev {
+            PhaseEvent::Clock(now) => Some(self.schedule.start_of(q).unwrap_or(now)),
+            _ => None,
+        };
+        out.events.push(StreamEvent::Phase { phase: q, start_clock });
     }
 
     /// The MCU reported the clamp release.
@@ -272,7 +321,7 @@ impl StreamCore {
         if self.state == (StreamState::Running { steady: false }) {
             self.check_steady(now.mcu, rate, out)?;
         }
-        if self.clamp == ClampRelease::Scheduled && now.mcu > self.release_at as f64 + 0.5 * rate {
+        if self.clamp == ClampRelease::Scheduled && now.mcu > self.release_at as f64 + RELEASE_REPORT_S * rate {
             return Err(LinkError::Fault(format!(
                 "the MCU did not report the clamp release scheduled at MCU clock {}",
                 self.release_at
@@ -291,13 +340,18 @@ impl StreamCore {
         self.send_due(now.mcu, rate, out);
         let end = self.shaft.end_clock().max(self.reel.end_clock());
         let all_sent = self.shaft.done() && self.reel.done() && self.in_flight.is_none();
-        if all_sent && now.mcu > end as f64 + self.hz.ticks_f(0.05) {
+        // A run is not complete while its release is unreported: the report
+        // comes, or the bound above aborts the run.
+        let reported = self.clamp != ClampRelease::Scheduled;
+        if all_sent && reported && now.mcu > end as f64 + self.hz.ticks_f(0.05) {
             let how = if self.running() {
                 StreamEnd::Completed
             } else {
                 StreamEnd::Stopped
             };
             self.state = StreamState::Done(how);
+            let completed = how == StreamEnd::Completed;
+            self.advance(PhaseEvent::Ended { completed }, out);
             return Ok(true);
         }
         Ok(false)
@@ -329,6 +383,8 @@ impl StreamCore {
     /// and the shaft's pending segments give way to a ramp down from its last sent step.
     fn stop(&mut self, now: f64, out: &mut Outbox) {
         self.state = StreamState::Stopping;
+        self.advance(PhaseEvent::Clock(now), out);
+        self.advance(PhaseEvent::OperatorStop, out);
         if !self.released() {
             out.send.push(HostMessage::CancelAction { action: RELEASE });
             self.clamp = ClampRelease::Cancelled;
@@ -384,6 +440,7 @@ impl StreamCore {
                 scheduled,
                 clock,
             } => {
+                self.advance(PhaseEvent::Clock(clock as f64), out);
                 out.events.push(StreamEvent::ActionRan {
                     action,
                     scheduled,
@@ -416,6 +473,7 @@ impl StreamCore {
                 while self.shaft_log.len() > SHAFT_LOG {
                     self.shaft_log.pop_front();
                 }
+                self.advance(PhaseEvent::Clock(clock as f64), out);
                 out.events.push(StreamEvent::Telemetry(Telemetry {
                     host_s: at_s,
                     clock,

@@ -169,6 +169,17 @@ impl Bench {
         Ok(false)
     }
 
+    /// The phases the core reported, in order.
+    fn phases(&self) -> Vec<Phase> {
+        self.events
+            .iter()
+            .filter_map(|e| match e {
+                StreamEvent::Phase { phase, .. } => Some(*phase),
+                _ => None,
+            })
+            .collect()
+    }
+
     fn reel_steps_sent(&self) -> i64 {
         queued(&self.sent, Axis::Reel)
     }
@@ -267,6 +278,69 @@ fn a_whole_transit_runs_to_done_completed_with_every_step_sent_once() {
 }
 
 #[test]
+fn the_phase_is_a_view_of_the_state_and_the_clock_reported_in_order_at_each_scheduled_start() {
+    let mut b = Bench::new();
+    assert_eq!(b.core.phase(), Phase::SpinUp, "a placed plan starts in the spin-up");
+    let sched = Schedule::of(b.core.report(), cfg().release_lead_s);
+    let mut seen = vec![Phase::SpinUp];
+    while !b.step(false).expect("runs") {
+        let now = b.clock() as f64;
+        let p = b.core.phase();
+        // The view follows the MCU clock (20 ms telemetry: at most that late).
+        // (The spin-up is the placed plan's phase, its start still ahead.)
+        if let Some(start) = sched.start_of(p).filter(|_| p != Phase::SpinUp) {
+            assert!(now >= start, "{p:?} before its start");
+        }
+        if seen.last() != Some(&p) {
+            seen.push(p);
+        }
+    }
+    assert_eq!(b.core.phase(), Phase::Finished);
+    seen.push(Phase::Finished);
+    let all = [
+        Phase::SpinUp,
+        Phase::Release,
+        Phase::Transit,
+        Phase::Observe,
+        Phase::Stop,
+        Phase::Finished,
+    ];
+    assert_eq!(seen, all, "the view");
+    assert_eq!(b.phases(), all, "the events");
+    for e in &b.events {
+        if let StreamEvent::Phase {
+            phase,
+            start_clock: Some(c),
+        } = e
+        {
+            assert_eq!(sched.start_of(*phase), Some(*c), "{phase:?} at its scheduled start");
+        }
+    }
+}
+
+#[test]
+fn a_stop_is_phase_stop_and_ends_aborted_and_a_failed_check_ends_aborted() {
+    let mut b = Bench::new();
+    let transit_s = b.core.report().reel.start_clock as f64 / HZ;
+    assert!(b.run(10.0, Some(transit_s + 0.3)).expect("runs"));
+    assert_eq!(
+        b.phases(),
+        [
+            Phase::SpinUp,
+            Phase::Release,
+            Phase::Transit,
+            Phase::Stop,
+            Phase::Aborted
+        ]
+    );
+    let mut b = Bench::new();
+    b.shaft_scale = 0.9;
+    b.run(10.0, None).expect_err("aborts");
+    assert_eq!(b.core.phase(), Phase::Aborted);
+    assert_eq!(b.phases().last(), Some(&Phase::Aborted));
+}
+
+#[test]
 fn segments_go_out_no_earlier_than_the_lookahead() {
     let mut b = Bench::with(StreamConfig {
         lookahead_s: 0.5,
@@ -348,7 +422,7 @@ fn no_shaft_telemetry_by_the_transit_aborts() {
 }
 
 #[test]
-fn an_unreported_release_aborts_half_a_second_after_its_schedule() {
+fn an_unreported_release_aborts_at_its_report_bound_after_its_schedule() {
     let mut b = Bench::new();
     b.release_late = None;
     let e = b.run(10.0, None).expect_err("aborts");
@@ -356,7 +430,7 @@ fn an_unreported_release_aborts_half_a_second_after_its_schedule() {
         matches!(e, LinkError::Fault(ref s) if s.contains("did not report the clamp release")),
         "{e}"
     );
-    let due_s = b.core.release_at as f64 / HZ + 0.5;
+    let due_s = b.core.release_at as f64 / HZ + RELEASE_REPORT_S;
     assert!((b.t_s - due_s).abs() < 0.005, "at {} s, due {due_s} s", b.t_s);
 }
 

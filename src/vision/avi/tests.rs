@@ -182,9 +182,16 @@ mod writer {
 
     fn read_all(path: &Path) -> Vec<Vec<u8>> {
         let mut v = VideoFile::open(path, None).expect("opens");
+        let mut dec = crate::vision::jpeg::JpegDecoder::new().expect("decoder");
         let mut out = Vec::new();
-        while let Some(f) = v.next_frame().expect("reads") {
-            out.push(f.image.data_bytes().expect("bytes").to_vec());
+        while let Some(mut f) = v.next_frame().expect("reads") {
+            out.push(
+                f.image(&mut dec)
+                    .expect("decodes")
+                    .data_bytes()
+                    .expect("bytes")
+                    .to_vec(),
+            );
         }
         out
     }

@@ -58,22 +58,42 @@ impl Uart {
         Reg(self.0 + 0x04).read() & 0b01 != 0
     }
 
-    fn write(&self, bytes: &[u8]) {
-        for &b in bytes {
-            while self.tx_full() {}
-            Reg(self.0).write(u32::from(b));
+    /// Reads what has arrived, up to `buf`'s length; the count read.
+    fn read_burst(&self, buf: &mut [u8]) -> usize {
+        let mut n = 0;
+        while n < buf.len() {
+            match self.try_read() {
+                Some(b) => buf[n] = b,
+                None => break,
+            }
+            n += 1;
         }
+        n
     }
 }
 
-/// Step events waiting for UART1: the firmware never waits on its reader.
-/// When the reader falls 4 KiB behind, whole events are dropped and counted.
+/// Bytes waiting for a UART: the firmware never waits on its reader. When the
+/// reader falls 4 KiB behind, whole frames or events are dropped and counted.
+///
+/// On UART0 (the host link) this is what keeps the link alive: QEMU's UART
+/// holds the guest's writes while the pty's reader does not read, and the
+/// reader (a host busy writing) may be waiting for the guest to read. A
+/// firmware spinning on "TX full" then never reads its RX again, and both
+/// ends wait on each other for ever (the lock-up of issue 21). A frame that
+/// does not fit is dropped whole: the link layer resends it.
 struct EventQueue {
     bytes: heapless::Deque<u8, 4096>,
     dropped: u32,
 }
 
 impl EventQueue {
+    const fn new() -> Self {
+        Self {
+            bytes: heapless::Deque::new(),
+            dropped: 0,
+        }
+    }
+
     fn push(&mut self, e: &[u8]) {
         if self.bytes.capacity() - self.bytes.len() < e.len() {
             self.dropped = self.dropped.wrapping_add(1);
@@ -125,6 +145,8 @@ struct Board<'c> {
     host: Uart,
     events: Uart,
     queue: EventQueue,
+    /// Frames for the host, drained into UART0 as it has room.
+    host_tx: EventQueue,
     leds: u32,
     /// Steps since the last load report.
     steps: u64,
@@ -186,7 +208,8 @@ impl Inputs for Board<'_> {
 
 impl Transmit for Board<'_> {
     fn transmit(&mut self, bytes: &[u8]) {
-        self.host.write(bytes);
+        self.host_tx.push(bytes);
+        self.host_tx.drain(&self.host);
     }
 }
 
@@ -209,10 +232,8 @@ fn main() -> ! {
         clock: &clock,
         host,
         events,
-        queue: EventQueue {
-            bytes: heapless::Deque::new(),
-            dropped: 0,
-        },
+        queue: EventQueue::new(),
+        host_tx: EventQueue::new(),
         leds: 0,
         steps: 0,
     };
@@ -224,16 +245,7 @@ fn main() -> ! {
     let mut wake = None;
     let mut next_tick = 0u64;
     loop {
-        let mut n = 0;
-        while n < rx.len() {
-            match board.host.try_read() {
-                Some(b) => {
-                    rx[n] = b;
-                    n += 1;
-                }
-                None => break,
-            }
-        }
+        let n = board.host.read_burst(&mut rx);
         let now = clock.now();
         if n > 0 {
             fw.receive(&rx[..n], now, &mut board);
@@ -256,6 +268,7 @@ fn main() -> ! {
             board.event(events::Event::Clock { clock: now });
             next_tick = now + CLOCK_EVERY;
         }
+        board.host_tx.drain(&board.host);
         board.queue.drain(&board.events);
         // Sleep until a byte or the next deadline; with interrupts masked, so
         // one that comes between the checks and the WFI still wakes it.
@@ -263,7 +276,8 @@ fn main() -> ! {
             let now = clock.now();
             let due = wake.is_some_and(|w| now >= w);
             let action_near = fw.next_action().is_some_and(|a| a <= now + ACTION_EARLY);
-            if !due && !action_near && board.queue.bytes.is_empty() && !board.host.rx_ready() {
+            let idle = board.queue.bytes.is_empty() && board.host_tx.bytes.is_empty();
+            if !due && !action_near && idle && !board.host.rx_ready() {
                 let wake = match fw.next_action() {
                     Some(a) => wake.map(|w| w.min(a - ACTION_EARLY)),
                     None => wake,

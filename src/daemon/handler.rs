@@ -1,51 +1,39 @@
-//! The daemon's small tasks: the streamer's event handler (logging, the
-//! view, the capture timebase), the live estimator, and the timing summary.
+//! The streamer's event handler (logging, the view, the capture timebase)
+//! and the timing summary.
 
 use std::sync::Arc;
 
 use tokio::sync::{mpsc, watch};
 use tracing::{info, warn};
 
-use super::capture::{CaptureRow, RunClock, Shared};
-use super::closed_loop::LoopFrame;
+use super::capture::{RunClock, Shared};
+use super::display::phase;
 use super::display::Status;
 use super::outcome::{AbortReason, RunStatus};
-use super::phases::phase;
-use super::phases::{self, Event, Phase, Schedule};
 use super::rundir::LogMsg;
 use super::summary::Timing;
 use firmware_protocol::message::Axis;
 
 use crate::clock::{Clock, McuHz};
-use crate::filter::LiveEstimator;
+use crate::csv_rows::run::MotionRow;
 use crate::link::scale::RigScale;
 use crate::link::session::{StreamEvent, StreamReport, StreamStats};
-
-/// What the event handler needs to turn telemetry into units and phases.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct Plan {
-    /// The axes' scales, the reel's origin from the placement.
-    pub scale: RigScale,
-    /// The clamp releases this long before the transit [s].
-    pub release_lead_s: f64,
-}
 
 /// The streamer's event handler: logs, updates the view, sets the capture timebase. Never blocks.
 pub(super) fn event_handler(
     shared: Arc<Shared>,
     log: mpsc::Sender<LogMsg>,
     status: watch::Sender<Status>,
-    units: Plan,
+    scale: RigScale,
     clock: Clock,
 ) -> impl FnMut(StreamEvent) + Send {
     let mut h = Handler {
         shared,
         log,
         status,
-        units,
+        scale,
         clock,
         report: None,
-        plan: None,
     };
     move |e| h.handle(e)
 }
@@ -55,18 +43,20 @@ struct Handler {
     shared: Arc<Shared>,
     log: mpsc::Sender<LogMsg>,
     status: watch::Sender<Status>,
-    units: Plan,
+    /// The axes' scales, the reel's origin from the placement.
+    scale: RigScale,
     clock: Clock,
     /// The placed plan, once streamed.
     report: Option<StreamReport>,
-    /// Its schedule and the phase it is in.
-    plan: Option<(Schedule, Phase)>,
 }
 
 impl Handler {
     fn handle(&mut self, e: StreamEvent) {
         match e {
             StreamEvent::Planned(r) => self.planned(r),
+            StreamEvent::Phase { phase: p, start_clock } => {
+                phase(&self.status, p, start_clock.map(|c| self.run_s_f(c)));
+            }
             StreamEvent::ClockFit(fit) => {
                 if let (Some(r), Ok(mut g)) = (&self.report, self.shared.run_clock.lock()) {
                     *g = Some(RunClock {
@@ -76,10 +66,7 @@ impl Handler {
                     });
                 }
             }
-            StreamEvent::Stopping { clock } => {
-                self.phase_event(Event::Clock(clock as f64));
-                self.phase_event(Event::OperatorStop);
-            }
+            StreamEvent::Stopping { clock } => info!(stop_s = self.run_s(clock), "stopping"),
             StreamEvent::Steady { measured_radps } => info!(measured_radps, "table at a steady rate"),
             StreamEvent::Replaced {
                 cut_clock,
@@ -107,7 +94,6 @@ impl Handler {
                 let hz = report_hz(&self.report);
                 let late_ms = (scheduled > 0).then(|| McuHz(hz).secs(clock as f64 - scheduled as f64) * 1e3);
                 info!(?action, scheduled, clock, late_ms, "the MCU ran a timed action");
-                self.phase_event(Event::Clock(clock as f64));
             }
             StreamEvent::Telemetry(t) => self.telemetry(t),
         }
@@ -115,38 +101,64 @@ impl Handler {
 
     /// Run time of MCU clock `c` [s], once the plan is placed.
     fn run_s(&self, c: u64) -> f64 {
-        self.report.as_ref().map_or(f64::NAN, |r| r.run_time_s(c as f64))
+        self.run_s_f(c as f64)
     }
 
-    fn phase_event(&mut self, ev: Event) {
-        on_phase(&self.status, &self.report, &mut self.plan, ev);
+    /// Run time of a fractional MCU clock [s].
+    fn run_s_f(&self, c: f64) -> f64 {
+        self.report.as_ref().map_or(f64::NAN, |r| r.run_time_s(c))
     }
 
-    /// The plan is placed: the capture's window, the schedule, phase SpinUp.
+    /// The plan is placed: the capture's window.
     fn planned(&mut self, r: StreamReport) {
         let hz = f64::from(r.clock_hz);
         let from = r.run_time_s(r.shaft.start_clock as f64);
         let until = r.run_time_s(r.shaft.start_clock as f64 + McuHz(hz).ticks_f(r.motion.duration_s()));
         self.shared.set_from(from);
         self.shared.set_until(until);
+        self.record_origin(&r);
         info!(
             spin_up_from_s = from,
             rest_at_s = until,
             "motion planned (run time: seconds from the transit start)"
         );
-        let sched = Schedule::of(&r, self.units.release_lead_s);
-        self.plan = Some((sched, Phase::SpinUp));
-        phase(&self.status, Phase::SpinUp, Some(r.run_time_s(sched.spin_up)));
         self.report = Some(r);
     }
 
-    /// A telemetry sample: the phase, the shaft feed, the logger (a full
-    /// logger is a fault: nothing acquired is dropped), the view.
+    /// Run time 0 on the MCU clock and each axis's scale, for the readers of
+    /// the executed motion (`motion.csv`).
+    fn record_origin(&self, r: &StreamReport) {
+        let now = self.clock.now_s();
+        let origin = MotionRow {
+            clock_hz: Some(r.clock_hz),
+            ..MotionRow::at(now, "origin", None, Some(r.reel.start_clock))
+        };
+        let s = self.scale;
+        let scales = [
+            (Axis::Reel, s.reel),
+            (Axis::MainShaft, s.shaft),
+            (Axis::Slider, s.slider),
+        ]
+        .map(|(a, sc)| MotionRow {
+            steps_per_unit: Some(sc.steps_per_unit()),
+            value_at_zero: Some(sc.value(0.0)),
+            ..MotionRow::at(now, "scale", Some(a), None)
+        });
+        for row in std::iter::once(origin).chain(scales) {
+            if let Err(mpsc::error::TrySendError::Full(_)) = self.log.try_send(LogMsg::Motion(row)) {
+                self.shared.raise(AbortReason::Logger {
+                    detail: "it cannot keep up with the motion record: stopping rather than losing data".into(),
+                });
+            }
+        }
+    }
+
+    /// A telemetry sample: the shaft feed, the logger (a full logger is a
+    /// fault: nothing acquired is dropped), the view.
     fn telemetry(&mut self, t: crate::link::session::Telemetry) {
-        self.phase_event(Event::Clock(t.clock as f64));
         let Some(r) = &self.report else { return };
         let t_run = r.run_time_s(t.clock as f64);
-        let scale = self.units.scale;
+        let scale = self.scale;
         let l1 = scale.reel.value(f64::from(t.position[Axis::Reel]));
         let shaft = scale.shaft.value(f64::from(t.position[Axis::MainShaft]));
         self.shared.shaft.send(t_run, shaft);
@@ -164,55 +176,8 @@ impl Handler {
     }
 }
 
-/// Moves the phase on by `ev` and logs a change, at the phase's scheduled start.
-fn on_phase(status: &watch::Sender<Status>, r: &Option<StreamReport>, plan: &mut Option<(Schedule, Phase)>, ev: Event) {
-    let (Some(r), Some((sched, p))) = (r, plan.as_mut()) else {
-        return;
-    };
-    let q = phases::next(*p, sched, ev);
-    if q != *p {
-        *p = q;
-        let at = match ev {
-            Event::Clock(now) => Some(sched.start_of(q).unwrap_or(now)),
-            _ => None,
-        };
-        phase(status, q, at.map(|a| r.run_time_s(a)));
-    }
-}
-
 fn report_hz(r: &Option<StreamReport>) -> f64 {
     r.as_ref().map_or(1e6, |r| f64::from(r.clock_hz))
-}
-
-/// The live estimator: a causal Kalman estimate per angle for the view, and
-/// the camera-to-estimate latency [s] of every frame.
-pub(super) async fn estimate(
-    mut rx: mpsc::Receiver<CaptureRow>,
-    status: watch::Sender<Status>,
-    clock: Clock,
-    closed_loop: Option<std::sync::mpsc::Sender<LoopFrame>>,
-) -> Vec<f64> {
-    let (mut e1, mut e2) = (LiveEstimator::new(0.5, 1e-6), LiveEstimator::new(0.5, 1e-6));
-    let mut latency = Vec::new();
-    while let Some(r) = rx.recv().await {
-        let t = r.track.t_s;
-        if let Some(tx) = &closed_loop {
-            // Never blocks; a loop that has ended just stops listening.
-            let _ = tx.send(LoopFrame {
-                t_s: t,
-                theta_rad: r.raw,
-                exposure_host_s: r.exposure_host_s,
-            });
-        }
-        let a = e1.update(t, r.raw[0]);
-        let b = e2.update(t, r.raw[1]);
-        latency.push(clock.now_s() - r.exposure_host_s);
-        status.send_modify(|s| {
-            s.theta_rad = a.zip(b);
-            s.frames += 1;
-        });
-    }
-    latency
 }
 
 pub(super) fn timing(

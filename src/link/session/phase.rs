@@ -1,13 +1,15 @@
 //! The experiment's phases and their schedule, in one place, as a pure
-//! function of (phase, MCU time, events): the link layer streams plans and
-//! timed actions and knows no phases; the daemon derives them here from what
-//! the stream reports (telemetry clocks, a stop) and logs every change
-//! under one name (`phase`).
+//! function of (phase, MCU time, events). The motion phases are a view of the
+//! stream core's state ([`super::StreamCore::phase`]): it moves them on by the
+//! MCU clocks it is told of (telemetry, timed actions) and a stop, and reports
+//! each change as [`super::StreamEvent::Phase`]; the daemon adds the phases
+//! before the motion (connect, verify, slider) and logs them all under one
+//! name (`phase`).
 
 use serde::Serialize;
 
+use super::StreamReport;
 use crate::clock::McuHz;
-use crate::link::session::StreamReport;
 
 /// The experiment's states, in order (`Stop` also follows a Ctrl-C).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -113,12 +115,6 @@ pub fn next(phase: Phase, schedule: &Schedule, event: Event) -> Phase {
         .find(|&p| schedule.start_of(p).is_some_and(|t| now >= t))
         .map_or(phase, |p| p.max(phase)),
     }
-}
-
-/// Every phase change is logged here, under one name: `phase`.
-pub(super) fn phase(status: &tokio::sync::watch::Sender<super::display::Status>, p: Phase, t_s: Option<f64>) {
-    tracing::info!(phase = ?p, t_s, "state");
-    status.send_modify(|s| s.phase = p);
 }
 
 #[cfg(test)]

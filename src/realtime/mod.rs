@@ -11,6 +11,8 @@
 //! in `/etc/security/limits.conf`); without it the thread keeps its normal
 //! priority and the caller logs that it did.
 
+pub mod lateness;
+
 use thread_priority::{
     set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadPriority,
     ThreadPriorityValue, ThreadSchedulePolicy,
