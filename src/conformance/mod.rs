@@ -10,6 +10,8 @@
 
 mod checks;
 pub mod probe;
+#[cfg(test)]
+mod probe_tests;
 pub mod pty;
 mod stalls;
 

@@ -39,6 +39,8 @@ pub struct Probe<'t> {
     pub faults: Option<WireFaults>,
     last_sent_s: f64,
     nonce: u8,
+    /// The nonce of the link reset whose echo is awaited (see [`Probe::reset`]).
+    awaiting_echo: Option<u8>,
     /// The handshake's answer, once connected.
     pub id: Option<Identity>,
 }
@@ -64,6 +66,7 @@ impl<'t> Probe<'t> {
             faults: None,
             last_sent_s: 0.0,
             nonce: 0,
+            awaiting_echo: None,
             id: None,
         }
     }
@@ -130,27 +133,27 @@ impl<'t> Probe<'t> {
     }
 
     fn reset_link(&mut self) -> Result<(), String> {
+        // Nothing of the old session goes out meanwhile (no retransmission).
         self.link = Link::new();
         self.inbox.clear();
         let start = self.now_s();
         let mut buf = [0u8; MAX_FRAME];
         while self.now_s() - start < 2.0 {
             self.nonce = self.nonce % 255 + 1;
+            self.awaiting_echo = Some(self.nonce);
             let n = encode_reset(self.nonce, 0, &mut buf);
             self.write(&[0])?;
             self.write(&buf[..n])?;
             let sent = self.now_s();
             while self.now_s() - sent < 0.05 {
-                let seen = self.frames.len();
+                // `pump` starts the new session at the echo, where it is in the byte stream.
                 self.pump(Duration::from_millis(5))?;
-                if self.frames[seen..].iter().any(|f| f.1.reset && f.1.ack == self.nonce) {
-                    // Both ends start at seq 0 now, whatever went before.
-                    self.link = Link::new();
-                    self.inbox.clear();
+                if self.awaiting_echo.is_none() {
                     return Ok(());
                 }
             }
         }
+        self.awaiting_echo = None;
         Err("no answer to a link reset within 2 s".into())
     }
 
@@ -160,9 +163,8 @@ impl<'t> Probe<'t> {
         self.send(HostMessage::Identify {
             protocol_version: PROTOCOL_VERSION,
         })?;
-        // 2 s: QEMU on a loaded 2-core PC once gave no Identify within 1 s here
-        // (1 of 11 runs of the suite's test binary). How fast a target answers
-        // after a reset is `dead-link-recovery`'s check, with its own bound.
+        // How fast a target answers after a reset is `dead-link-recovery`'s
+        // check, with its own bound; this only waits for the handshake.
         let reply = self.expect("Identify", 2.0, |m| matches!(m, McuMessage::Identify { .. }))?;
         let id = McuInfo::of(&reply).ok_or("the reply to Identify is not an Identify")?;
         self.link.set_peer_window(id.receive_window);
@@ -209,6 +211,15 @@ impl<'t> Probe<'t> {
             let Some(Ok(frame)) = self.decoder.push(b) else {
                 continue;
             };
+            if frame.reset && self.awaiting_echo == Some(frame.ack) {
+                // Both ends start at seq 0 here, whatever went before: the MCU's
+                // first frames of the new session may follow in this very read.
+                self.link = Link::new();
+                self.inbox.clear();
+                self.awaiting_echo = None;
+                self.frames.push((now, frame));
+                continue;
+            }
             if !frame.reset && self.faults.as_mut().is_some_and(WireFaults::drop_incoming) {
                 continue;
             }

@@ -8,6 +8,7 @@
 
 use std::collections::VecDeque;
 use std::io::ErrorKind;
+use std::ops::Range;
 use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -168,45 +169,6 @@ const RESET_EVERY: Duration = Duration::from_millis(50);
 /// How long the link reset may take before the device is declared silent.
 const RESET_PATIENCE: Duration = Duration::from_secs(2);
 
-/// The link reset of spec section 3.1: a reset frame with a fresh nonce
-/// every 50 ms until the MCU answers one with that nonce echoed. Frames of
-/// an earlier session that are still on the wire are ignored meanwhile.
-fn reset_link(port: &mut Box<dyn serialport::SerialPort>, decoder: &mut Decoder) -> Result<(), LinkError> {
-    let start = Instant::now();
-    let mut frame = [0u8; MAX_FRAME];
-    let mut read_buf = [0u8; 512];
-    let mut nonce = 0u8;
-    let mut sent = start - RESET_EVERY;
-    while start.elapsed() < RESET_PATIENCE {
-        if sent.elapsed() >= RESET_EVERY {
-            nonce = nonce % 255 + 1;
-            let n = encode_reset(nonce, 0, &mut frame);
-            send(port, &frame[..n])?;
-            sent = Instant::now();
-        }
-        match port.read(&mut read_buf) {
-            Ok(0) => return Err(LinkError::Disconnected("the device closed (read returned 0)".into())),
-            Ok(n) => {
-                let answered = read_buf[..n]
-                    .iter()
-                    .filter_map(|&b| decoder.push(b))
-                    .any(|f| f.is_ok_and(|f| f.reset && f.ack == nonce));
-                if answered {
-                    return Ok(());
-                }
-            }
-            Err(e) if is_quiet(&e) => {}
-            Err(e) => {
-                return Err(LinkError::Io {
-                    what: "read",
-                    source: Arc::new(e),
-                })
-            }
-        }
-    }
-    Err(LinkError::Timeout("the MCU's answer to a link reset"))
-}
-
 fn is_quiet(e: &std::io::Error) -> bool {
     matches!(
         e.kind(),
@@ -225,8 +187,15 @@ fn io_thread(
         let _ = events.send(Event::Closed(e));
     };
     // Flush a receiver that may have started mid-frame, then start a session.
-    if let Err(e) = send(&mut io.port, &[0]).and_then(|()| reset_link(&mut io.port, &mut io.decoder)) {
-        return close(e);
+    let first = match send(&mut io.port, &[0]).and_then(|()| io.reset_link()) {
+        Ok(after_echo) => after_echo,
+        Err(e) => return close(e),
+    };
+    // The MCU's first frames of the session may have come in the echo's read.
+    match io.deliver(first, &events, &clock) {
+        Ok(()) => {}
+        Err(Stop::Quiet) => return,
+        Err(Stop::Closed(e)) => return close(e),
     }
     let mut pass = PassTimer::start(&SECTIONS);
     loop {
@@ -393,6 +362,44 @@ impl IoThread {
 
     /// Reads what the port has (waiting at most its timeout) and hands every
     /// message to the session, stamped on `clock` at the read.
+    /// The link reset of spec section 3.1: a reset frame with a fresh nonce
+    /// every 50 ms until the MCU answers one with that nonce echoed. Frames of
+    /// an earlier session that are still on the wire are ignored meanwhile.
+    /// Returns where in `read_buf` the bytes after the echo are: the session
+    /// starts there in the byte stream.
+    fn reset_link(&mut self) -> Result<Range<usize>, LinkError> {
+        let start = Instant::now();
+        let mut nonce = 0u8;
+        let mut sent = start - RESET_EVERY;
+        while start.elapsed() < RESET_PATIENCE {
+            if sent.elapsed() >= RESET_EVERY {
+                nonce = nonce % 255 + 1;
+                let n = encode_reset(nonce, 0, &mut self.frame);
+                send(&mut self.port, &self.frame[..n])?;
+                sent = Instant::now();
+            }
+            let n = match self.port.read(&mut self.read_buf) {
+                Ok(0) => return Err(LinkError::Disconnected("the device closed (read returned 0)".into())),
+                Ok(n) => n,
+                Err(e) if is_quiet(&e) => continue,
+                Err(e) => {
+                    return Err(LinkError::Io {
+                        what: "read",
+                        source: Arc::new(e),
+                    })
+                }
+            };
+            for k in 0..n {
+                if let Some(Ok(f)) = self.decoder.push(self.read_buf[k]) {
+                    if f.reset && f.ack == nonce {
+                        return Ok(k + 1..n);
+                    }
+                }
+            }
+        }
+        Err(LinkError::Timeout("the MCU's answer to a link reset"))
+    }
+
     fn read(&mut self, events: &mpsc::UnboundedSender<Event>, clock: &Clock) -> Result<(), Stop> {
         let n = match self.port.read(&mut self.read_buf) {
             Ok(0) => return Err(LinkError::Disconnected("the device closed (read returned 0)".into()).into()),
@@ -406,8 +413,18 @@ impl IoThread {
                 .into())
             }
         };
+        self.deliver(0..n, events, clock)
+    }
+
+    /// Decodes `read_buf[bytes]` and hands the session what the link delivers.
+    fn deliver(
+        &mut self,
+        bytes: Range<usize>,
+        events: &mpsc::UnboundedSender<Event>,
+        clock: &Clock,
+    ) -> Result<(), Stop> {
         let at = clock.now_s();
-        for k in 0..n {
+        for k in bytes {
             let Some(Ok(f)) = self.decoder.push(self.read_buf[k]) else {
                 continue;
             };
@@ -434,22 +451,5 @@ impl IoThread {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_path_that_is_not_a_serial_device_is_named_as_such() {
-        for (path, what) in [("/dev/null", "not a terminal"), ("/tmp", "a directory")] {
-            let Err(e) = SerialLink::open_at(Path::new(path), 115_200) else {
-                panic!("{path} opened as a serial port")
-            };
-            let msg = e.to_string();
-            assert!(
-                matches!(e, LinkError::NotSerial { .. })
-                    && msg.contains("is not a serial device")
-                    && msg.contains(what),
-                "{path}: {msg}"
-            );
-        }
-    }
-}
+#[path = "serial_tests.rs"]
+mod tests;

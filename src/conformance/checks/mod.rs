@@ -42,6 +42,7 @@ pub(super) const ALL: &[(&str, Check)] = &[
     ("refusals", refusals),
     ("fail-safes", fail_safes),
     ("host-restart", host_restart),
+    ("reset-mid-telemetry", reset_mid_telemetry),
     ("window", window),
     ("held-acks", held_acks),
     ("pipelined-faults", pipelined_faults),

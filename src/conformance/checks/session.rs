@@ -150,3 +150,27 @@ pub(super) fn window(p: &mut Probe) -> Result<Done, String> {
         id.receive_window
     ))
 }
+
+/// Spec section 3.1: the new session starts at the echo in the byte stream,
+/// so the MCU's first frames after it (here telemetry, due every 1 ms) may
+/// reach the host in the same read. A host that resets its link only after
+/// reading them loses seq 0 for good and waits for ever.
+pub(super) fn reset_mid_telemetry(p: &mut Probe) -> Result<Done, String> {
+    const ROUNDS: usize = 20;
+    let id = ready(p)?;
+    p.send(HostMessage::ConfigureTelemetry {
+        period_ticks: ms(&id, 1.0) as u32,
+    })?;
+    p.wait(0.05)?;
+    for round in 0..ROUNDS {
+        p.connect().map_err(|e| format!("round {round} of {ROUNDS}: {e}"))?;
+        p.expect("telemetry after the reset", 1.0, |m| {
+            matches!(m, McuMessage::Telemetry { .. })
+        })
+        .map_err(|e| format!("round {round} of {ROUNDS}: {e}"))?;
+    }
+    p.send(HostMessage::ConfigureTelemetry { period_ticks: 0 })?;
+    pass(format!(
+        "{ROUNDS} link resets while telemetry streams every 1 ms: Identify and telemetry after each"
+    ))
+}
