@@ -117,24 +117,36 @@ pub(crate) fn markers(model: &Model, s: &crate::physics::Truth, t_s: f64, shaft_
 }
 
 /// Frame `index` as the simulated camera sends it: JPEG at `quality`, with
-/// a restart marker at every MCU row, as many MJPEG cameras write (the
-/// tracker then decodes a marker's rows without the rows above them).
+/// restart markers every few MCUs ([`encode_jpeg`]).
 pub fn render_jpeg(camera: &Camera, m: &MarkerTruth, index: u64, quality: i32) -> opencv::Result<Vec<u8>> {
     let img = camera.render(m, index)?;
     encode_jpeg(&img, quality, true)
 }
 
-/// `img` as JPEG at `quality` (4:2:0), with a restart marker at every MCU
-/// row (16 px) when `restart_rows`.
-pub fn encode_jpeg(img: &opencv::core::Mat, quality: i32, restart_rows: bool) -> opencv::Result<Vec<u8>> {
+/// The simulated camera's restart interval [MCUs] for rows of
+/// `mcus_per_row`: the largest divisor of the row up to 4 (64 px at 4:2:0),
+/// so each row holds whole intervals.
+pub fn restart_interval(mcus_per_row: i32) -> i32 {
+    (1..=4).rev().find(|k| mcus_per_row % k == 0).unwrap_or(1)
+}
+
+/// `img` as JPEG at `quality` (4:2:0); with `restarts`, a restart marker
+/// every [`restart_interval`] MCUs, as hardware encoders that code several
+/// stripes at once write (the tracker then decodes a marker's region from
+/// the intervals that hold it, and nothing else); without, none.
+pub fn encode_jpeg(img: &opencv::core::Mat, quality: i32, restarts: bool) -> opencv::Result<Vec<u8>> {
     use opencv::prelude::MatTraitConst;
-    let mcus_per_row = if restart_rows { (img.cols() + 15) / 16 } else { 0 };
+    let interval = if restarts {
+        restart_interval((img.cols() + 15) / 16)
+    } else {
+        0
+    };
     let mut buf = Vector::<u8>::new();
     let params = Vector::<i32>::from_slice(&[
         imgcodecs::IMWRITE_JPEG_QUALITY,
         quality,
         imgcodecs::IMWRITE_JPEG_RST_INTERVAL,
-        mcus_per_row,
+        interval,
     ]);
     imgcodecs::imencode(".jpg", img, &mut buf, &params)?;
     Ok(buf.as_slice().to_vec())

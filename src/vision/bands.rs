@@ -25,7 +25,7 @@ use opencv::core::{Mat, Rect, Scalar, CV_8UC3};
 use opencv::prelude::*;
 
 use super::jpeg::JpegError;
-use super::restart::{slice_rows, Slice};
+use super::restart::{intervals_per_row, slice_rect, slice_rows, Slice};
 
 /// Columns decoded beyond the regions on each side [px] (an iMCU).
 const CROP_MARGIN_PX: i32 = 16;
@@ -48,6 +48,26 @@ pub fn decode_regions(jpeg: &[u8], width: i32, height: i32, rects: &[Rect]) -> R
         .collect();
     if live.is_empty() {
         return Ok((clipped.iter().map(|_| Mat::default()).collect(), 0));
+    }
+    if intervals_per_row(jpeg).is_some_and(|n| n > 1) {
+        // Restart intervals shorter than a row: each region from its own intervals.
+        if let Some(decoded) = clipped
+            .iter()
+            .map(|&r| decode_sliced(jpeg, r))
+            .collect::<Option<Vec<_>>>()
+        {
+            let mut warnings = 0;
+            let images = decoded
+                .into_iter()
+                .map(|d| {
+                    d.map(|(m, w)| {
+                        warnings += w;
+                        m
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            return Ok((images, warnings));
+        }
     }
     // One iMCU (16 px) wider each side than asked: libjpeg's smooth chroma
     // upsampling repeats the edge samples at a crop's borders, so the
@@ -88,6 +108,32 @@ pub fn decode_regions(jpeg: &[u8], width: i32, height: i32, rects: &[Rect]) -> R
         .map(|&r| cut(&buf, stride, &bands, x, r))
         .collect::<opencv::Result<Vec<_>>>()?;
     Ok((images, got.warnings))
+}
+
+/// Rect `r` (inside the frame) from the restart intervals that hold it
+/// ([`slice_rect`]); `None` if the JPEG cannot be sliced there.
+fn decode_sliced(jpeg: &[u8], r: Rect) -> Option<Result<(Mat, u32), JpegError>> {
+    if r.width <= 0 || r.height <= 0 {
+        return Some(Ok((Mat::default(), 0)));
+    }
+    let s = slice_rect(jpeg, r.y, r.y + r.height, r.x, r.x + r.width)?;
+    let band = [Band {
+        y0: r.y - s.y0,
+        y1: r.y + r.height - s.y0,
+    }];
+    // The slice is a few intervals wide: decoded across (no crop edge near
+    // the region), the region's rows only.
+    let stride = 3 * s.width as usize;
+    let mut buf = vec![0u8; stride * r.height as usize];
+    let (x, w) = (r.x - s.x0, r.width);
+    let decoded = decode_bands(&s.jpeg, 0, s.width, &band, &mut buf, stride)
+        .map_err(|e| JpegError::Partial(e.0))
+        .and_then(|d| {
+            let inner = Rect::new(x, band[0].y0, w, r.height);
+            let m = cut(&buf, stride, &band, d.x, inner)?;
+            Ok((m, d.warnings))
+        });
+    Some(decoded)
 }
 
 /// The row bands covering `rects`: sorted, merged when they overlap or lie
@@ -182,8 +228,9 @@ pub(crate) mod tests {
     #[test]
     fn regions_hold_the_full_decode_s_pixels() {
         let (w, h) = (640, 480);
-        // Without restart markers, and with one every MCU row (cut into strips).
-        for j in [jpeg(w, h), jpeg_rst(w, h, w / 16)] {
+        // Without restart markers, with one every MCU row (cut into strips),
+        // and every 4 MCUs (each region from its own intervals).
+        for j in [jpeg(w, h), jpeg_rst(w, h, w / 16), jpeg_rst(w, h, 4)] {
             regions_match(&j, w, h);
         }
     }

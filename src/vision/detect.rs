@@ -118,29 +118,7 @@ impl Detector {
         y0: i32,
     ) -> opencv::Result<Vec<Blob>> {
         let r = Rect::new(x0, y0, view.cols(), view.rows());
-        imgproc::cvt_color_def(view, &mut self.hsv, imgproc::COLOR_BGR2HSV)?;
-        for (i, range) in self.markers.hsv_ranges.iter().enumerate() {
-            let lo = Scalar::new(
-                f64::from(range[0][0]),
-                f64::from(range[0][1]),
-                f64::from(range[0][2]),
-                0.0,
-            );
-            let hi = Scalar::new(
-                f64::from(range[1][0]),
-                f64::from(range[1][1]),
-                f64::from(range[1][2]),
-                0.0,
-            );
-            if i == 0 {
-                core::in_range(&self.hsv, &lo, &hi, &mut self.mask)?;
-            } else {
-                core::in_range(&self.hsv, &lo, &hi, &mut self.band)?;
-                let prev = self.mask.clone();
-                core::bitwise_or_def(&prev, &self.band, &mut self.mask)?;
-            }
-        }
-        imgproc::morphology_ex_def(&self.mask, &mut self.clean, imgproc::MORPH_OPEN, &self.kernel)?;
+        self.threshold(view)?;
         let n = imgproc::connected_components_with_stats_def(
             &self.clean,
             &mut self.labels,
@@ -150,34 +128,18 @@ impl Detector {
         let [min_area, max_area] = self.markers.area_px;
         let mut out = Vec::new();
         for label in 1..n {
-            let area = f64::from(*self.stats.at_2d::<i32>(label, imgproc::CC_STAT_AREA)?);
+            let stat = |what| self.stats.at_2d::<i32>(label, what).copied();
+            let area = f64::from(stat(imgproc::CC_STAT_AREA)?);
             if area < min_area || area > max_area {
                 continue;
             }
-            let left = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_LEFT)?;
-            let top = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_TOP)?;
-            let w = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_WIDTH)?;
-            let h = *self.stats.at_2d::<i32>(label, imgproc::CC_STAT_HEIGHT)?;
-            // Intensity-weighted moments over the blob grown by one pixel (the
-            // soft edge the threshold cut off still counts), weighted by the
-            // colour's excess (red: R - max(G, B)), zero on the dark, grey background.
-            let (mut m0, mut mu, mut mv) = (0.0, 0.0, 0.0);
-            for y in (top - 1).max(0)..(top + h + 1).min(r.height) {
-                for x in (left - 1).max(0)..(left + w + 1).min(r.width) {
-                    if !self.near_label(y, x, label, r) {
-                        continue;
-                    }
-                    let px = view.at_2d::<core::Vec3b>(y, x)?;
-                    let (c, o1, o2) = (self.channel, (self.channel + 1) % 3, (self.channel + 2) % 3);
-                    let red = f64::from(px[c]) - f64::from(px[o1].max(px[o2]));
-                    if red <= 0.0 {
-                        continue;
-                    }
-                    m0 += red;
-                    mu += red * f64::from(x0 + x);
-                    mv += red * f64::from(y0 + y);
-                }
-            }
+            let bbox = Rect::new(
+                stat(imgproc::CC_STAT_LEFT)?,
+                stat(imgproc::CC_STAT_TOP)?,
+                stat(imgproc::CC_STAT_WIDTH)?,
+                stat(imgproc::CC_STAT_HEIGHT)?,
+            );
+            let (m0, mu, mv) = self.moments(view, label, bbox, r)?;
             if m0 <= 0.0 {
                 continue;
             }
@@ -192,18 +154,66 @@ impl Detector {
 }
 
 impl Detector {
-    fn near_label(&self, y: i32, x: i32, label: i32, r: Rect) -> bool {
-        (-1..=1).any(|dy: i32| {
-            (-1..=1).any(|dx: i32| {
-                let (yy, xx) = (y + dy, x + dx);
-                yy >= 0
-                    && xx >= 0
-                    && yy < r.height
-                    && xx < r.width
-                    && self.labels.at_2d::<i32>(yy, xx).is_ok_and(|l| *l == label)
-            })
-        })
+    /// `clean`: the pixels of `view` in any of the hue bands, opened.
+    fn threshold(&mut self, view: &(impl MatTraitConst + opencv::core::ToInputArray)) -> opencv::Result<()> {
+        imgproc::cvt_color_def(view, &mut self.hsv, imgproc::COLOR_BGR2HSV)?;
+        for (i, range) in self.markers.hsv_ranges.iter().enumerate() {
+            let bound = |k: usize| {
+                Scalar::new(
+                    f64::from(range[k][0]),
+                    f64::from(range[k][1]),
+                    f64::from(range[k][2]),
+                    0.0,
+                )
+            };
+            if i == 0 {
+                core::in_range(&self.hsv, &bound(0), &bound(1), &mut self.mask)?;
+            } else {
+                core::in_range(&self.hsv, &bound(0), &bound(1), &mut self.band)?;
+                // `clean` as scratch: it is written again below.
+                core::bitwise_or_def(&self.mask, &self.band, &mut self.clean)?;
+                std::mem::swap(&mut self.mask, &mut self.clean);
+            }
+        }
+        imgproc::morphology_ex_def(&self.mask, &mut self.clean, imgproc::MORPH_OPEN, &self.kernel)
     }
+
+    /// Intensity-weighted moments `(m0, Σ w·u, Σ w·v)` [frame px] of blob
+    /// `label`, over its bounding box `bbox` (view px) grown by one pixel:
+    /// the soft edge the threshold cut off still counts. The weight is the
+    /// colour's excess (red: R - max(G, B)), zero on the dark, grey background.
+    fn moments(&self, view: &impl MatTraitConst, label: i32, bbox: Rect, r: Rect) -> opencv::Result<(f64, f64, f64)> {
+        let labels = self.labels.data_typed::<i32>()?;
+        let cols = r.width as usize;
+        let (c, o1, o2) = (self.channel, (self.channel + 1) % 3, (self.channel + 2) % 3);
+        let (mut m0, mut mu, mut mv) = (0.0, 0.0, 0.0);
+        for y in (bbox.y - 1).max(0)..(bbox.y + bbox.height + 1).min(r.height) {
+            let row = view.at_row::<core::Vec3b>(y)?;
+            for x in (bbox.x - 1).max(0)..(bbox.x + bbox.width + 1).min(r.width) {
+                if !near_label(labels, cols, r.height, y, x, label) {
+                    continue;
+                }
+                let px = row[x as usize];
+                let red = f64::from(px[c]) - f64::from(px[o1].max(px[o2]));
+                if red <= 0.0 {
+                    continue;
+                }
+                m0 += red;
+                mu += red * f64::from(r.x + x);
+                mv += red * f64::from(r.y + y);
+            }
+        }
+        Ok((m0, mu, mv))
+    }
+}
+
+/// Whether pixel `(y, x)` or one of its 8 neighbours is labelled `label`, in
+/// a `rows` × `cols` label image stored row by row.
+fn near_label(labels: &[i32], cols: usize, rows: i32, y: i32, x: i32, label: i32) -> bool {
+    ((y - 1).max(0)..=(y + 1).min(rows - 1)).any(|yy| {
+        let row = &labels[yy as usize * cols..(yy as usize + 1) * cols];
+        ((x - 1).max(0)..=(x + 1).min(cols as i32 - 1)).any(|xx| row[xx as usize] == label)
+    })
 }
 
 /// A square region of half-size `half_px` around a point, clipped later to the frame.

@@ -7,9 +7,14 @@
 //! those rows only, where without restart markers every row above it must be
 //! entropy-decoded (most of the cost of a frame).
 //!
-//! The slice keeps one MCU row of context above and below the rows asked for
-//! (where the image has them), so that libjpeg's smooth chroma upsampling
-//! gives the rows asked for exactly the pixels of the whole frame's decode.
+//! A camera whose restart interval is shorter than a row (a few MCUs, as
+//! hardware encoders that work on several stripes at once write) allows the
+//! same in columns: [`slice_rect`] takes, of each MCU row, only the
+//! intervals that hold a marker's region, so a region costs its own pixels.
+//!
+//! A slice keeps one MCU of context on each side of what was asked for
+//! (where the image has it), so that libjpeg's smooth chroma upsampling
+//! gives the pixels asked for exactly the whole frame's decode.
 
 /// A slice of a JPEG: its bytes, and the frame row its first row is.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -18,15 +23,21 @@ pub struct Slice {
     pub jpeg: Vec<u8>,
     /// The frame row of the slice's row 0 [px].
     pub y0: i32,
+    /// The frame column of the slice's column 0 [px].
+    pub x0: i32,
+    /// The slice's width [px].
+    pub width: i32,
 }
 
 /// What the headers say, for slicing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Layout {
-    /// Offset of SOF's height field.
+    /// Offset of SOF's height field (the width follows it).
     height_at: usize,
     height: u32,
-    /// MCU height [px] and MCUs per row.
+    width: u32,
+    /// MCU size [px] and MCUs per row.
+    mcu_w: u32,
     mcu_h: u32,
     mcus_per_row: u32,
     /// The restart interval [MCUs].
@@ -39,33 +50,54 @@ struct Layout {
 /// `None` where it cannot be sliced (no restart interval, one that does not
 /// start each MCU row, progressive or unusual files): decode it whole then.
 pub fn slice_rows(jpeg: &[u8], y0: i32, y1: i32) -> Option<Slice> {
+    slice_rect(jpeg, y0, y1, 0, i32::MAX)
+}
+
+/// Restart intervals per MCU row, if `jpeg` can be sliced: above 1, a
+/// region's slice ([`slice_rect`]) is narrower than the frame.
+pub fn intervals_per_row(jpeg: &[u8]) -> Option<u32> {
+    layout(jpeg).map(|l| l.mcus_per_row / l.interval)
+}
+
+/// The JPEG of the restart intervals of `jpeg` covering frame rows
+/// `[y0, y1)` and columns `[x0, x1)`, or `None` as for [`slice_rows`].
+pub fn slice_rect(jpeg: &[u8], y0: i32, y1: i32, x0: i32, x1: i32) -> Option<Slice> {
     let l = layout(jpeg)?;
     let rows = l.height.div_ceil(l.mcu_h);
     let first = (y0.max(0) as u32 / l.mcu_h).saturating_sub(1);
     let last = ((y1.max(0) as u32).div_ceil(l.mcu_h) + 1).min(rows);
-    if first >= last {
+    // Intervals per MCU row (the interval divides the row), and the ones
+    // holding columns [x0, x1) with an MCU of context each side.
+    let per_row = l.mcus_per_row / l.interval;
+    let col0 = (x0.max(0) as u32 / l.mcu_w).saturating_sub(1) / l.interval;
+    let col1 = ((x1.max(0) as u32).div_ceil(l.mcu_w) + 1)
+        .min(l.mcus_per_row)
+        .div_ceil(l.interval);
+    if first >= last || col0 >= col1 {
         return None;
     }
-    // Intervals per MCU row (the interval divides the row), and where each
-    // starts, as far as the last one needed.
-    let per_row = l.mcus_per_row / l.interval;
     let starts = interval_starts(jpeg, l.data_at, (last * per_row) as usize)?;
-    let (a, b) = ((first * per_row) as usize, (last * per_row) as usize);
-    let data: usize = starts[a..b].iter().map(|(f, t)| t - f + 2).sum();
-    let mut out = Vec::with_capacity(l.data_at + data + 2);
+    let picked = (first..last).flat_map(|r| (col0..col1).map(move |c| (r * per_row + c) as usize));
+    let mut out = Vec::with_capacity(jpeg.len() / 4);
     out.extend_from_slice(&jpeg[..l.data_at]);
     let height = ((last - first) * l.mcu_h).min(l.height - first * l.mcu_h);
+    let left = col0 * l.interval * l.mcu_w;
+    let width = ((col1 - col0) * l.interval * l.mcu_w).min(l.width - left);
     out[l.height_at..l.height_at + 2].copy_from_slice(&(height as u16).to_be_bytes());
-    for (k, &(from, to)) in starts[a..b].iter().enumerate() {
+    out[l.height_at + 2..l.height_at + 4].copy_from_slice(&(width as u16).to_be_bytes());
+    for (k, i) in picked.enumerate() {
         if k > 0 {
             out.extend_from_slice(&[0xFF, 0xD0 + ((k - 1) % 8) as u8]);
         }
+        let (from, to) = starts[i];
         out.extend_from_slice(&jpeg[from..to]);
     }
     out.extend_from_slice(&[0xFF, 0xD9]);
     Some(Slice {
         jpeg: out,
         y0: (first * l.mcu_h) as i32,
+        x0: left as i32,
+        width: width as i32,
     })
 }
 
@@ -116,6 +148,8 @@ fn layout(j: &[u8]) -> Option<Layout> {
                 return Some(Layout {
                     height_at,
                     height,
+                    width,
+                    mcu_w: 8 * hmax,
                     mcu_h: 8 * vmax,
                     mcus_per_row,
                     interval,
@@ -195,6 +229,33 @@ mod tests {
                 got.data_bytes().expect("bytes") == want.data_bytes().expect("bytes"),
                 "rows {y0}..{y1}: the same pixels"
             );
+        }
+    }
+
+    #[test]
+    fn a_rect_slice_of_short_intervals_decodes_to_the_whole_frame_s_pixels() {
+        let (w, h) = (640, 480);
+        let mut dec = JpegDecoder::new().expect("decoder");
+        // 4 MCUs per interval: 10 per row. And every row (1 per row): full width.
+        for (rst, narrow) in [(4, true), (w / 16, false)] {
+            let j = jpeg(w, h, rst);
+            let full = dec.decode(&j).expect("decodes");
+            for r in [
+                Rect::new(203, 101, 41, 37),
+                Rect::new(0, 0, 30, 20),
+                Rect::new(600, 440, 40, 40),
+            ] {
+                let s = slice_rect(&j, r.y, r.y + r.height, r.x, r.x + r.width).expect("sliceable");
+                let part = dec.decode(&s.jpeg).expect("the slice decodes");
+                assert_eq!(part.cols() < w, narrow, "rst {rst}, {r:?}: {} columns", part.cols());
+                let inner = Rect::new(r.x - s.x0, r.y - s.y0, r.width, r.height);
+                let got = Mat::roi(&part, inner).expect("roi").try_clone().expect("copy");
+                let want = Mat::roi(&full, r).expect("roi").try_clone().expect("copy");
+                assert!(
+                    got.data_bytes().expect("bytes") == want.data_bytes().expect("bytes"),
+                    "rst {rst}, {r:?}: the same pixels"
+                );
+            }
         }
     }
 
