@@ -3,7 +3,7 @@
 //! time on this machine, and the ratio (issue 23's acceptance: replay at
 //! least 3x as fast as decode-only). The recordings are made here by the
 //! simulated camera (sensor noise, blur, lens distortion; its JPEG at
-//! quality 90 with a restart marker at every MCU row, and again without
+//! quality 90 with a restart marker every 4 MCUs, and again without
 //! restart markers, as some cameras write): 416 frames at
 //! 1280x1024 from a co-rotating camera (`calibration/example.toml`) and 300
 //! at 2448x2048 from a fixed one (`calibration/paper-camera-fixed-5mp.toml`),
@@ -36,7 +36,7 @@ struct Case {
     name: &'static str,
     frames: usize,
     calibration: String,
-    /// Whether the camera writes a restart marker at every MCU row.
+    /// Whether the camera writes restart markers (every 4 MCUs).
     restart_rows: bool,
 }
 

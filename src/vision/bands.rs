@@ -16,7 +16,9 @@
 //! columns outside the regions' span are neither transformed nor
 //! colour-converted. A JPEG with restart markers at every MCU row is cut
 //! into the strips that hold each band first ([`super::restart`]): then the
-//! rows above a band are not even entropy-decoded. Inside a region the pixels
+//! rows above a band are not even entropy-decoded. With restart intervals
+//! shorter than a row, each region is decoded from the intervals that hold
+//! it, columns included ([`super::restart::slice_rect`]). Inside a region the pixels
 //! are libjpeg's (the accurate integer IDCT and smooth chroma upsampling, as
 //! [`super::jpeg`] decodes), either way.
 
