@@ -6,14 +6,15 @@ use opencv::calib3d;
 use opencv::core::{self, Mat, Point2d, Rect, Vector};
 use opencv::prelude::*;
 
-use std::sync::{Arc, Mutex};
-
 use nalgebra::Matrix3;
 
 use super::calibration::{angles, apply, theta1, Calibration, Markers};
 use super::detect::{roi_around, Blob, Detector};
 use super::jpeg::{JpegDecoder, JpegError};
+pub use super::motion::Lookahead;
+use super::motion::{moved, predict, State};
 use super::pixels::Pixels;
+use super::search::{best, search};
 
 /// Why a frame could not be tracked.
 #[derive(Debug, thiserror::Error)]
@@ -75,53 +76,6 @@ impl FrameTrack {
 struct Seen {
     at: State,
     psi_rad: f64,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct State {
-    t_s: f64,
-    u: f64,
-    v: f64,
-    du: f64,
-    dv: f64,
-    area: f64,
-}
-
-/// The tracker's latest track states (markers and a fixed camera's
-/// fiducial), shared with the threads that ready frames ahead of it: they
-/// decode each frame's predicted regions ([`Pixels::prefetch`]) while the
-/// tracker works on the frames before, so on two cores decoding and tracking
-/// overlap. Only speed depends on it: the tracker serves its own regions from
-/// what was prefetched where that holds them, and decodes the rest.
-#[derive(Debug, Clone, Default)]
-pub struct Lookahead(Arc<Mutex<(Vec<State>, i32)>>);
-
-impl Lookahead {
-    /// Nothing tracked yet.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// The regions to decode of a frame taken at `t_s`: around each state's
-    /// prediction, twice the tracker's search window (the states may be a
-    /// few frames old).
-    pub fn rects_at(&self, t_s: f64) -> Vec<Rect> {
-        let Ok(g) = self.0.lock() else { return Vec::new() };
-        let (states, half) = &*g;
-        states
-            .iter()
-            .map(|s| {
-                let (u, v) = predict(s, t_s);
-                roi_around(u, v, 2 * half)
-            })
-            .collect()
-    }
-
-    fn publish(&self, states: Vec<State>, half_px: i32) {
-        if let Ok(mut g) = self.0.lock() {
-            *g = (states, half_px);
-        }
-    }
 }
 
 /// Tracks the climber and subsatellite markers through a recording.
@@ -492,96 +446,4 @@ impl Tracker {
             _ => [None, None],
         })
     }
-}
-
-/// How far from its prediction a blob found is a jump, not motion [px].
-const JUMP_PX: f64 = 75.0;
-
-/// The least area a marker keeps on the shrunk frame of a search [px]
-/// (a disc of 2 px radius: the detector's 3x3 opening keeps it).
-const COARSE_MIN_AREA_PX: f64 = 12.0;
-
-/// Blobs of `det` anywhere in the frame. The frame is searched shrunk (in
-/// the DCT domain for a JPEG) by the largest of 8, 4, 2 that keeps a blob of
-/// `area_px` at [`COARSE_MIN_AREA_PX`] or more, and each blob found there is
-/// measured at full resolution in the region around it (as tracking
-/// measures), so a search costs a small fraction of a whole decode and
-/// detection. Without an area seen yet, a frame of 2000 px or more across
-/// is searched at half size, a smaller one whole.
-fn search(
-    px: &mut Pixels,
-    dec: &mut JpegDecoder,
-    det: &mut Detector,
-    area_px: Option<f64>,
-    half_px: i32,
-) -> Result<Vec<Blob>, TrackError> {
-    let denom = match area_px {
-        Some(a) => [8, 4, 2]
-            .into_iter()
-            .find(|&d| a / f64::from(d * d) >= COARSE_MIN_AREA_PX)
-            .unwrap_or(1),
-        None if px.size().0 >= 2000 => 2,
-        None => 1,
-    };
-    if denom == 1 {
-        return Ok(det.detect(px.whole(dec)?, None)?);
-    }
-    let small = px.coarse(denom, dec)?;
-    let coarse = det.shrunk(denom)?.detect(&small, None)?;
-    let full = |x: f64| (x + 0.5) * f64::from(denom) - 0.5;
-    let rects: Vec<Rect> = coarse
-        .iter()
-        .map(|b| roi_around(full(b.u_px), full(b.v_px), half_px))
-        .collect();
-    let mut out: Vec<Blob> = Vec::new();
-    for (rect, img) in px.regions(&rects, dec)? {
-        for b in det.detect_at(&img, rect)? {
-            if !out.iter().any(|o| (o.u_px - b.u_px).hypot(o.v_px - b.v_px) < 2.0) {
-                out.push(b);
-            }
-        }
-    }
-    Ok(out)
-}
-
-/// The track state of a blob `b` seen at `t_s`, its image velocity from the last state.
-fn moved(last: Option<State>, b: Blob, t_s: f64) -> State {
-    // Found far from where it was going (re-acquired after a jump): no
-    // velocity from the jump, or the next prediction would miss as far.
-    let jumped = last.is_some_and(|s| {
-        let (pu, pv) = predict(&s, t_s);
-        (b.u_px - pu).hypot(b.v_px - pv) > JUMP_PX
-    });
-    let (du, dv) = last.filter(|_| !jumped).map_or((0.0, 0.0), |s| {
-        let dt = t_s - s.t_s;
-        if dt > 0.0 {
-            ((b.u_px - s.u) / dt, (b.v_px - s.v) / dt)
-        } else {
-            (0.0, 0.0)
-        }
-    });
-    State {
-        t_s,
-        u: b.u_px,
-        v: b.v_px,
-        du,
-        dv,
-        area: b.area_px,
-    }
-}
-
-fn predict(s: &State, t_s: f64) -> (f64, f64) {
-    let dt = (t_s - s.t_s).clamp(0.0, 0.5);
-    (s.u + s.du * dt, s.v + s.dv * dt)
-}
-
-/// The blob nearest the prediction within the gate and of a similar size.
-fn best(blobs: &[Blob], pu: f64, pv: f64, area: f64, gate: f64) -> Option<Blob> {
-    blobs
-        .iter()
-        .filter(|b| b.area_px > 0.4 * area && b.area_px < 2.5 * area)
-        .map(|b| ((b.u_px - pu).hypot(b.v_px - pv), *b))
-        .filter(|(d, _)| *d <= gate)
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, b)| b)
 }
