@@ -88,6 +88,14 @@ pub fn utc_now_rfc3339() -> String {
     humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string()
 }
 
+/// Now, as milliseconds since the Unix epoch: the one clock a browser on
+/// this machine shares with the run (the monitor's latency).
+pub fn unix_ms_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64() * 1e3)
+}
+
 /// A clock that moves only when told to [ns].
 #[derive(Debug, Default)]
 pub struct ManualClock {

@@ -22,6 +22,7 @@ pub mod filter;
 pub mod identify;
 pub mod link;
 pub mod lockstep;
+pub mod monitor;
 pub mod ode;
 pub mod plan;
 pub mod plot;

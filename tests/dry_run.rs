@@ -397,9 +397,15 @@ fn sigint_is_a_controlled_stop() {
     assert!(!o.status.success(), "a stopped run is not a completed one");
     let dir = run_dir(&o);
     let s = summary(&dir);
-    assert_eq!(s["status"], "aborted");
+    assert_eq!(s["status"], "stopped");
     let why: AbortReason = serde_json::from_value(s["abort"].clone()).expect("an abort reason");
-    assert_eq!(why, AbortReason::Operator { emergency: false });
+    assert_eq!(
+        why,
+        AbortReason::Operator {
+            emergency: false,
+            from: tetherlab::daemon::StopSource::Terminal
+        }
+    );
     csvs_readable(&dir);
     // No emergency stop or fail-safe during the run; the watchdog may fire
     // only once the daemon has closed the port, after the motion ended.

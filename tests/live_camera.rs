@@ -91,6 +91,7 @@ fn the_capture_maps_a_live_cameras_host_times_through_the_clock_fit_to_run_time(
         shared: shared.clone(),
         log: log_tx,
         live: live_tx,
+        monitor: None,
     }
     .spawn(ready_tx)
     .expect("capture");

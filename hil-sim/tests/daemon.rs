@@ -76,6 +76,7 @@ fn a_whole_run_goes_through_the_in_process_rig_on_a_manual_clock() {
         pace: None,
         closed_loop: None,
         start_timeout: tetherlab::daemon::START_TIMEOUT,
+        monitor: None,
     };
     let dir = RunDir::create(&tmp.path().join("runs"), "in-process").expect("run dir");
     let wall = Instant::now();

@@ -7,11 +7,13 @@ mod campaign;
 mod conformance;
 mod doctor;
 mod identify;
+mod monitor;
 mod plan;
 mod replay;
 mod reproduce;
 mod reproduce_sim;
 mod run;
+mod serve;
 mod simulate;
 
 use std::path::{Path, PathBuf};
@@ -55,6 +57,8 @@ enum Command {
     Identify(identify::IdentifyArgs),
     /// Monte Carlo over the simulated rig: constant speed, open loop, open loop on the identified model, closed loop.
     Campaign(campaign::CampaignArgs),
+    /// Browse past runs and campaigns in a web page (read-only).
+    Serve(serve::ServeArgs),
     /// Print the table inclination that emulates the orbit (eq. 47).
     Inclination {
         /// Rig parameter file (TOML, `model = "rig"`); default: the paper's rig.
@@ -82,6 +86,7 @@ impl Cli {
             Command::Doctor(args) => doctor::run(args),
             Command::Identify(args) => identify::run(args),
             Command::Campaign(args) => campaign::run(args),
+            Command::Serve(args) => serve::run(args),
             Command::Inclination { params, json } => inclination(params.as_deref(), json),
         }
     }

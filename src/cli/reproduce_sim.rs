@@ -121,7 +121,7 @@ fn run_one_case(setup: &Setup, direction: Direction, tf: f64, table: &mut Table1
 fn status(s: &Summary) -> String {
     match &s.abort {
         None => s.status.to_string(),
-        Some(why) => format!("aborted: {why}"),
+        Some(why) => format!("{}: {why}", s.status),
     }
 }
 
@@ -145,6 +145,7 @@ fn dry_run_profile(setup: &Setup, name: &str, traj: &Trajectory) -> anyhow::Resu
         closed_loop: false,
         start_timeout_s: tetherlab::daemon::START_TIMEOUT.as_secs_f64(),
         camera_recording: None,
+        monitor: Default::default(),
     };
     dry_run_once(&args, false).with_context(|| format!("dry-run of {}", path.display()))
 }

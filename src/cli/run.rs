@@ -12,7 +12,7 @@ use tetherlab::clock::WallClock;
 use tetherlab::closed_loop::LoopConfig;
 use tetherlab::daemon::summary::{McuLink, Summary};
 use tetherlab::daemon::{
-    execute, not_started, Backlog, CameraEndpoint, Endpoints, ResolvedRig, RunDir, RunOutcome, RunRequest,
+    execute, not_started, Backlog, CameraEndpoint, Endpoints, ResolvedRig, RunDir, RunOutcome, RunRequest, RunStatus,
     START_TIMEOUT,
 };
 use tetherlab::link::serial::SerialLink;
@@ -23,6 +23,8 @@ use tetherlab::rig_config::CameraDevice;
 use tetherlab::sim_child::SimChild;
 pub use tetherlab::sim_options::SimFaults;
 use tetherlab::sim_options::SimOptions;
+
+use super::monitor::MonitorArgs;
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -52,6 +54,8 @@ pub struct RunArgs {
     /// How long the camera may take to give its first frame [s].
     #[arg(long, default_value_t = START_TIMEOUT.as_secs_f64())]
     start_timeout_s: f64,
+    #[command(flatten)]
+    monitor: MonitorArgs,
 }
 
 #[derive(Debug, Args)]
@@ -103,6 +107,8 @@ pub struct DryRunArgs {
     pub camera_recording: Option<PathBuf>,
     #[command(flatten)]
     pub faults: SimFaults,
+    #[command(flatten)]
+    pub monitor: MonitorArgs,
 }
 
 /// Where a dry-run's MCU runs.
@@ -135,8 +141,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         pace: None,
         closed_loop: args.closed_loop.then(LoopConfig::default),
         start_timeout: start_timeout(args.start_timeout_s)?,
+        monitor: None,
     };
     let dir = RunDir::create(&args.runs_dir, &args.name)?;
+    let mut req = req;
+    req.monitor = args.monitor.start(&dir.path.display().to_string())?;
     // The rig's endpoints: its serial device and camera, on one wall clock.
     let clock = WallClock::shared();
     let (link_name, camera_name) = (port.display().to_string(), camera.name());
@@ -152,7 +161,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         backlog: Backlog::Shed,
         frames_show_the_rig: true,
     };
-    report(execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()))?)
+    let outcome = execute(&req, &dir, endpoints).with_context(|| format!("run directory: {}", dir.path.display()));
+    MonitorArgs::linger(&req.monitor);
+    report(outcome?)
 }
 
 pub fn dry_run(args: DryRunArgs) -> anyhow::Result<()> {
@@ -184,6 +195,7 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         pace: None,
         closed_loop: args.closed_loop.then(LoopConfig::default),
         start_timeout: start_timeout(args.start_timeout_s)?,
+        monitor: args.monitor.start(&dir.path.display().to_string())?,
     };
     let planned = (
         plan.device_name(args.mcu),
@@ -215,6 +227,7 @@ pub fn dry_run_once(args: &DryRunArgs, progress: bool) -> anyhow::Result<RunOutc
         attach_mcu_link(o, &sim.mcu_link, &dir)?;
     }
     sim.finish();
+    MonitorArgs::linger(&req.monitor);
     outcome
 }
 
@@ -473,12 +486,16 @@ fn report(o: RunOutcome) -> anyhow::Result<()> {
     }
     if !o.completed() {
         // No figures of merit for a run that did not finish: only what it recorded.
+        let (word, noun) = match s.status {
+            RunStatus::Stopped => ("stopped", "stop"),
+            _ => ("aborted", "abort"),
+        };
         println!(
-            "aborted: {} camera frames and {} telemetry samples recorded up to the abort",
+            "{word}: {} camera frames and {} telemetry samples recorded up to the {noun}",
             s.camera.frames, s.reel.samples
         );
         bail!(
-            "run aborted: {}; everything recorded is in {}",
+            "run {word}: {}; everything recorded is in {}",
             s.reason.as_deref().unwrap_or("unknown"),
             o.dir.display()
         );

@@ -38,6 +38,8 @@ pub struct Shared {
     until_bits: AtomicU64,
     /// Stop now.
     pub stop: AtomicBool,
+    /// Where the operator's controlled stop came from, once one did.
+    pub stopped_from: std::sync::OnceLock<super::StopSource>,
     /// The first fault the supervisor must act on: a channel it selects on.
     fault: tokio::sync::watch::Sender<Option<AbortReason>>,
     /// The main shaft's telemetry, for a fixed camera's table angle.
@@ -220,6 +222,8 @@ pub struct CaptureTask {
     pub log: mpsc::Sender<LogMsg>,
     /// To the live estimator (dropped when it is behind: display only).
     pub live: mpsc::Sender<CaptureRow>,
+    /// To the live monitor's pages (`--monitor`).
+    pub monitor: Option<super::feed::FrameFeed>,
 }
 
 impl std::fmt::Debug for CaptureTask {
@@ -274,6 +278,7 @@ impl CaptureTask {
             shared,
             log,
             live,
+            monitor,
         } = self;
         let (cal, shared) = (&cal, &*shared);
         let lookahead = Lookahead::new();
@@ -324,6 +329,9 @@ impl CaptureTask {
                 exposure_host_s,
             };
             report.frames += 1;
+            if let Some(m) = &monitor {
+                m.frame(&frame.pixels, &row);
+            }
             if !deliver((&log, &live, shared), row, report) {
                 break;
             }

@@ -28,6 +28,12 @@ pub struct Status {
     pub telemetry_age_s: f64,
     /// Frames tracked.
     pub frames: u64,
+    /// Segments queued on the MCU's reel axis, from telemetry.
+    pub reel_queue: u16,
+    /// The streamer's latest wake-up between the last two telemetry samples [ms].
+    pub jitter_ms: f64,
+    /// From the latest estimate's frame exposure to the estimate [ms].
+    pub estimate_latency_ms: f64,
 }
 
 impl Default for Status {
@@ -39,6 +45,9 @@ impl Default for Status {
             theta_rad: None,
             telemetry_age_s: f64::NAN,
             frames: 0,
+            reel_queue: 0,
+            jitter_ms: f64::NAN,
+            estimate_latency_ms: f64::NAN,
         }
     }
 }

@@ -5,12 +5,14 @@
 use std::fs::File;
 use std::io::Write;
 use std::path::Path;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use tracing_subscriber::fmt::MakeWriter;
 use tracing_subscriber::Layer;
 
 static FILE: Mutex<Option<File>> = Mutex::new(None);
+/// The live monitor the same lines go to, while a run has one.
+static MONITOR: Mutex<Option<Arc<crate::monitor::Hub>>> = Mutex::new(None);
 
 /// The file events currently go to; dropping it stops the recording.
 #[derive(Debug)]
@@ -18,10 +20,14 @@ pub struct EventsFile(());
 
 impl EventsFile {
     /// Sends events to `path` (created, or appended to).
-    pub fn start(path: &Path) -> std::io::Result<Self> {
+    /// Each line also goes to `monitor`'s pages, if there is one.
+    pub fn start(path: &Path, monitor: Option<Arc<crate::monitor::Hub>>) -> std::io::Result<Self> {
         let f = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
         if let Ok(mut g) = FILE.lock() {
             *g = Some(f);
+        }
+        if let Ok(mut g) = MONITOR.lock() {
+            *g = monitor;
         }
         Ok(Self(()))
     }
@@ -33,6 +39,9 @@ impl Drop for EventsFile {
             if let Some(f) = g.as_mut() {
                 let _ = f.flush();
             }
+            *g = None;
+        }
+        if let Ok(mut g) = MONITOR.lock() {
             *g = None;
         }
     }
@@ -48,6 +57,11 @@ impl Write for EventsWriter {
             if let Some(f) = g.as_mut() {
                 f.write_all(buf)?;
             }
+        }
+        // The file's lock is released: a page's events never hold up its writes.
+        let hub = MONITOR.lock().ok().and_then(|g| g.clone());
+        if let (Some(hub), Ok(line)) = (hub, std::str::from_utf8(buf)) {
+            hub.publish_event(line);
         }
         Ok(buf.len())
     }

@@ -95,6 +95,7 @@ impl Handler {
                 let late_ms = (scheduled > 0).then(|| McuHz(hz).secs(clock as f64 - scheduled as f64) * 1e3);
                 info!(?action, scheduled, clock, late_ms, "the MCU ran a timed action");
             }
+            StreamEvent::Jitter { late_max_s } => self.status.send_modify(|s| s.jitter_ms = 1e3 * late_max_s),
             StreamEvent::Telemetry(t) => self.telemetry(t),
         }
     }
@@ -172,6 +173,7 @@ impl Handler {
             s.t_s = t_run;
             s.l1_m = l1;
             s.telemetry_age_s = age;
+            s.reel_queue = t.queue_depth[Axis::Reel];
         });
     }
 }

@@ -18,6 +18,7 @@ pub mod display;
 pub mod events;
 pub mod executed;
 pub mod experiment;
+pub mod feed;
 mod handler;
 pub mod motion_record;
 pub mod outcome;
@@ -42,7 +43,7 @@ use crate::vision::live::LiveCamera;
 use crate::vision::paced::PacedRecording;
 use crate::vision::socket::SocketCamera;
 
-pub use outcome::{AbortReason, Refused, RunStatus};
+pub use outcome::{AbortReason, Refused, RunStatus, StopSource};
 pub use rig::ResolvedRig;
 pub use rundir::RunDir;
 pub use summary::Summary;
@@ -97,6 +98,9 @@ pub struct RunRequest {
     /// How long the run's endpoints may take to come up: the simulated rig
     /// or QEMU to print its pty, the camera to give its first frame.
     pub start_timeout: Duration,
+    /// The live monitor's hub (`--monitor`): the run publishes into it and
+    /// takes its page's stop as Ctrl-C.
+    pub monitor: Option<Arc<crate::monitor::Hub>>,
 }
 
 /// The default of [`RunRequest::start_timeout`]: a loaded lab PC starts a
@@ -208,6 +212,14 @@ pub fn execute<L: MotionLink + Send + 'static>(
         .build()
         .map_err(anyhow::Error::from)
         .and_then(|rt| rt.block_on(supervisor::run(req, dir, endpoints, &mut summary)));
+    if let Some(hub) = &req.monitor {
+        let status = if ran.is_err() && summary.status == RunStatus::Running {
+            "aborted".to_string()
+        } else {
+            summary.status.to_string()
+        };
+        hub.publish(&crate::monitor::Update::End { status });
+    }
     if let Err(e) = ran {
         if summary.status == RunStatus::Running {
             summary.end(Some(AbortReason::Host {

@@ -98,6 +98,10 @@ impl<L: MotionLink> MotionLink for Recorded<L> {
     fn clock(&self) -> Clock {
         self.link.clock()
     }
+
+    fn health(&self) -> Option<Arc<crate::link::health::LinkHealth>> {
+        self.link.health()
+    }
 }
 
 /// The row of a host message that moves an axis or sets its step clock.

@@ -17,7 +17,12 @@ pub enum RunStatus {
     Running,
     /// Ran to rest as planned.
     Completed,
-    /// Ended early; see the [`AbortReason`].
+    /// Ended early by the operator's controlled stop (Ctrl-C, or the
+    /// monitor's stop button): the reel halted, the table ramped down, and
+    /// the records are complete up to the stop; the [`AbortReason`] is
+    /// [`AbortReason::Operator`].
+    Stopped,
+    /// Ended early otherwise; see the [`AbortReason`].
     Aborted,
 }
 
@@ -26,6 +31,7 @@ impl fmt::Display for RunStatus {
         f.write_str(match self {
             Self::Running => "running",
             Self::Completed => "completed",
+            Self::Stopped => "stopped",
             Self::Aborted => "aborted",
         })
     }
@@ -35,10 +41,14 @@ impl fmt::Display for RunStatus {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum AbortReason {
-    /// The operator stopped it (Ctrl-C: a controlled stop; twice: an emergency stop).
+    /// The operator stopped it (Ctrl-C or the monitor's stop button: a
+    /// controlled stop; Ctrl-C twice: an emergency stop).
     Operator {
         /// An emergency stop (a second Ctrl-C) rather than a controlled one.
         emergency: bool,
+        /// Where the stop came from.
+        #[serde(default)]
+        from: StopSource,
     },
     /// The run's endpoints could not be started or opened: the serial
     /// device, the simulated rig or QEMU (not started, exited, or no pty
@@ -101,6 +111,17 @@ pub enum AbortReason {
     },
 }
 
+/// Where an operator's stop came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopSource {
+    /// Ctrl-C (SIGINT) in the terminal that runs the daemon.
+    #[default]
+    Terminal,
+    /// The stop button of the monitor's page (`--monitor`), with its token.
+    Monitor,
+}
+
 impl AbortReason {
     /// The reason for a link error during the run.
     pub fn from_link(e: &LinkError) -> Self {
@@ -134,10 +155,15 @@ fn chain(e: &dyn std::error::Error) -> String {
 impl fmt::Display for AbortReason {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::Operator { emergency: false } => {
-                f.write_str("stopped by the operator (Ctrl-C): reel halted, table ramped down")
-            }
-            Self::Operator { emergency: true } => f.write_str("emergency stop by the operator (a second Ctrl-C)"),
+            Self::Operator {
+                emergency: false,
+                from: StopSource::Terminal,
+            } => f.write_str("stopped by the operator (Ctrl-C): reel halted, table ramped down"),
+            Self::Operator {
+                emergency: false,
+                from: StopSource::Monitor,
+            } => f.write_str("stopped by the operator (the monitor's stop button): reel halted, table ramped down"),
+            Self::Operator { emergency: true, .. } => f.write_str("emergency stop by the operator (a second Ctrl-C)"),
             Self::StartUp { detail } => write!(f, "the run's endpoints did not start: {detail}"),
             Self::BeforeMotion { detail } => write!(f, "refused before any motion: {detail}"),
             Self::Placement { detail } => write!(f, "placing the rig failed before the table turned: {detail}"),

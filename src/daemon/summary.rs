@@ -7,6 +7,8 @@ use firmware_protocol::message::Axis;
 use serde::Serialize;
 
 use super::capture::{CaptureReport, CaptureRow};
+#[cfg(test)]
+use super::outcome::StopSource;
 use super::outcome::{AbortReason, RunStatus};
 use super::rundir::{Logged, RunDir};
 use crate::dynamics::Model;
@@ -64,7 +66,7 @@ impl Summary {
     }
 
     /// The run's end, the one place its status is set: completed with no
-    /// reason, or aborted. A second abort (closing the records failed after
+    /// reason, stopped (the operator's controlled stop), or aborted. A second abort (closing the records failed after
     /// the run had aborted) keeps the first as the typed reason and adds
     /// itself to the words.
     pub fn end(&mut self, abort: Option<AbortReason>) {
@@ -76,7 +78,13 @@ impl Summary {
             Some(first) => format!("{first}; then {why}"),
             None => why.to_string(),
         });
-        self.status = RunStatus::Aborted;
+        // A controlled stop is `stopped`; anything besides or after it, `aborted`.
+        let stop = matches!(why, AbortReason::Operator { emergency: false, .. });
+        self.status = if stop && self.abort.is_none() {
+            RunStatus::Stopped
+        } else {
+            RunStatus::Aborted
+        };
         self.abort.get_or_insert(why);
     }
 
@@ -456,13 +464,18 @@ mod tests {
             (RunStatus::Completed, true, true)
         );
 
+        let operator = AbortReason::Operator {
+            emergency: false,
+            from: StopSource::Monitor,
+        };
         let mut s = Summary::started("run");
-        s.end(Some(AbortReason::Operator { emergency: false }));
+        s.end(Some(operator.clone()));
+        assert_eq!(s.status, RunStatus::Stopped, "a controlled stop is its own status");
         s.end(Some(AbortReason::Logger {
             detail: "disk full".into(),
         }));
-        assert_eq!(s.status, RunStatus::Aborted);
-        assert_eq!(s.abort, Some(AbortReason::Operator { emergency: false }));
+        assert_eq!(s.status, RunStatus::Aborted, "a fault after the stop aborts it");
+        assert_eq!(s.abort, Some(operator));
         let reason = s.reason.expect("words");
         assert!(reason.contains("; then ") && reason.contains("disk full"), "{reason}");
     }

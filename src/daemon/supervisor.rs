@@ -21,7 +21,7 @@ use super::events::EventsFile;
 use super::experiment::{record_request, verify, write_commanded};
 use super::handler::{event_handler, timing};
 use super::motion_record::Recorded;
-use super::outcome::{AbortReason, PlacementFailed, Refused};
+use super::outcome::{AbortReason, PlacementFailed, Refused, StopSource};
 use super::rundir::{LogMsg, Logged, RunDir};
 use super::summary::{self, Summary};
 use super::task::{EstimatorTask, LoggerTask, Running};
@@ -66,8 +66,15 @@ impl Workers {
         capture: CaptureTask,
         ready: oneshot::Sender<anyhow::Result<()>>,
         log_rx: mpsc::Receiver<LogMsg>,
+        health: Option<Arc<crate::link::health::LinkHealth>>,
     ) -> anyhow::Result<Self> {
         let (status, status_rx) = watch::channel(Status::default());
+        if let Some(hub) = &req.monitor {
+            tokio::spawn(super::feed::status(status_rx.clone(), hub.clone(), health));
+            let (profile, params, observe_s) = (req.profile.clone(), req.rig.params.clone(), req.rig.observe_s());
+            let hub = hub.clone();
+            std::thread::spawn(move || super::feed::plan(&profile, &params, observe_s, &hub));
+        }
         let view = tokio::spawn(display::show(status_rx, req.progress));
         phase(&status, Phase::Connect, None);
         let capture = Running::Thread(capture.spawn(ready)?);
@@ -103,7 +110,7 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
     ep: Endpoints<L>,
     summary: &mut Summary,
 ) -> anyhow::Result<()> {
-    let _events = EventsFile::start(&dir.file("events.jsonl"))?;
+    let _events = EventsFile::start(&dir.file("events.jsonl"), req.monitor.clone())?;
     dir.write("calibration.toml", &req.rig.calibration_text)?;
     let names = (ep.link_name.as_str(), ep.camera_name.as_str());
     record_request(req, dir, names, None)?;
@@ -111,7 +118,7 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
 
     let shared = Arc::new(Shared::new());
     let (stop_tx, stop_rx) = watch::channel(false);
-    spawn_signal_handler(stop_tx, shared.clone());
+    spawn_signal_handler(stop_tx, shared.clone(), req.monitor.clone());
     let (log_tx, log_rx) = mpsc::channel::<LogMsg>(LOG_CAPACITY);
     let (live_tx, live_rx) = mpsc::channel::<CaptureRow>(64);
     let (ready_tx, ready_rx) = oneshot::channel();
@@ -126,8 +133,13 @@ pub(super) async fn run<L: MotionLink + Send + 'static>(
         shared: shared.clone(),
         log: log_tx.clone(),
         live: live_tx,
+        monitor: req.monitor.clone().map(|hub| super::feed::FrameFeed {
+            hub,
+            clock: ep.link.clock(),
+        }),
     };
-    let workers = Workers::start(req, dir, capture, ready_tx, log_rx)?;
+    let health = ep.link.health();
+    let workers = Workers::start(req, dir, capture, ready_tx, log_rx, health)?;
 
     // Every motion command and report into motion.csv, below the session.
     let link = Recorded::new(ep.link, log_tx.clone(), shared.clone());
@@ -356,7 +368,10 @@ async fn stream<L: MotionLink + Send + 'static>(
     let (abort, stats) = match result {
         Ok((_, StreamEnd::Completed, s)) => (None, s),
         Ok((_, StreamEnd::Stopped, s)) => (
-            Some(shared.fault().unwrap_or(AbortReason::Operator { emergency: false })),
+            Some(shared.fault().unwrap_or(AbortReason::Operator {
+                emergency: false,
+                from: shared.stopped_from.get().copied().unwrap_or_default(),
+            })),
             s,
         ),
         Err(e) => (Some(e), StreamStats::default()),
@@ -379,7 +394,11 @@ async fn stream<L: MotionLink + Send + 'static>(
             Some(tb) => shared.set_until(tb.run_s_of_mcu(mcu_end)),
             None => shared.stop.store(true, Ordering::SeqCst),
         }
-        warn!(reason = %why, "run aborted");
+        if matches!(why, AbortReason::Operator { emergency: false, .. }) {
+            warn!(reason = %why, "run stopped");
+        } else {
+            warn!(reason = %why, "run aborted");
+        }
     }
     Ok((
         Motion {
@@ -561,13 +580,27 @@ async fn supervise<L: Send + 'static>(
 }
 
 /// Ctrl-C: the first is a controlled stop, a second one an emergency stop.
-fn spawn_signal_handler(stop: watch::Sender<bool>, shared: Arc<Shared>) {
+/// The monitor's stop button is a first Ctrl-C.
+fn spawn_signal_handler(stop: watch::Sender<bool>, shared: Arc<Shared>, monitor: Option<Arc<crate::monitor::Hub>>) {
+    if let Some(hub) = monitor {
+        let (stop, shared, mut pressed) = (stop.clone(), shared.clone(), hub.stop_requests());
+        tokio::spawn(async move {
+            if pressed.wait_for(|p| *p).await.is_ok() && !*stop.borrow() {
+                let _ = shared.stopped_from.set(StopSource::Monitor);
+                let _ = stop.send(true);
+            }
+        });
+    }
     tokio::spawn(async move {
         while tokio::signal::ctrl_c().await.is_ok() {
             if *stop.borrow() {
-                shared.raise(AbortReason::Operator { emergency: true });
+                shared.raise(AbortReason::Operator {
+                    emergency: true,
+                    from: StopSource::Terminal,
+                });
             } else {
                 warn!("Ctrl-C: controlled stop (reel halts, table ramps down); Ctrl-C again for an emergency stop");
+                let _ = shared.stopped_from.set(StopSource::Terminal);
                 let _ = stop.send(true);
             }
         }

@@ -112,10 +112,12 @@ impl EstimatorTask {
             }
             let a = e1.update(t, r.raw[0]);
             let b = e2.update(t, r.raw[1]);
-            latency.push(clock.now_s() - r.exposure_host_s);
+            let late_s = clock.now_s() - r.exposure_host_s;
+            latency.push(late_s);
             status.send_modify(|s| {
                 s.theta_rad = a.zip(b);
                 s.frames += 1;
+                s.estimate_latency_ms = 1e3 * late_s;
             });
         }
         latency

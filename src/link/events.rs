@@ -24,6 +24,12 @@ pub enum StreamEvent {
         /// MCU clock [ticks].
         clock: u64,
     },
+    /// The streamer's latest wake-up since the telemetry sample before, sent
+    /// before each sample: the live view's streaming jitter.
+    Jitter {
+        /// Lateness [s].
+        late_max_s: f64,
+    },
     /// An MCU telemetry sample.
     Telemetry(Telemetry),
     /// A new clock fit.

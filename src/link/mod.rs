@@ -9,6 +9,7 @@
 pub mod axes;
 pub mod clock;
 pub mod events;
+pub mod health;
 pub mod pace;
 pub mod scale;
 pub mod serial;
@@ -117,4 +118,9 @@ pub trait MotionLink: Send {
     fn recv(&mut self) -> impl std::future::Future<Output = Result<(McuMessage, f64), LinkError>> + Send;
     /// The clock arrivals are stamped on: the session's one clock.
     fn clock(&self) -> crate::clock::Clock;
+    /// The wire's health as the link's own thread measures it, for the
+    /// operator's view; `None` where there is no wire (a test double).
+    fn health(&self) -> Option<Arc<health::LinkHealth>> {
+        None
+    }
 }

@@ -19,6 +19,7 @@ use firmware_protocol::message::{self, HostMessage, McuMessage};
 use firmware_protocol::MAX_FRAME;
 use tokio::sync::mpsc;
 
+use super::health::LinkHealth;
 use super::{LinkError, MotionLink};
 use crate::clock::{Clock, WallClock};
 use crate::realtime::lateness::PassTimer;
@@ -48,6 +49,7 @@ pub struct SerialLink {
     rx: mpsc::UnboundedReceiver<Event>,
     closed: Option<LinkError>,
     clock: Clock,
+    health: Arc<LinkHealth>,
 }
 
 impl SerialLink {
@@ -96,13 +98,15 @@ impl SerialLink {
             })?;
         let (tx, out_rx) = mpsc::channel(64);
         let thread_clock = clock.clone();
+        let health = Arc::new(LinkHealth::default());
+        let thread_health = health.clone();
         // Unbounded toward the async side: the I/O thread never waits for it.
         let (in_tx, rx) = mpsc::unbounded_channel();
         std::thread::Builder::new()
             .name(format!("serial {name}"))
             .spawn(move || {
                 crate::realtime::raise_current_thread_logged("serial link");
-                io_thread(port, out_rx, in_tx, thread_clock)
+                io_thread(port, out_rx, in_tx, thread_clock, thread_health)
             })
             .map_err(|e| LinkError::Open {
                 device: name,
@@ -116,6 +120,7 @@ impl SerialLink {
             rx,
             closed: None,
             clock,
+            health,
         })
     }
 }
@@ -138,6 +143,10 @@ impl MotionLink for SerialLink {
 
     fn clock(&self) -> Clock {
         self.clock.clone()
+    }
+
+    fn health(&self) -> Option<Arc<LinkHealth>> {
+        Some(self.health.clone())
     }
 
     async fn recv(&mut self) -> Result<(McuMessage, f64), LinkError> {
@@ -181,8 +190,9 @@ fn io_thread(
     mut out: mpsc::Receiver<HostMessage>,
     events: mpsc::UnboundedSender<Event>,
     clock: Clock,
+    health: Arc<LinkHealth>,
 ) {
-    let mut io = IoThread::new(port);
+    let mut io = IoThread::new(port, health);
     let close = |e: LinkError| {
         let _ = events.send(Event::Closed(e));
     };
@@ -241,13 +251,16 @@ struct IoThread {
     frame: [u8; MAX_FRAME],
     read_buf: [u8; 512],
     last_sent: Instant,
+    /// The last host frame of any kind (acks too): the wire's silence.
+    last_frame: Instant,
+    health: Arc<LinkHealth>,
     backlog: VecDeque<HostMessage>,
     /// What went out under which seq, to name the message of a `Refused`.
     sent_log: VecDeque<(u8, HostMessage)>,
 }
 
 impl IoThread {
-    fn new(port: Box<dyn serialport::SerialPort>) -> Self {
+    fn new(port: Box<dyn serialport::SerialPort>, health: Arc<LinkHealth>) -> Self {
         // The window is the MCU's advertised receive window once `Identify` arrives.
         let mut link: Link<{ MAX_HOST_WINDOW }> = Link::new();
         link.set_peer_window(1);
@@ -259,6 +272,8 @@ impl IoThread {
             frame: [0u8; MAX_FRAME],
             read_buf: [0u8; 512],
             last_sent: Instant::now(),
+            last_frame: Instant::now(),
+            health,
             backlog: VecDeque::new(),
             sent_log: VecDeque::new(),
         }
@@ -311,9 +326,18 @@ impl IoThread {
             self.backlog.push_back(HostMessage::Heartbeat);
         } else {
             let n = self.link.keepalive(&mut self.frame);
-            send(&mut self.port, &self.frame[..n])?;
+            self.put(n)?;
             self.last_sent = Instant::now();
         }
+        Ok(())
+    }
+
+    /// Writes the frame in `self.frame[..n]`, timing the wire's silence before it.
+    fn put(&mut self, n: usize) -> Result<(), LinkError> {
+        send(&mut self.port, &self.frame[..n])?;
+        let now = Instant::now();
+        self.health.sent_after(now - self.last_frame);
+        self.last_frame = now;
         Ok(())
     }
 
@@ -332,7 +356,7 @@ impl IoThread {
                 self.backlog.push_front(m);
                 break;
             };
-            send(&mut self.port, &self.frame[..n])?;
+            self.put(n)?;
             self.last_sent = Instant::now();
             self.sent_log.push_back((seq, m));
             if self.sent_log.len() > 256 {
@@ -349,8 +373,9 @@ impl IoThread {
     fn poll(&mut self) -> Result<(), Stop> {
         let now = self.now_us();
         while let Some(n) = self.link.poll(now, &mut self.frame) {
-            send(&mut self.port, &self.frame[..n])?;
+            self.put(n)?;
         }
+        self.health.set_retransmitted(self.link.stats().retransmitted);
         if self.link.dead() {
             return Err(LinkError::Disconnected(
                 "no acknowledgement from the MCU (link dead after 8 retransmission timeouts)".into(),

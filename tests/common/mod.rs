@@ -1,6 +1,9 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod http;
+pub mod webdriver;
+
 use std::process::{Command, Output};
 
 use tetherlab::dynamics::{Model, ModelParams, OrbitParams, RigParams};
@@ -184,6 +187,11 @@ impl Stderr {
         let t = text.lock().expect("lock");
         let (t, timeout) = cv.wait_timeout_while(t, patience, |t| !t.contains(pat)).expect("lock");
         assert!(!timeout.timed_out(), "no `{pat}` within {patience:?}:\n{}", *t);
+    }
+
+    /// What the child has written so far.
+    pub fn text(&self) -> String {
+        self.seen.0.lock().expect("lock").clone()
     }
 
     /// Everything the child wrote (call once it has ended).

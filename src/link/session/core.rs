@@ -98,6 +98,8 @@ pub struct StreamCore {
     /// L1 [m] and MCU position [steps] at the reel plan's start, from the first telemetry.
     reel_origin: Option<(f64, i32)>,
     stats: StreamStats,
+    /// The latest wake-up since the last telemetry sample [s] (the live view's jitter).
+    late_since_telemetry_s: f64,
     /// Where the motion phases start on the MCU clock.
     schedule: Schedule,
     /// The experiment's phase (see the module documentation).
@@ -186,6 +188,7 @@ impl StreamCore {
             in_flight: None,
             reel_origin: None,
             stats,
+            late_since_telemetry_s: 0.0,
             schedule: phases,
             phase: Phase::SpinUp,
         };
@@ -258,6 +261,7 @@ impl StreamCore {
     /// Records one wake-up's lateness [s].
     pub fn record_lateness(&mut self, late_s: f64) {
         self.stats.lateness_s.push(late_s);
+        self.late_since_telemetry_s = self.late_since_telemetry_s.max(late_s);
     }
 
     /// What closes a stream on the MCU: telemetry off, drivers off.
@@ -474,6 +478,9 @@ impl StreamCore {
                     self.shaft_log.pop_front();
                 }
                 self.advance(PhaseEvent::Clock(clock as f64), out);
+                out.events.push(StreamEvent::Jitter {
+                    late_max_s: std::mem::take(&mut self.late_since_telemetry_s),
+                });
                 out.events.push(StreamEvent::Telemetry(Telemetry {
                     host_s: at_s,
                     clock,
