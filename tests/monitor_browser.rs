@@ -10,11 +10,14 @@
 //!   its figures, summary and events shown, its recording played with the
 //!   tracked markers; a screenshot; nothing but GET answered.
 //!
+//! - A closed-loop dry-run: each re-plan on the page as it is put in force
+//!   or dropped, as many as `summary.json` counts.
+//!
 //! Screenshots go to `target/screenshots/`; with `TETHERLAB_SCREENSHOTS=docs`
 //! they replace `docs/monitor.png` and `docs/serve.png` (the README's).
 //! Left out of the README's test command (a real-time run and a browser);
 //! CI runs it as a step of its own:
-//! `cargo test --release --test monitor_browser -- --ignored --nocapture`.
+//! `cargo test --release --test monitor_browser -- --ignored --nocapture --test-threads 1`.
 
 mod common;
 
@@ -53,6 +56,56 @@ fn the_monitor_in_a_browser_during_a_dry_run_and_serve_on_its_directory() {
     report_latency(&latency);
     drop(stderr);
     serve_the_runs(&browser, &runs);
+}
+
+#[test]
+#[ignore = "a real-time closed-loop dry-run watched in headless Chromium: CI runs it as a step of its own"]
+fn the_closed_loop_s_re_plans_reach_the_page_as_they_are_accepted_or_dropped() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let runs = tmp.path().join("runs");
+    let cfg = common::short_config(tmp.path(), 0.5);
+    let profile = common::descent(tmp.path(), 3.6);
+    let mut cmd = common::dry_run_command(&cfg, &profile, &runs, "replans");
+    cmd.args(["--closed-loop", "--monitor", "127.0.0.1:0"]);
+    let mut child = cmd.spawn().expect("dry-run starts");
+    let stderr = Stderr::of(&mut child);
+    let url = printed_url(&stderr, "monitor: http://");
+    let browser = Browser::start(1400, 1000);
+    browser.open(&url);
+    browser.wait_until(
+        "return window.monitor.connected === true",
+        "the page connects",
+        Duration::from_secs(30),
+    );
+    let before = browser.eval("return window.monitor.phase;");
+    assert!(
+        before != "transit" && before != "observe",
+        "connected before the transit: {before}"
+    );
+    browser.wait_until(
+        "return window.monitor.ended !== null",
+        "the run's end",
+        Duration::from_secs(120),
+    );
+    let out = child.wait_with_output().expect("exits");
+    let s = summary(&common::run_dir(&out));
+    let c = &s["closed_loop"];
+    let replans = browser.eval("return window.monitor.replans;");
+    let replans = replans.as_array().expect("re-plans");
+    let accepted = replans.iter().filter(|r| r["accepted"] == true).count() as u64;
+    println!(
+        "closed loop on the page: {} re-plans, {accepted} in force; summary: {c}",
+        replans.len()
+    );
+    assert!(c["replans"].as_u64() > Some(0), "{c}");
+    assert_eq!(
+        Some(replans.len() as u64),
+        c["replans"].as_u64(),
+        "every re-plan on the page"
+    );
+    assert_eq!(Some(accepted), c["accepted"].as_u64(), "those in force as such");
+    let listed = browser.eval("return document.getElementById('replans').children.length;");
+    assert_eq!(listed.as_u64(), Some(replans.len() as u64), "listed on the page");
 }
 
 /// The page sees the run: connected, plan, Transit, angles, camera, health.
@@ -214,8 +267,20 @@ fn report_latency(ms: &[f64]) {
     assert!(q(0.99) < 250.0, "p99 {:.1} ms", q(0.99));
 }
 
-/// `tetherlab serve` on the runs: the run, its figures, summary, events and recording.
+/// `tetherlab serve` on the runs: the run, its figures, summary, events and
+/// recording; a small campaign beside it, its table and figure.
 fn serve_the_runs(b: &Browser, runs: &Path) {
+    let campaign = runs.join("campaign-small");
+    let out = common::tetherlab(&[
+        "campaign",
+        "--draws",
+        "2",
+        "--case",
+        "descent-0.6",
+        "--out",
+        campaign.to_str().expect("utf-8"),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let mut serve = Command::new(env!("CARGO_BIN_EXE_tetherlab"))
         .arg("serve")
         .arg(runs)
@@ -256,6 +321,18 @@ fn serve_the_runs(b: &Browser, runs: &Path) {
     );
     assert_eq!(b.eval("return window.browse.summary.status;"), "stopped");
     save_screenshot(b, "serve.png");
+    b.wait_until("return window.browse.campaigns === 1", "the campaign listed", long);
+    b.click("#campaigns a");
+    b.wait_until(
+        "return window.browse.selected === 'campaign-small' && window.browse.figures >= 1",
+        "the campaign's figure",
+        long,
+    );
+    let rows = b.eval("return document.querySelectorAll('#detail table tr').length;");
+    assert!(
+        rows.as_u64() >= Some(5),
+        "the campaign's table: header and four strategies: {rows}"
+    );
     for (method, path) in [("POST", "/api/catalogue"), ("PUT", "/api/file"), ("DELETE", "/")] {
         let r = http::request(&addr, method, path, &[], "").expect("answers");
         assert_eq!(r.status, 405, "{method} {path}: serve is read-only");

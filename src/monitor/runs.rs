@@ -348,9 +348,16 @@ mod tests {
         for bad in ["..", "../..", "/tmp", "20261224T165412Z-a/.."] {
             assert!(dir_of(root, bad).is_err(), "{bad}");
         }
+        // A run whose host died: `running`, and nobody holds its lock.
+        let dead = tmp.path().join("20261224T170000Z-b");
+        std::fs::create_dir(&dead).expect("dir");
+        std::fs::write(dead.join("summary.json"), r#"{"status":"running","kind":"run"}"#).expect("write");
         let c = scan(root);
-        assert_eq!(c.runs.len(), 1);
-        assert_eq!((c.runs[0].name.as_str(), c.runs[0].status.as_str()), ("a", "completed"));
-        assert_eq!(c.runs[0].figures, ["angles.png"]);
+        let names: Vec<&str> = c.runs.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(names, ["b", "a"], "newest first");
+        assert_eq!(c.runs[0].status, "interrupted");
+        assert!(c.runs[0].reason.as_deref().is_some_and(|r| r.contains("host died")));
+        assert_eq!(c.runs[1].status, "completed");
+        assert_eq!(c.runs[1].figures, ["angles.png"]);
     }
 }
