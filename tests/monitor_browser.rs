@@ -227,7 +227,12 @@ fn records_complete(dir: &Path) {
     assert_eq!(s["abort"]["from"], "monitor", "{s}");
     let rows = |name: &str| {
         let mut r = csv::Reader::from_path(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
-        r.records().map(|x| x.unwrap_or_else(|e| panic!("{name}: {e}"))).count()
+        let mut n = 0;
+        for rec in r.records() {
+            rec.unwrap_or_else(|e| panic!("{name}: {e}"));
+            n += 1;
+        }
+        n
     };
     let frames = rows("frame_times.csv");
     assert!(frames > 60, "{frames} frames");
