@@ -21,14 +21,18 @@
 //! is reproducible whatever the thread count, and they run in parallel on
 //! every core (rayon).
 
+pub mod design;
 mod report;
+pub mod shard;
 
+pub use design::Design;
 pub use report::{summarise, write_figure, write_table, Summary};
+pub use shard::{Manifest, MergeError, Share};
 
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::check::{check_profile_from, reel_constant_speed_with_margin, Limits, CHECK_SAMPLES};
 use crate::closed_loop::{run_closed_loop, Camera, Controller, Deadline, LinkFaults, LoopConfig, ReplanRecord};
@@ -74,7 +78,7 @@ impl Default for Mismatch {
 }
 
 /// The four strategies.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Strategy {
     /// Constant speed, ramped within the reel's limit and the tension margin.
@@ -135,8 +139,9 @@ impl Case {
     }
 }
 
-/// One strategy on one draw.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// One strategy on one draw: a row of `campaign.csv`, the same whichever
+/// process (or shard) ran it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Outcome {
     /// Case label.
     pub case: String,
@@ -162,7 +167,9 @@ pub struct Outcome {
     pub replans_accepted: usize,
     /// Re-plans that did not take: failed, rejected, late or not delivered.
     pub replans_dropped: usize,
-    /// Slowest re-solve [ms] (closed loop; wall clock, so not reproducible).
+    /// Slowest re-solve [ms] (closed loop; wall clock, so not reproducible:
+    /// not a column of `campaign.csv`, but of `campaign.timing.csv`).
+    #[serde(skip)]
     pub solve_max_ms: f64,
 }
 
@@ -187,20 +194,66 @@ pub struct Campaign {
 /// `on_done` sees each draw's four outcomes as it finishes (from any thread).
 /// Fails only if a nominal plan cannot be made.
 pub fn run(c: &Campaign, on_done: &(dyn Fn(&[Outcome]) + Sync)) -> anyhow::Result<Vec<Outcome>> {
-    let (limits, plans) = prepare(c)?;
-    let jobs: Vec<(usize, usize)> = (0..c.cases.len())
-        .flat_map(|k| (0..c.draws).map(move |d| (k, d)))
-        .collect();
+    run_share(c, &[], Share::WHOLE, on_done)
+}
+
+/// [`run`] over `designs` (each case on each design, rows labelled
+/// `design/case`; none: `c`'s nominal rig alone), and on `share` of the
+/// (design × case, draw) pairs only ([`Share::pairs`], design-major).
+pub fn run_share(
+    c: &Campaign,
+    designs: &[Design],
+    share: Share,
+    on_done: &(dyn Fn(&[Outcome]) + Sync),
+) -> anyhow::Result<Vec<Outcome>> {
+    let variants: Vec<(Option<&str>, Campaign)> = if designs.is_empty() {
+        vec![(None, c.clone())]
+    } else {
+        designs
+            .iter()
+            .map(|d| {
+                (
+                    Some(d.label.as_str()),
+                    Campaign {
+                        nominal: d.nominal.clone(),
+                        ..c.clone()
+                    },
+                )
+            })
+            .collect()
+    };
+    let prepared = variants
+        .iter()
+        .map(|(label, v)| prepare(v).map_err(|e| e.context(format!("design {}", label.unwrap_or("nominal")))))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let n = c.cases.len();
+    let jobs = share.pairs(variants.len() * n, c.draws);
     let mut out: Vec<Outcome> = jobs
         .par_iter()
-        .flat_map_iter(|&(k, d)| {
-            let (o, _) = run_draw(c, &c.cases[k], d, &plans[k], &limits);
+        .flat_map_iter(|&(i, d)| {
+            let ((label, v), (limits, plans)) = (&variants[i / n], &prepared[i / n]);
+            let (mut o, _) = run_draw(v, &c.cases[i % n], d, &plans[i % n], limits);
+            if let Some(label) = label {
+                o.iter_mut().for_each(|r| r.case = format!("{label}/{}", r.case));
+            }
             on_done(&o);
             o
         })
         .collect();
     out.sort_by(|a, b| (&a.case, a.draw, a.strategy).cmp(&(&b.case, b.draw, b.strategy)));
     Ok(out)
+}
+
+/// The case labels of a campaign over `designs`, in the order of
+/// [`run_share`]'s pairs (design-major).
+pub fn case_labels(c: &Campaign, designs: &[Design]) -> Vec<String> {
+    if designs.is_empty() {
+        return c.cases.iter().map(Case::label).collect();
+    }
+    designs
+        .iter()
+        .flat_map(|d| c.cases.iter().map(move |k| format!("{}/{}", d.label, k.label())))
+        .collect()
 }
 
 /// One draw of each of `c`'s cases, for a study of it: its four outcomes

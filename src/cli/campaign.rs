@@ -6,14 +6,20 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{bail, Context};
-use clap::Args;
+use clap::{Args, Subcommand};
 
-use tetherlab::campaign::{self, Campaign, Case, Mismatch, Outcome, Summary};
+use tetherlab::campaign::{self, Campaign, Case, Mismatch, Outcome, Share, Summary};
+
+/// The wall-clock solve times, beside the reproducible rows.
+const TIMING: &str = "campaign.timing.csv";
 use tetherlab::closed_loop::LoopConfig;
 use tetherlab::dynamics::{ModelParams, RigParams};
 
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct CampaignArgs {
+    #[command(subcommand)]
+    command: Option<CampaignCommand>,
     /// Draws per case (the acceptance uses 200).
     #[arg(long, default_value_t = 200)]
     draws: usize,
@@ -34,7 +40,34 @@ pub struct CampaignArgs {
     /// the same rig as draw N of a whole campaign with this seed.
     #[arg(long, value_name = "N")]
     draw: Option<usize>,
+    /// A sweep over rig designs: a TOML of grids over the nominal rig's
+    /// parameters (`l_m = [0.3, 0.4, 0.5]`); every combination is a design,
+    /// and every case runs on each (rows `design/case`).
+    #[arg(long, value_name = "FILE")]
+    design: Option<PathBuf>,
+    /// Run only the K-th of N shares of the (case, draw) pairs (dealt
+    /// round-robin); `campaign merge` joins the N directories into the
+    /// campaign one process writes.
+    #[arg(long, value_name = "K/N", value_parser = Share::parse)]
+    shard: Option<Share>,
     /// Directory for campaign.csv, campaign.md, campaign.json and campaign.png.
+    #[arg(long, required = true)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, Subcommand)]
+enum CampaignCommand {
+    /// Merge the directories of a campaign's shards (`--shard K/N`) into
+    /// campaign.csv, .md, .json and .png, as one process writes them.
+    Merge(MergeArgs),
+}
+
+#[derive(Debug, Args)]
+struct MergeArgs {
+    /// Every shard's `--out` directory.
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+    /// Directory for the merged campaign.
     #[arg(long)]
     out: PathBuf,
 }
@@ -42,6 +75,10 @@ pub struct CampaignArgs {
 /// Runs the campaign into `--out`: campaign.csv (sorted), campaign.md,
 /// campaign.png and campaign.json, then one line per finding.
 pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
+    if let Some(CampaignCommand::Merge(m)) = a.command {
+        return merge(&m);
+    }
+    let out = a.out.clone().context("--out is required")?;
     let nominal = nominal(a.params.as_deref())?;
     if a.draws == 0 {
         bail!("--draws 0: expected at least 1 draw per case");
@@ -53,7 +90,7 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
             .build_global()
             .context("--threads")?;
     }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let c = Campaign {
         nominal,
         cases,
@@ -63,30 +100,129 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         loop_cfg: LoopConfig::default(),
     };
     if let Some(d) = a.draw {
-        return study(&c, d, &a.out);
+        anyhow::ensure!(
+            a.design.is_none(),
+            "--draw studies one draw of the nominal rig: not with --design"
+        );
+        return study(&c, d, &out);
     }
-    let partial = Partial::create(&a.out)?;
-    let total = c.cases.len() * c.draws;
+    let designs = match &a.design {
+        Some(p) => campaign::design::load(p, &c.nominal)?,
+        None => Vec::new(),
+    };
+    let share = a.shard.unwrap_or(Share::WHOLE);
+    let manifest = campaign::shard::manifest(&c, &designs, share);
+    write_manifest(&manifest, &out)?;
+    let partial = Partial::create(&out)?;
+    let total = share.pairs(manifest.cases.len(), c.draws).len();
     let bar = indicatif::ProgressBar::new(total as u64);
     let started = tetherlab::clock::Stopwatch::start();
-    let outcomes = campaign::run(&c, &|o| {
+    let outcomes = campaign::run_share(&c, &designs, share, &|o| {
         partial.append(o);
         bar.inc(1);
     })?;
     bar.finish_and_clear();
     let wall_s = started.elapsed().as_secs_f64();
-    let mut w = csv::Writer::from_path(a.out.join("campaign.csv"))?;
-    for o in &outcomes {
+    write_rows(&outcomes, &out)?;
+    partial.remove();
+    let summary = campaign::summarise(&outcomes);
+    write_report(&summary, &out)?;
+    let settings = serde_json::json!({ "draws_per_case": c.draws, "seed": c.seed, "mismatch": c.mismatch, "loop": c.loop_cfg, "shard": share, "threads": rayon::current_num_threads(), "wall_s": wall_s });
+    write_json(settings, &summary, &out.join("campaign.json"))?;
+    if share != Share::WHOLE {
+        println!(
+            "share {}/{} of the campaign: {total} of its {} (case, draw) pairs; merge with `tetherlab campaign merge DIR... --out DIR`",
+            share.k,
+            share.n,
+            manifest.cases.len() * c.draws
+        );
+    }
+    let timing = format!("in {wall_s:.0} s on {} threads", rayon::current_num_threads());
+    print_findings(&summary, total, &timing, &out);
+    Ok(())
+}
+
+/// `campaign merge`: the shards' rows, checked to be the whole of one
+/// campaign, into the files one process writes.
+fn merge(m: &MergeArgs) -> anyhow::Result<()> {
+    let (manifest, outcomes) = campaign::shard::merge(&m.dirs)?;
+    std::fs::create_dir_all(&m.out).with_context(|| format!("cannot create {}", m.out.display()))?;
+    write_manifest(&manifest, &m.out)?;
+    write_rows(&outcomes, &m.out)?;
+    merge_timing(&m.dirs, &m.out)?;
+    let summary = campaign::summarise(&outcomes);
+    write_report(&summary, &m.out)?;
+    let mut wall_s = Vec::new();
+    for d in &m.dirs {
+        let j: serde_json::Value = std::fs::read_to_string(d.join("campaign.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default();
+        wall_s.push(j["wall_s"].as_f64());
+    }
+    let settings = serde_json::json!({
+        "draws_per_case": manifest.draws_per_case,
+        "seed": manifest.seed,
+        "mismatch": manifest.settings["mismatch"],
+        "loop": manifest.settings["loop"],
+        "merged_from": m.dirs,
+        "shard_wall_s": wall_s,
+    });
+    write_json(settings, &summary, &m.out.join("campaign.json"))?;
+    let pairs = manifest.cases.len() * manifest.draws_per_case;
+    println!("merged {} shards: {pairs} (case, draw) pairs", m.dirs.len());
+    let shard_s: f64 = wall_s.iter().flatten().sum();
+    let timing = format!("in {shard_s:.0} s of the shards' wall time, added");
+    print_findings(&summary, pairs, &timing, &m.out);
+    Ok(())
+}
+
+/// campaign.csv (sorted rows) and campaign.timing.csv (the wall-clock solve times).
+fn write_rows(outcomes: &[Outcome], out: &Path) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_path(out.join("campaign.csv"))?;
+    for o in outcomes {
         w.serialize(o)?;
     }
     w.flush()?;
-    partial.remove();
-    let summary = campaign::summarise(&outcomes);
-    campaign::write_table(&summary, &a.out.join("campaign.md"))?;
-    campaign::write_figure(&summary, &a.out.join("campaign.png"))?;
-    write_json(&c, wall_s, &summary, &a.out.join("campaign.json"))?;
-    print_findings(&summary, total, wall_s, &a.out);
+    let mut t = csv::Writer::from_path(out.join(TIMING))?;
+    t.write_record(["case", "draw", "strategy", "solve_max_ms"])?;
+    for o in outcomes {
+        t.write_record([
+            o.case.clone(),
+            o.draw.to_string(),
+            o.strategy.name().to_string(),
+            o.solve_max_ms.to_string(),
+        ])?;
+    }
+    t.flush()?;
     Ok(())
+}
+
+/// The shards' campaign.timing.csv, one after the other.
+fn merge_timing(dirs: &[PathBuf], out: &Path) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_path(out.join(TIMING))?;
+    w.write_record(["case", "draw", "strategy", "solve_max_ms"])?;
+    for d in dirs {
+        let Ok(mut r) = csv::Reader::from_path(d.join(TIMING)) else {
+            continue;
+        };
+        for rec in r.records() {
+            w.write_record(&rec.with_context(|| format!("{}", d.join(TIMING).display()))?)?;
+        }
+    }
+    w.flush()?;
+    Ok(())
+}
+
+fn write_report(summary: &Summary, out: &Path) -> anyhow::Result<()> {
+    campaign::write_table(summary, &out.join("campaign.md"))?;
+    campaign::write_figure(summary, &out.join("campaign.png"))
+}
+
+/// shard.json, before anything runs: what this directory is a share of.
+fn write_manifest(m: &campaign::Manifest, out: &Path) -> anyhow::Result<()> {
+    let path = out.join(campaign::shard::MANIFEST);
+    std::fs::write(&path, serde_json::to_string_pretty(m)?).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// `--draw N`: one draw of each case, its outcomes and re-plan records.
@@ -181,25 +317,17 @@ impl Partial {
 }
 
 /// campaign.json: the settings (threads, wall time [s]) and the summary.
-fn write_json(c: &Campaign, wall_s: f64, summary: &Summary, path: &Path) -> anyhow::Result<()> {
-    let json = serde_json::json!({
-        "draws_per_case": c.draws,
-        "seed": c.seed,
-        "mismatch": c.mismatch,
-        "loop": c.loop_cfg,
-        "threads": rayon::current_num_threads(),
-        "wall_s": wall_s,
-        "accepted": summary.accepted(),
-        "summary": summary,
-    });
+fn write_json(mut json: serde_json::Value, summary: &Summary, path: &Path) -> anyhow::Result<()> {
+    json["accepted"] = serde_json::json!(summary.accepted());
+    json["summary"] = serde_json::to_value(summary)?;
     let mut f = File::create(path)?;
     f.write_all(serde_json::to_string_pretty(&json)?.as_bytes())?;
     Ok(())
 }
 
 /// Closed loop against open loop per case, the strategies that violated or
-/// aborted, the totals (`total` draws in `wall_s` [s]) and the acceptance.
-fn print_findings(summary: &Summary, total: usize, wall_s: f64, out: &Path) {
+/// aborted, the totals (`total` draws, and how long they took) and the acceptance.
+fn print_findings(summary: &Summary, total: usize, timing: &str, out: &Path) {
     for (case, r) in &summary.closed_over_open {
         println!(
             "{case}: closed-loop median residual {:.0} % (th1) and {:.0} % (th2) of open-loop optimal's",
@@ -211,9 +339,7 @@ fn print_findings(summary: &Summary, total: usize, wall_s: f64, out: &Path) {
         println!("{}: {n} runs violated a limit or aborted", s.name());
     }
     println!(
-        "{} draws x 4 strategies in {wall_s:.0} s on {} threads; table {}, figure {}",
-        total,
-        rayon::current_num_threads(),
+        "{total} draws x 4 strategies {timing}; table {}, figure {}",
         out.join("campaign.md").display(),
         out.join("campaign.png").display()
     );
