@@ -31,6 +31,9 @@ struct Kinematics {
     d: [Vector2<f64>; 2],
     /// `rdot_i = J_i qd`.
     jac: [Matrix2x3<f64>; 2],
+    /// `(sin, cos)` of th1 and th2: computed once per state (the sines and
+    /// cosines were a fifth of a campaign's time, at seven per evaluation).
+    trig: [(f64, f64); 2],
 }
 
 impl Model {
@@ -67,7 +70,7 @@ impl Model {
         // Newton's law on m2 along tether-2: m2 (a2 - g(r2) + c rdot2) = T2 (cos th2, sin th2).
         let rdot2 = k.jac[1] * s.qd;
         let a2 = k.jac[1] * qdd + acc[1] + rdot2 * self.c_per_s;
-        let (s2, c2) = s.q[1].sin_cos();
+        let (s2, c2) = k.trig[1];
         let t2_n = self.m2_kg * a2.dot(&Vector2::new(c2, s2));
         Prescribed {
             thdd_radps2: thdd,
@@ -127,17 +130,19 @@ impl Model {
         let (l1, l2) = (q[2], self.l_m - q[2]);
         let j1 = Matrix2x3::new(l1 * s1, 0.0, -c1, -l1 * c1, 0.0, -s1);
         let j2 = j1 + Matrix2x3::new(0.0, l2 * s2, c2, 0.0, -l2 * c2, s2);
+        // As `displacements`, from the same sines and cosines.
+        let d1 = Vector2::new(-l1 * c1, -l1 * s1);
         Kinematics {
-            d: self.displacements(q),
+            d: [d1, d1 + Vector2::new(-l2 * c2, -l2 * s2)],
             jac: [j1, j2],
+            trig: [(s1, c1), (s2, c2)],
         }
     }
 
     /// `sigma_i + cor_i - g(r_i)`: the part of each body's acceleration not
     /// proportional to qdd, minus the field (physics.md 2.4).
     fn bias_accels(&self, s: &State, k: &Kinematics) -> [Vector2<f64>; 2] {
-        let (s1, c1) = s.q[0].sin_cos();
-        let (s2, c2) = s.q[1].sin_cos();
+        let [(s1, c1), (s2, c2)] = k.trig;
         let (l1, l2) = (s.q[2], self.l_m - s.q[2]);
         let (th1d, th2d, l1d) = (s.qd[0], s.qd[1], s.qd[2]);
         let sigma1 = Vector2::new(

@@ -144,8 +144,14 @@ fn stage_sens(
     };
     let jac = jacobian_xu(accel, xs, us, scale);
     for (row, g) in jac.iter().enumerate() {
-        ks.row_mut(2 + row)
-            .copy_from(&chain_rule(dxs, g, &[(k, 1.0 - s), (k + 1, s)]));
+        // `chain_rule(dxs, g, ...)`, written in place.
+        let mut out = ks.row_mut(2 + row);
+        out.zip_apply(&dxs.row(0), |y, v| *y = v * g[0]);
+        for (i, gi) in g.iter().enumerate().take(6).skip(1) {
+            out.zip_apply(&dxs.row(i), |y, v| *y += v * *gi);
+        }
+        out[k] += g[6] * (1.0 - s);
+        out[k + 1] += g[6] * s;
     }
 }
 
@@ -174,18 +180,23 @@ pub fn evaluate(
     }
     let mut k_val = [X::zeros(); N_STAGES];
     let mut k_sens: Vec<DMatrix<f64>> = vec![DMatrix::zeros(6, p); N_STAGES];
+    // The stage's sensitivity, updated in place (no allocation per stage).
+    let mut dxs = DMatrix::<f64>::zeros(6, p);
     for k in 0..n {
         for m in 0..grid.substeps {
             // Control inside the interval: u(s) = (1 - s) u_k + s u_{k+1}, s in [0, 1].
             let s0 = m as f64 / grid.substeps as f64;
             for st in 0..N_STAGES {
                 let mut xs = x;
-                let mut dxs = sens.clone();
+                if with_sens {
+                    dxs.copy_from(&sens);
+                }
                 for j in 0..st {
                     if A[st][j] != 0.0 {
                         xs += k_val[j] * (hs * A[st][j]);
                         if with_sens {
-                            dxs += &k_sens[j] * (hs * A[st][j]);
+                            let a = hs * A[st][j];
+                            dxs.zip_apply(&k_sens[j], |y, v| *y += v * a);
                         }
                     }
                 }
@@ -201,7 +212,8 @@ pub fn evaluate(
                 if B[st] != 0.0 {
                     x += k_val[st] * (hs * B[st]);
                     if with_sens {
-                        sens += &k_sens[st] * (hs * B[st]);
+                        let b = hs * B[st];
+                        sens.zip_apply(&k_sens[st], |y, v| *y += v * b);
                     }
                 }
             }
