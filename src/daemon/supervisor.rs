@@ -467,7 +467,10 @@ async fn before_motion<L: MotionLink>(
     let l0 = place_or_stop(&mut rig, req, stop).await?;
     let scale = RigScale::new(&rig.info.axes, l0);
     write_commanded(dir, &req.profile, &cfg, &scale.reel)?;
-    anyhow::ensure!(!*stop.borrow(), "stopped by the operator (Ctrl-C) before any motion");
+    anyhow::ensure!(
+        !*stop.borrow(),
+        "stopped by the operator (Ctrl-C or the monitor's stop) before any motion"
+    );
     Ok(Prepared {
         rig,
         plan,
@@ -491,7 +494,7 @@ async fn place_or_stop<L: MotionLink>(
             if stopped.wait_for(|s| *s).await.is_err() {
                 std::future::pending::<()>().await;
             }
-        } => Err(anyhow::anyhow!("stopped by the operator (Ctrl-C) while placing the rig")),
+        } => Err(anyhow::anyhow!("stopped by the operator (Ctrl-C or the monitor's stop) while placing the rig")),
     };
     if placed.is_err() {
         for axis in [Axis::Slider, Axis::Reel] {
