@@ -1,5 +1,8 @@
 //! `tetherlab campaign`: reproducible from its seed whatever the thread
-//! count, and the files it writes. Issue 25: a campaign in shards
+//! count, and the files it writes. Issue 25: shares 2, 4 and 7 of a
+//! campaign give the rows of the whole (in process). Through the CLI (left
+//! out of the README's test command; CI runs them,
+//! `cargo test --release --test campaign -- --ignored`): a campaign in shards
 //! (`campaign --shard K/N`) merged by `campaign merge` gives the rows one
 //! process writes, byte for byte, for 2, 4 and 7 shards; the merge refuses
 //! shards of another seed, overlapping shares, a missing share and a shard
@@ -70,6 +73,29 @@ fn a_seed_gives_the_same_campaign_on_one_thread_or_two_and_another_seed_another(
         .iter()
         .filter(|o| o.strategy == Strategy::ClosedLoop)
         .all(|o| o.replans_accepted > 5));
+}
+
+#[test]
+fn shares_2_4_and_7_of_a_campaign_give_the_rows_of_the_whole() {
+    use tetherlab::campaign::{run_share, Share};
+    // One case, seven draws; a closed loop that re-plans every 2 s keeps it cheap.
+    let c = Campaign {
+        cases: vec![Case::paper()[0]],
+        loop_cfg: LoopConfig {
+            replan_period_s: 2.0,
+            ..LoopConfig::default()
+        },
+        ..campaign(7, 9)
+    };
+    let whole = deterministic(&on(2, &c));
+    assert_eq!(whole.len(), 7 * Strategy::ALL.len());
+    for n in [2, 4, 7] {
+        let mut merged: Vec<Outcome> = (1..=n)
+            .flat_map(|k| run_share(&c, &[], Share { k, n }, &|_| {}).expect("a share"))
+            .collect();
+        merged.sort_by(|a, b| (&a.case, a.draw, a.strategy).cmp(&(&b.case, b.draw, b.strategy)));
+        assert_eq!(deterministic(&merged), whole, "{n} shares");
+    }
 }
 
 #[test]
@@ -162,6 +188,7 @@ fn read(p: &Path) -> String {
 }
 
 #[test]
+#[ignore = "a campaign in shards through the CLI, 20 s: CI runs it as a step of its own"]
 fn merged_shards_give_the_rows_one_process_writes() {
     let tmp = tempfile::tempdir().expect("tmp");
     let whole = tmp.path().join("whole");
@@ -193,6 +220,7 @@ fn merged_shards_give_the_rows_one_process_writes() {
 }
 
 #[test]
+#[ignore = "a campaign in shards through the CLI, 20 s: CI runs it as a step of its own"]
 fn the_merge_refuses_what_is_not_one_whole_finished_campaign() {
     let tmp = tempfile::tempdir().expect("tmp");
     let a = shards(tmp.path(), "3", 2, "2");
@@ -224,6 +252,7 @@ fn the_merge_refuses_what_is_not_one_whole_finished_campaign() {
 }
 
 #[test]
+#[ignore = "a campaign in shards through the CLI, 20 s: CI runs it as a step of its own"]
 fn a_design_sweep_runs_every_case_on_every_design_and_shards_the_same_way() {
     let tmp = tempfile::tempdir().expect("tmp");
     let design = tmp.path().join("design.toml");
