@@ -184,22 +184,10 @@ fn a_stalled_page_loses_updates_and_publishing_goes_on() {
 fn the_monitor_in_a_browser_during_a_dry_run_and_serve_on_its_directory() {
     let tmp = tempfile::tempdir().expect("tmp");
     let runs = tmp.path().join("runs");
-    let cfg = common::short_config(tmp.path(), 2.0);
-    let profile = common::descent(tmp.path(), 3.6);
-    let mut cmd = common::dry_run_command(&cfg, &profile, &runs, "monitor");
-    cmd.args(["--monitor", "127.0.0.1:0"]);
-    let mut child = cmd.spawn().expect("dry-run starts");
-    let stderr = Stderr::of(&mut child);
-    let url = printed_url(&stderr, "monitor: http://");
-    let addr = url
-        .trim_start_matches("http://")
-        .split('/')
-        .next()
-        .expect("host")
-        .to_string();
+    let (child, stderr, url) = monitored_dry_run(tmp.path(), 2.0, "monitor", &[]);
     let browser = Browser::start(1400, 1000);
     browser.open(&url);
-    watch_the_run(&browser, &addr);
+    watch_the_run(&browser, &host_of(&url));
     let latency = press_stop_and_wait(&browser);
     let out = child.wait_with_output().expect("exits");
     let dir = common::run_dir(&out);
@@ -213,14 +201,7 @@ fn the_monitor_in_a_browser_during_a_dry_run_and_serve_on_its_directory() {
 #[ignore = "a real-time closed-loop dry-run watched in headless Chromium: CI runs it as a step of its own"]
 fn the_closed_loop_s_re_plans_reach_the_page_as_they_are_accepted_or_dropped() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let runs = tmp.path().join("runs");
-    let cfg = common::short_config(tmp.path(), 0.5);
-    let profile = common::descent(tmp.path(), 3.6);
-    let mut cmd = common::dry_run_command(&cfg, &profile, &runs, "replans");
-    cmd.args(["--closed-loop", "--monitor", "127.0.0.1:0"]);
-    let mut child = cmd.spawn().expect("dry-run starts");
-    let stderr = Stderr::of(&mut child);
-    let url = printed_url(&stderr, "monitor: http://");
+    let (child, _stderr, url) = monitored_dry_run(tmp.path(), 0.5, "replans", &["--closed-loop"]);
     let browser = Browser::start(1400, 1000);
     browser.open(&url);
     browser.wait_until(
@@ -447,12 +428,7 @@ fn serve_the_runs(b: &Browser, runs: &Path) {
         .expect("serve starts");
     let stderr = Stderr::of(&mut serve);
     let url = printed_url(&stderr, "serve: http://");
-    let addr = url
-        .trim_start_matches("http://")
-        .split('/')
-        .next()
-        .expect("host")
-        .to_string();
+    let addr = host_of(&url);
     let _kill = KillOnDrop(serve);
     b.open(&url);
     let long = Duration::from_secs(20);
@@ -493,6 +469,29 @@ fn serve_the_runs(b: &Browser, runs: &Path) {
         let r = http::request(&addr, method, path, &[], "").expect("answers");
         assert_eq!(r.status, 405, "{method} {path}: serve is read-only");
     }
+}
+
+/// A real-time dry-run of the paper rig (a 3.6 s descent, `observe_orbits`
+/// of observation) in `dir`, serving its monitor on a free port: the child,
+/// its stderr and the page's URL.
+fn monitored_dry_run(dir: &Path, observe_orbits: f64, name: &str, extra: &[&str]) -> (Child, Stderr, String) {
+    let cfg = common::short_config(dir, observe_orbits);
+    let profile = common::descent(dir, 3.6);
+    let mut cmd = common::dry_run_command(&cfg, &profile, &dir.join("runs"), name);
+    cmd.args(extra).args(["--monitor", "127.0.0.1:0"]);
+    let mut child = cmd.spawn().expect("dry-run starts");
+    let stderr = Stderr::of(&mut child);
+    let url = printed_url(&stderr, "monitor: http://");
+    (child, stderr, url)
+}
+
+/// `host:port` of an `http://host:port/...` URL.
+fn host_of(url: &str) -> String {
+    url.trim_start_matches("http://")
+        .split('/')
+        .next()
+        .expect("host")
+        .to_string()
 }
 
 fn printed_url(stderr: &Stderr, prefix: &str) -> String {
