@@ -76,6 +76,15 @@ fn router(root: Arc<PathBuf>) -> Router {
             "/browse.js",
             get(|| async { ([(header::CONTENT_TYPE, "text/javascript; charset=utf-8")], BROWSE_JS) }),
         )
+        .route(
+            "/markers.js",
+            get(|| async {
+                (
+                    [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
+                    super::server::MARKERS_JS,
+                )
+            }),
+        )
         .route("/api/catalogue", get(catalogue))
         .route("/api/file", get(file))
         .route("/api/frame", get(frame))

@@ -18,6 +18,8 @@ use tokio::sync::broadcast::error::RecvError;
 use super::{Hub, Refusal};
 
 const INDEX_HTML: &str = include_str!("assets/index.html");
+/// The tracked markers over an image: both pages draw them alike.
+pub(super) const MARKERS_JS: &str = include_str!("assets/markers.js");
 const MONITOR_JS: &str = include_str!("assets/monitor.js");
 const UPLOT_JS: &str = include_str!("assets/uPlot.iife.min.js");
 const UPLOT_CSS: &str = include_str!("assets/uPlot.min.css");
@@ -55,6 +57,10 @@ fn router(hub: Arc<Hub>) -> Router {
         .route(
             "/uPlot.min.css",
             get(|| async { asset("text/css; charset=utf-8", UPLOT_CSS) }),
+        )
+        .route(
+            "/markers.js",
+            get(|| async { asset("text/javascript; charset=utf-8", MARKERS_JS) }),
         )
         .route("/events", get(events))
         .route("/camera.jpg", get(camera))

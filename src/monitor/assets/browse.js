@@ -147,7 +147,7 @@ function player(id) {
     const url = URL.createObjectURL(await r.blob());
     await new Promise((ok) => { img.onload = ok; img.onerror = ok; img.src = url; });
     URL.revokeObjectURL(url);
-    draw(overlay, img, JSON.parse(r.headers.get("x-markers") || "[null,null]"));
+    drawTrackedMarkers(overlay, img, JSON.parse(r.headers.get("x-markers") || "[null,null]"));
     const t = Number(r.headers.get("x-t-s"));
     label.textContent = `frame ${r.headers.get("x-frame")}  t ${t.toFixed(2)} s  (${k + 1} of ${state.frames})`;
     seen.framesShown += 1;
@@ -166,24 +166,6 @@ function player(id) {
   slider.oninput = () => { state.k = Number(slider.value); show(state.k); };
   tick();
   return el("div", {}, el("div", { id: "player" }, img, overlay), el("div", { id: "controls" }, button, slider, label));
-}
-
-function draw(overlay, img, markers) {
-  overlay.width = img.naturalWidth;
-  overlay.height = img.naturalHeight;
-  const g = overlay.getContext("2d");
-  const w = img.naturalWidth;
-  g.lineWidth = Math.max(2, w / 400);
-  g.font = `${Math.max(14, w / 45)}px sans-serif`;
-  ["climber", "subsatellite"].forEach((name, i) => {
-    const m = markers[i];
-    g.strokeStyle = g.fillStyle = i === 0 ? "#56b4e9" : "#f0e442";
-    if (m === null) { g.fillText(`${name}: not found (gap)`, 10, (w / 40) * (i + 1.2)); return; }
-    g.beginPath();
-    g.arc(m[0], m[1], w / 60, 0, 2 * Math.PI);
-    g.stroke();
-    g.fillText(name, m[0] + w / 45, m[1]);
-  });
 }
 
 load();
