@@ -11,7 +11,9 @@
 //! over the window (friction and inclination off by the mismatch), which
 //! the next re-plan sees again. Under small angles the angles are nearly
 //! linear in the state, so two Gauss-Newton steps from the differentiator's
-//! guess converge.
+//! guess converge. Their Jacobian comes from the variational equations
+//! integrated with the state ([`integrate_with_sensitivity`]), not from a
+//! finite difference per state (five integrations were a fifth of a campaign).
 
 use nalgebra::{Matrix4, Vector4};
 
@@ -19,12 +21,10 @@ use super::estimator::quadratic;
 use super::Estimate;
 use crate::dynamics::Model;
 use crate::profile::Profile;
-use crate::simulate::{integrate_segment, Angles, Tolerances};
+use crate::simulate::{integrate_segment, integrate_with_sensitivity, Angles, Tolerances};
 
 /// Output points per second of each propagation (linear interpolation between).
 const OUTPUT_HZ: f64 = 240.0;
-/// Finite-difference step on each state [rad, rad/s].
-const FD_STEP: f64 = 1e-5;
 const TOL: Tolerances = Tolerances {
     rtol: 1e-8,
     atol: 1e-10,
@@ -46,22 +46,14 @@ pub fn fit_window(model: &Model, law: &dyn Profile, frames: &[(f64, [f64; 2])]) 
     let head: Vec<_> = frames.iter().copied().take_while(|f| f.0 <= t0 + 0.2).collect();
     let mut z0: Angles = quadratic(&head, t0)?;
     for _ in 0..2 {
-        let base = run(&z0)?;
-        let r = residuals(&base.angles, t0, t1, frames);
-        let mut jac = Vec::with_capacity(4);
-        for k in 0..4 {
-            let mut z = z0;
-            z[k] += FD_STEP;
-            let p = run(&z)?;
-            let rp = residuals(&p.angles, t0, t1, frames);
-            jac.push(rp.iter().zip(&r).map(|(a, b)| (a - b) / FD_STEP).collect::<Vec<f64>>());
-        }
+        let base = integrate_with_sensitivity(model, at, (t0, t1), z0, n_out, TOL).ok()?;
         let mut jtj = Matrix4::zeros();
         let mut jtr = Vector4::zeros();
-        for i in 0..r.len() {
-            let row = Vector4::new(jac[0][i], jac[1][i], jac[2][i], jac[3][i]);
+        for (k, w, j, measured) in frame_samples(base.angles.len(), t0, t1, frames) {
+            let model_th = base.angles[k][j] * (1.0 - w) + base.angles[k + 1][j] * w;
+            let row = (base.sens[k].row(j) * (1.0 - w) + base.sens[k + 1].row(j) * w).transpose();
             jtj += row * row.transpose();
-            jtr += row * r[i];
+            jtr += row * (model_th - measured);
         }
         let step = jtj.try_inverse()? * jtr;
         for k in 0..4 {
@@ -75,18 +67,20 @@ pub fn fit_window(model: &Model, law: &dyn Profile, frames: &[(f64, [f64; 2])]) 
     })
 }
 
-/// Model minus measured, both angles of every frame.
-fn residuals(out: &[Angles], t0: f64, t1: f64, frames: &[(f64, [f64; 2])]) -> Vec<f64> {
-    let n = out.len() - 1;
-    let mut r = Vec::with_capacity(2 * frames.len());
-    for &(t, th) in frames {
+/// Where each frame's angles fall among `n_out` uniform samples from t0 to
+/// t1: `(k, w, angle, measured)`, the model's value being sample k's
+/// `(1 - w)` plus sample k + 1's `w` (linear interpolation).
+fn frame_samples(
+    n_out: usize,
+    t0: f64,
+    t1: f64,
+    frames: &[(f64, [f64; 2])],
+) -> impl Iterator<Item = (usize, f64, usize, f64)> + '_ {
+    let n = n_out - 1;
+    frames.iter().flat_map(move |&(t, th)| {
         let x = (t - t0) / (t1 - t0) * n as f64;
         let k = (x.floor() as usize).min(n.saturating_sub(1));
         let w = x - k as f64;
-        for j in 0..2 {
-            let m = out[k][j] * (1.0 - w) + out[k + 1][j] * w;
-            r.push(m - th[j]);
-        }
-    }
-    r
+        [(k, w, 0, th[0]), (k, w, 1, th[1])]
+    })
 }

@@ -26,14 +26,14 @@ pub struct Prescribed {
 }
 
 /// Per-body kinematics in the rotating frame.
-struct Kinematics {
+pub(super) struct Kinematics {
     /// Displacement of body i from the mother [m].
-    d: [Vector2<f64>; 2],
+    pub(super) d: [Vector2<f64>; 2],
     /// `rdot_i = J_i qd`.
-    jac: [Matrix2x3<f64>; 2],
+    pub(super) jac: [Matrix2x3<f64>; 2],
     /// `(sin, cos)` of th1 and th2: computed once per state (the sines and
     /// cosines were a fifth of a campaign's time, at seven per evaluation).
-    trig: [(f64, f64); 2],
+    pub(super) trig: [(f64, f64); 2],
 }
 
 impl Model {
@@ -115,16 +115,16 @@ impl Model {
     }
 
     /// `sum_i m_i J_i^T J_i`.
-    fn mass_of(&self, k: &Kinematics) -> Matrix3<f64> {
+    pub(super) fn mass_of(&self, k: &Kinematics) -> Matrix3<f64> {
         self.m1_kg * k.jac[0].transpose() * k.jac[0] + self.m2_kg * k.jac[1].transpose() * k.jac[1]
     }
 
     /// Generalized force of per-unit-mass accelerations: `sum_i m_i J_i^T a_i`.
-    fn generalized(&self, k: &Kinematics, a: &[Vector2<f64>; 2]) -> Vector3<f64> {
+    pub(super) fn generalized(&self, k: &Kinematics, a: &[Vector2<f64>; 2]) -> Vector3<f64> {
         self.m1_kg * k.jac[0].transpose() * a[0] + self.m2_kg * k.jac[1].transpose() * a[1]
     }
 
-    fn kinematics(&self, q: &Vector3<f64>) -> Kinematics {
+    pub(super) fn kinematics(&self, q: &Vector3<f64>) -> Kinematics {
         let (s1, c1) = q[0].sin_cos();
         let (s2, c2) = q[1].sin_cos();
         let (l1, l2) = (q[2], self.l_m - q[2]);
@@ -141,7 +141,7 @@ impl Model {
 
     /// `sigma_i + cor_i - g(r_i)`: the part of each body's acceleration not
     /// proportional to qdd, minus the field (physics.md 2.4).
-    fn bias_accels(&self, s: &State, k: &Kinematics) -> [Vector2<f64>; 2] {
+    pub(super) fn bias_accels(&self, s: &State, k: &Kinematics) -> [Vector2<f64>; 2] {
         let [(s1, c1), (s2, c2)] = k.trig;
         let (l1, l2) = (s.q[2], self.l_m - s.q[2]);
         let (th1d, th2d, l1d) = (s.qd[0], s.qd[1], s.qd[2]);
@@ -165,7 +165,7 @@ impl Model {
 
 /// Solves a 2x2 system by Cramer's rule; `a` is the positive definite
 /// angular block of M, with `det = m2 L1^2 L2^2 (m1 + m2 s12^2) > 0`.
-fn solve_2x2(a: &Matrix2<f64>, b: &Vector2<f64>) -> Vector2<f64> {
+pub(super) fn solve_2x2(a: &Matrix2<f64>, b: &Vector2<f64>) -> Vector2<f64> {
     let det = a[(0, 0)] * a[(1, 1)] - a[(0, 1)] * a[(1, 0)];
     Vector2::new(
         (a[(1, 1)] * b[0] - a[(0, 1)] * b[1]) / det,

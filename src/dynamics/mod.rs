@@ -13,11 +13,13 @@
 mod eom;
 pub mod linear;
 mod params;
+mod tangent;
 
 pub use eom::{Prescribed, State};
 pub use params::{ModelParams, OrbitParams, ParamError, RigParams};
+pub use tangent::AccelJacobian;
 
-use nalgebra::Vector2;
+use nalgebra::{Matrix2, Vector2};
 
 /// The two physical systems.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
@@ -161,6 +163,22 @@ impl Model {
                 wc2,
                 omega2,
             } => Vector2::new(-g_in_plane_mps2 + wc2 * r.x, omega2 * r.y),
+        }
+    }
+
+    /// `d field_accel / d d` [1/s^2] at displacement `d`: constant on the
+    /// rig; on the orbit `Omega^2 (f I + 3 (1 - f) r r^T / |r|^2)` with
+    /// `f = 1 - (R/|r|)^3` the factor of [`Model::field_accel`].
+    pub fn field_gradient(&self, d: Vector2<f64>) -> Matrix2<f64> {
+        match self.field {
+            Field::Orbit { omega2, .. } => {
+                let u = self.rel_radius_sq(d);
+                let factor = -(-1.5 * u.ln_1p()).exp_m1();
+                let r = Vector2::new(self.r_m + d.x, d.y);
+                let rho2 = self.r_m * self.r_m * (1.0 + u);
+                (Matrix2::identity() * factor + r * r.transpose() * (3.0 * (1.0 - factor) / rho2)) * omega2
+            }
+            Field::Rig { wc2, omega2, .. } => Matrix2::new(wc2, 0.0, 0.0, omega2),
         }
     }
 

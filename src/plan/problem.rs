@@ -128,15 +128,7 @@ impl<'a> Problem<'a> {
         let u = self.controls(p);
         let need_nodes = derivatives
             && (self.req.min_tension_n.is_some() || self.req.reel_bounds.is_some() || self.req.path_weight > 0.0);
-        let eval = evaluate(
-            self.model,
-            &self.grid,
-            &self.x0,
-            &u,
-            &self.fd_scale,
-            derivatives,
-            need_nodes,
-        );
+        let eval = evaluate(self.model, &self.grid, &self.x0, &u, derivatives, need_nodes);
         let nv = self.n_vars();
         let xf = eval.nodes[eval.nodes.len() - 1];
         let sf = &eval.final_sens * self.u_ref;

@@ -134,24 +134,43 @@ type QpSolution = (DVector<f64>, DVector<f64>, DVector<f64>);
 
 /// Solves the QP subproblem; returns the step and the multipliers of the
 /// equality and tension constraints.
+///
+/// The equality-constrained step comes first: when it keeps every
+/// linearised bound (`m + G d >= 0`), it is the QP's solution with zero
+/// bound multipliers (the KKT conditions hold, and the QP is convex), and
+/// the interior-point solve is skipped. Most iterations are such: the
+/// bounds are active only near a limit (the QP was a fifth of a campaign).
 fn qp_step(lin: &Linearisation) -> Result<QpSolution, PlanError> {
+    let (d, lambda) = equality_step(lin)?;
+    let keeps_bounds = (&lin.t_margin + &lin.t_jac * &d).iter().all(|&m| m >= 0.0);
+    if keeps_bounds {
+        let nu = DVector::zeros(lin.t_margin.len());
+        return Ok((d, lambda, nu));
+    }
+    bounded_step(lin)
+}
+
+/// The step of the QP without its bounds, from its KKT system (LU), and the
+/// equality multipliers.
+fn equality_step(lin: &Linearisation) -> Result<(DVector<f64>, DVector<f64>), PlanError> {
     let n = lin.grad.len();
     let m = lin.c.len();
-    if lin.t_margin.is_empty() {
-        let mut kkt = DMatrix::zeros(n + m, n + m);
-        kkt.view_mut((0, 0), (n, n)).copy_from(&lin.hess);
-        kkt.view_mut((0, n), (n, m)).copy_from(&lin.c_jac.transpose());
-        kkt.view_mut((n, 0), (m, n)).copy_from(&lin.c_jac);
-        let mut rhs = DVector::zeros(n + m);
-        rhs.rows_mut(0, n).copy_from(&(-&lin.grad));
-        rhs.rows_mut(n, m).copy_from(&(-&lin.c));
-        let sol = kkt.lu().solve(&rhs).ok_or(PlanError::SingularKkt)?;
-        return Ok((
-            sol.rows(0, n).into_owned(),
-            sol.rows(n, m).into_owned(),
-            DVector::zeros(0),
-        ));
-    }
+    let mut kkt = DMatrix::zeros(n + m, n + m);
+    kkt.view_mut((0, 0), (n, n)).copy_from(&lin.hess);
+    kkt.view_mut((0, n), (n, m)).copy_from(&lin.c_jac.transpose());
+    kkt.view_mut((n, 0), (m, n)).copy_from(&lin.c_jac);
+    let mut rhs = DVector::zeros(n + m);
+    rhs.rows_mut(0, n).copy_from(&(-&lin.grad));
+    rhs.rows_mut(n, m).copy_from(&(-&lin.c));
+    let sol = kkt.lu().solve(&rhs).ok_or(PlanError::SingularKkt)?;
+    Ok((sol.rows(0, n).into_owned(), sol.rows(n, m).into_owned()))
+}
+
+/// The QP with its bounds, by Clarabel (interior point), which also
+/// certifies an infeasible bound.
+fn bounded_step(lin: &Linearisation) -> Result<QpSolution, PlanError> {
+    let n = lin.grad.len();
+    let m = lin.c.len();
     let k = lin.t_margin.len();
     // Clarabel: min 1/2 d^T P d + q^T d, A d + s = b, s in K.
     // Rows: C d + s = -c (s = 0); -G d + s = m (s >= 0).

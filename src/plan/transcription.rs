@@ -120,17 +120,23 @@ pub fn chain_rule(sens: &DMatrix<f64>, g_xu: &[f64; 7], du: &[(usize, f64)]) -> 
     row
 }
 
-/// One stage's sensitivity to the control nodes, `ks = d f(xs, u(s)) / d u`,
-/// from the stage state's `dxs`; the control is `(1 - s) u_k + s u_{k+1}`
-/// in interval `k`.
+/// Columns of [`crate::dynamics::AccelJacobian`] for `[x; u]` in this
+/// module's order `[th1, th2, th1dot, th2dot, L1, L1dot, u]`.
+const JAC_COLUMN: [usize; 7] = [0, 1, 3, 4, 2, 5, 6];
+
+/// One stage's derivative `k = f(xs, u(s))` and its sensitivity to the
+/// control nodes, `ks = d k / d u`, from the stage state's `dxs` (only the
+/// first `active` columns: the nodes up to `k + 1`, the others are zero);
+/// the control is `(1 - s) u_k + s u_{k+1}` in interval `k`.
 fn stage_sens(
     model: &Model,
     ks: &mut DMatrix<f64>,
     dxs: &DMatrix<f64>,
     (xs, us): (&X, f64),
-    (k, s): (usize, f64),
-    scale: &[f64; 7],
-) {
+    (k, s, active): (usize, f64, usize),
+) -> X {
+    let mut ks = ks.columns_mut(0, active);
+    let dxs = dxs.columns(0, active);
     // Rows 0, 1: d(th_dot); rows 4: d(L1dot); row 5: du/dp (hat functions).
     ks.row_mut(0).copy_from(&dxs.row(2));
     ks.row_mut(1).copy_from(&dxs.row(3));
@@ -138,12 +144,13 @@ fn stage_sens(
     ks.row_mut(5).fill(0.0);
     ks[(5, k)] = 1.0 - s;
     ks[(5, k + 1)] = s;
-    let accel = |x: &X, u: f64| {
-        let f = rhs(model, x, u);
-        SVector::<f64, 2>::new(f[2], f[3])
+    let state = State {
+        q: Vector3::new(xs[0], xs[1], xs[4]),
+        qd: Vector3::new(xs[2], xs[3], xs[5]),
     };
-    let jac = jacobian_xu(accel, xs, us, scale);
-    for (row, g) in jac.iter().enumerate() {
+    let (thdd, jac) = model.prescribed_jacobian(&state, us);
+    for row in 0..2 {
+        let g: [f64; 7] = std::array::from_fn(|i| jac[(row, JAC_COLUMN[i])]);
         // `chain_rule(dxs, g, ...)`, written in place.
         let mut out = ks.row_mut(2 + row);
         out.zip_apply(&dxs.row(0), |y, v| *y = v * g[0]);
@@ -153,6 +160,7 @@ fn stage_sens(
         out[k] += g[6] * (1.0 - s);
         out[k + 1] += g[6] * s;
     }
+    X::new(xs[2], xs[3], thdd[0], thdd[1], xs[5], us)
 }
 
 /// Integrates from `x0` with control nodes `u` (N + 1 values), returning node
@@ -162,7 +170,6 @@ pub fn evaluate(
     grid: &Grid,
     x0: &X,
     u: &DVector<f64>,
-    scale: &[f64; 7],
     with_sens: bool,
     keep_node_sens: bool,
 ) -> Evaluation {
@@ -183,37 +190,41 @@ pub fn evaluate(
     // The stage's sensitivity, updated in place (no allocation per stage).
     let mut dxs = DMatrix::<f64>::zeros(6, p);
     for k in 0..n {
+        // In interval k only the nodes up to k + 1 have moved the state yet.
+        let active = if with_sens { k + 2 } else { 0 };
         for m in 0..grid.substeps {
             // Control inside the interval: u(s) = (1 - s) u_k + s u_{k+1}, s in [0, 1].
             let s0 = m as f64 / grid.substeps as f64;
             for st in 0..N_STAGES {
                 let mut xs = x;
                 if with_sens {
-                    dxs.copy_from(&sens);
+                    dxs.columns_mut(0, active).copy_from(&sens.columns(0, active));
                 }
                 for j in 0..st {
                     if A[st][j] != 0.0 {
                         xs += k_val[j] * (hs * A[st][j]);
                         if with_sens {
                             let a = hs * A[st][j];
-                            dxs.zip_apply(&k_sens[j], |y, v| *y += v * a);
+                            dxs.columns_mut(0, active)
+                                .zip_apply(&k_sens[j].columns(0, active), |y, v| *y += v * a);
                         }
                     }
                 }
                 let s = s0 + C[st] / grid.substeps as f64;
                 let us = (1.0 - s) * u[k] + s * u[k + 1];
-                k_val[st] = rhs(model, &xs, us);
-                if !with_sens {
-                    continue;
-                }
-                stage_sens(model, &mut k_sens[st], &dxs, (&xs, us), (k, s), scale);
+                k_val[st] = if with_sens {
+                    stage_sens(model, &mut k_sens[st], &dxs, (&xs, us), (k, s, active))
+                } else {
+                    rhs(model, &xs, us)
+                };
             }
             for st in 0..N_STAGES {
                 if B[st] != 0.0 {
                     x += k_val[st] * (hs * B[st]);
                     if with_sens {
                         let b = hs * B[st];
-                        sens.zip_apply(&k_sens[st], |y, v| *y += v * b);
+                        sens.columns_mut(0, active)
+                            .zip_apply(&k_sens[st].columns(0, active), |y, v| *y += v * b);
                     }
                 }
             }

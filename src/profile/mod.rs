@@ -5,6 +5,7 @@
 //! step there; the simulator applies the impulse rule at those instants.
 
 mod constant;
+mod quintic;
 mod sampled;
 
 pub use constant::{ConstantSpeed, RampError};

@@ -9,6 +9,7 @@
 
 use std::path::Path;
 
+use super::quintic::Pieces;
 use super::{Profile, ProfilePoint};
 
 /// A profile file that cannot be used; `line` counts from 1 (the header).
@@ -41,6 +42,7 @@ pub struct SampledProfile {
     l1_m: Vec<f64>,
     l1dot_mps: Vec<f64>,
     l1ddot_mps2: Vec<f64>,
+    pieces: Pieces,
 }
 
 impl SampledProfile {
@@ -114,11 +116,13 @@ impl SampledProfile {
                 (v, a)
             }
         };
+        let pieces = Pieces::new(&t_s, &l1_m, &l1dot_mps, &l1ddot_mps2);
         Self {
             t_s,
             l1_m,
             l1dot_mps,
             l1ddot_mps2,
+            pieces,
         }
     }
 
@@ -128,12 +132,12 @@ impl SampledProfile {
     pub fn scaled(&self, time_factor: f64, length_factor: f64) -> Self {
         let v = length_factor / time_factor;
         let a = v / time_factor;
-        Self {
-            t_s: self.t_s.iter().map(|t| t * time_factor).collect(),
-            l1_m: self.l1_m.iter().map(|x| x * length_factor).collect(),
-            l1dot_mps: self.l1dot_mps.iter().map(|x| x * v).collect(),
-            l1ddot_mps2: self.l1ddot_mps2.iter().map(|x| x * a).collect(),
-        }
+        Self::from_knots(
+            self.t_s.iter().map(|t| t * time_factor).collect(),
+            self.l1_m.iter().map(|x| x * length_factor).collect(),
+            Some(self.l1dot_mps.iter().map(|x| x * v).collect()),
+            Some(self.l1ddot_mps2.iter().map(|x| x * a).collect()),
+        )
     }
 
     /// The knot times [s].
@@ -148,30 +152,9 @@ impl Profile for SampledProfile {
     }
 
     fn at(&self, t_s: f64) -> ProfilePoint {
-        let n = self.t_s.len();
         let t = t_s.clamp(0.0, self.duration_s());
-        let i = self.t_s.partition_point(|&k| k <= t).clamp(1, n - 1) - 1;
-        let h = self.t_s[i + 1] - self.t_s[i];
-        let s = (t - self.t_s[i]) / h;
-        let (p0, p1) = (self.l1_m[i], self.l1_m[i + 1]);
-        let (v0, v1) = (self.l1dot_mps[i] * h, self.l1dot_mps[i + 1] * h);
-        let (a0, a1) = (self.l1ddot_mps2[i] * h * h, self.l1ddot_mps2[i + 1] * h * h);
-        // p(s) = sum c_k s^k matching value, slope and curvature at s = 0 and 1.
-        let (c0, c1, c2) = (p0, v0, 0.5 * a0);
-        let big_p = p1 - c0 - c1 - c2;
-        let big_v = v1 - c1 - 2.0 * c2;
-        let big_a = a1 - 2.0 * c2;
-        let c3 = 10.0 * big_p - 4.0 * big_v + 0.5 * big_a;
-        let c4 = -15.0 * big_p + 7.0 * big_v - big_a;
-        let c5 = 6.0 * big_p - 3.0 * big_v + 0.5 * big_a;
-        let p = c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5))));
-        let dp = c1 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)));
-        let ddp = 2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5));
-        ProfilePoint {
-            l1_m: p,
-            l1dot_mps: dp / h,
-            l1ddot_mps2: ddp / (h * h),
-        }
+        let i = self.pieces.interval(&self.t_s, t);
+        self.pieces.at(i, self.t_s[i], t)
     }
 }
 

@@ -5,7 +5,7 @@
 //! reference's tolerances: `atol` rad on the angles and `atol * n` rad/s on
 //! the rates (n: the orbit rate), `rtol` on both.
 
-use nalgebra::{SVector, Vector3};
+use nalgebra::{Matrix4, SVector, Vector3};
 
 use crate::dynamics::{Model, State};
 use crate::ode::{solve_dense, Tolerance};
@@ -35,6 +35,16 @@ pub struct Segment {
     pub angles: Vec<Angles>,
     /// Right-hand-side evaluations used.
     pub evaluations: u32,
+}
+
+/// Dense samples of one segment with the derivative of each sample with
+/// respect to the start: `sens[k][(i, j)] = d angles_i(t_k) / d start_j`.
+#[derive(Debug, Clone)]
+pub struct SensitiveSegment {
+    /// Angles and rates at the sample times (as [`Segment::angles`]).
+    pub angles: Vec<Angles>,
+    /// Their derivatives with respect to the start angles and rates.
+    pub sens: Vec<Matrix4<f64>>,
 }
 
 /// Tolerances of the error control.
@@ -99,4 +109,126 @@ pub fn integrate_segment(
         angles: ys.iter().map(|y| [y[0], y[1], y[2], y[3]]).collect(),
         evaluations: stats.evaluations,
     })
+}
+
+/// As [`integrate_segment`], with the variational equations
+/// `dS/dt = A(t) S`, `S(t0) = I` (A: the exact Jacobian of the angle
+/// dynamics, [`Model::prescribed_jacobian`]) integrated alongside: one
+/// integration instead of one per start component for a finite difference.
+/// The step control sees the angles only, at the tolerances they have in
+/// [`integrate_segment`] (the error norm is an RMS: the sixteen uncontrolled
+/// components would dilute it by sqrt(5), which the tolerances undo).
+pub fn integrate_with_sensitivity(
+    model: &Model,
+    law: impl Fn(f64) -> ProfilePoint,
+    (t0_s, t1_s): (f64, f64),
+    start: Angles,
+    samples: usize,
+    tol: Tolerances,
+) -> Result<SensitiveSegment, IntegrationError> {
+    let n = model.orbit_rate_radps;
+    let samples = samples.max(2);
+    let fail = |reason: String| IntegrationError { t0_s, t1_s, reason };
+    let t_out: Vec<f64> = (0..samples)
+        .map(|k| match k + 1 == samples {
+            true => t1_s,
+            false => t0_s + (t1_s - t0_s) * k as f64 / (samples - 1) as f64,
+        })
+        .collect();
+    let dilution = 5.0_f64.sqrt();
+    let mut atol = SVector::<f64, 20>::repeat(f64::INFINITY);
+    for (i, a) in [tol.atol, tol.atol, tol.atol * n, tol.atol * n].iter().enumerate() {
+        atol[i] = a / dilution;
+    }
+    let tolerance = Tolerance {
+        rtol: tol.rtol / dilution,
+        atol,
+        max_steps: 1_000_000,
+    };
+    let rhs = |t: f64, y: &SVector<f64, 20>| {
+        let p = law(t);
+        let s = State {
+            q: Vector3::new(y[0], y[1], p.l1_m),
+            qd: Vector3::new(y[2], y[3], p.l1dot_mps),
+        };
+        let (thdd, jac) = model.prescribed_jacobian(&s, p.l1ddot_mps2);
+        let mut dy = SVector::<f64, 20>::zeros();
+        dy[0] = y[2];
+        dy[1] = y[3];
+        dy[2] = thdd[0];
+        dy[3] = thdd[1];
+        // S is stored by columns after the angles: S[(i, j)] = y[4 + 4 j + i].
+        for j in 0..4 {
+            let col = |i: usize| y[4 + 4 * j + i];
+            dy[4 + 4 * j] = col(2);
+            dy[4 + 4 * j + 1] = col(3);
+            for r in 0..2 {
+                // AccelJacobian's columns: th1, th2, (L1), th1dot, th2dot.
+                dy[4 + 4 * j + 2 + r] =
+                    jac[(r, 0)] * col(0) + jac[(r, 1)] * col(1) + jac[(r, 3)] * col(2) + jac[(r, 4)] * col(3);
+            }
+        }
+        dy
+    };
+    let mut y0 = SVector::<f64, 20>::zeros();
+    y0.fixed_rows_mut::<4>(0).copy_from_slice(&start);
+    for j in 0..4 {
+        y0[4 + 5 * j] = 1.0;
+    }
+    let (ys, _) = solve_dense(rhs, t0_s, y0, &t_out, &tolerance).map_err(|e| fail(e.to_string()))?;
+    Ok(SensitiveSegment {
+        angles: ys.iter().map(|y| [y[0], y[1], y[2], y[3]]).collect(),
+        sens: ys
+            .iter()
+            .map(|y| Matrix4::from_column_slice(&y.as_slice()[4..]))
+            .collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::{ModelParams, RigParams};
+
+    #[test]
+    fn the_sensitivities_agree_with_finite_differences_of_the_integration() {
+        let model = Model::new(&ModelParams::Rig(RigParams::default()));
+        let law = |t: f64| ProfilePoint {
+            l1_m: 0.15 + 0.01 * t + 0.005 * t * t,
+            l1dot_mps: 0.01 + 0.01 * t,
+            l1ddot_mps2: 0.01,
+        };
+        let tol = Tolerances {
+            rtol: 1e-11,
+            atol: 1e-13,
+        };
+        let z0 = [0.2, -0.1, 0.05, -0.08];
+        let (t0, t1) = (1.0, 3.0);
+        let with = integrate_with_sensitivity(&model, law, (t0, t1), z0, 21, tol).expect("integrates");
+        let plain = integrate_segment(&model, law, t0, t1, z0, 21, tol).expect("integrates");
+        for (a, b) in with.angles.iter().zip(&plain.angles) {
+            assert!((0..4).all(|i| (a[i] - b[i]).abs() < 1e-10), "{a:?} vs {b:?}");
+        }
+        let h = 1e-6;
+        for j in 0..4 {
+            let shifted = |sign: f64| {
+                let mut z = z0;
+                z[j] += sign * h;
+                integrate_segment(&model, law, t0, t1, z, 21, tol)
+                    .expect("integrates")
+                    .angles
+            };
+            let (p, m) = (shifted(1.0), shifted(-1.0));
+            for k in [5, 20] {
+                for i in 0..4 {
+                    let fd = (p[k][i] - m[k][i]) / (2.0 * h);
+                    let exact = with.sens[k][(i, j)];
+                    assert!(
+                        (fd - exact).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "d y{i}(t{k}) / d z{j}: {exact} vs {fd}"
+                    );
+                }
+            }
+        }
+    }
 }

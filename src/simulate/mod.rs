@@ -8,7 +8,9 @@
 mod integrate;
 mod output;
 
-pub use integrate::{integrate_segment, Angles, IntegrationError, Segment, Tolerances};
+pub use integrate::{
+    integrate_segment, integrate_with_sensitivity, Angles, IntegrationError, Segment, SensitiveSegment, Tolerances,
+};
 pub use output::{write_trajectory_csv, Summary};
 
 use nalgebra::Vector3;
