@@ -8,6 +8,7 @@
 //! J changes by less than the refinement tolerance. Shooting is well posed
 //! here: the librations are stable oscillations over at most a few orbits.
 
+mod active_set;
 mod output;
 mod problem;
 mod replan;

@@ -5,8 +5,8 @@
 //! merit function `J + mu (|c|_1 + |min(m, 0)|_1)`.
 //!
 //! Equality-only QPs are solved from their KKT system (nalgebra LU); with
-//! the tension bound, the QP goes to Clarabel (interior point), which also
-//! certifies an infeasible bound.
+//! bounds (tension, the reel's limits), by the dual active-set method of
+//! [`super::active_set`], with Clarabel (interior point) as its fallback.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -14,6 +14,7 @@ use clarabel::solver::{
 };
 use nalgebra::{DMatrix, DVector};
 
+use super::active_set::{self, Failure, Qp};
 use super::problem::{Linearisation, Problem};
 use super::PlanError;
 
@@ -135,19 +136,26 @@ type QpSolution = (DVector<f64>, DVector<f64>, DVector<f64>);
 /// Solves the QP subproblem; returns the step and the multipliers of the
 /// equality and tension constraints.
 ///
-/// The equality-constrained step comes first: when it keeps every
-/// linearised bound (`m + G d >= 0`), it is the QP's solution with zero
-/// bound multipliers (the KKT conditions hold, and the QP is convex), and
-/// the interior-point solve is skipped. Most iterations are such: the
-/// bounds are active only near a limit (the QP was a fifth of a campaign).
+/// Without bounds, the KKT system (LU). With them, the dual active-set
+/// method ([`active_set`]), which starts from the equality-constrained step
+/// and adds only the bounds that step breaks; Clarabel (interior point)
+/// where that method cannot go on (H not positive definite, cycling).
 fn qp_step(lin: &Linearisation) -> Result<QpSolution, PlanError> {
-    let (d, lambda) = equality_step(lin)?;
-    let keeps_bounds = (&lin.t_margin + &lin.t_jac * &d).iter().all(|&m| m >= 0.0);
-    if keeps_bounds {
-        let nu = DVector::zeros(lin.t_margin.len());
-        return Ok((d, lambda, nu));
+    if lin.t_margin.is_empty() {
+        let (d, lambda) = equality_step(lin)?;
+        return Ok((d, lambda, DVector::zeros(0)));
     }
-    bounded_step(lin)
+    let qp = Qp {
+        h: &lin.hess,
+        g: &lin.grad,
+        eq: (&lin.c_jac, &lin.c),
+        bounds: (&lin.t_jac, &lin.t_margin),
+    };
+    match active_set::solve(qp) {
+        Ok(sol) => Ok(sol),
+        Err(Failure::Infeasible) => Err(PlanError::InfeasibleTension),
+        Err(Failure::Singular | Failure::Stalled) => interior_point(qp),
+    }
 }
 
 /// The step of the QP without its bounds, from its KKT system (LU), and the
@@ -166,21 +174,23 @@ fn equality_step(lin: &Linearisation) -> Result<(DVector<f64>, DVector<f64>), Pl
     Ok((sol.rows(0, n).into_owned(), sol.rows(n, m).into_owned()))
 }
 
-/// The QP with its bounds, by Clarabel (interior point), which also
+/// The QP with its bounds by Clarabel (interior point), which also
 /// certifies an infeasible bound.
-fn bounded_step(lin: &Linearisation) -> Result<QpSolution, PlanError> {
-    let n = lin.grad.len();
-    let m = lin.c.len();
-    let k = lin.t_margin.len();
+pub(super) fn interior_point(qp: Qp<'_>) -> Result<QpSolution, PlanError> {
+    let (c_jac, c) = qp.eq;
+    let (t_jac, t_margin) = qp.bounds;
+    let n = qp.g.len();
+    let m = c.len();
+    let k = t_margin.len();
     // Clarabel: min 1/2 d^T P d + q^T d, A d + s = b, s in K.
     // Rows: C d + s = -c (s = 0); -G d + s = m (s >= 0).
-    let p_mat = csc_upper(&lin.hess);
+    let p_mat = csc_upper(qp.h);
     let mut a = DMatrix::zeros(m + k, n);
-    a.view_mut((0, 0), (m, n)).copy_from(&lin.c_jac);
-    a.view_mut((m, 0), (k, n)).copy_from(&(-&lin.t_jac));
+    a.view_mut((0, 0), (m, n)).copy_from(c_jac);
+    a.view_mut((m, 0), (k, n)).copy_from(&(-t_jac));
     let a_mat = csc_full(&a);
-    let b: Vec<f64> = (-&lin.c).iter().chain(lin.t_margin.iter()).copied().collect();
-    let q: Vec<f64> = lin.grad.iter().copied().collect();
+    let b: Vec<f64> = (-c).iter().chain(t_margin.iter()).copied().collect();
+    let q: Vec<f64> = qp.g.iter().copied().collect();
     let cones: [SupportedConeT<f64>; 2] = [ZeroConeT(m), NonnegativeConeT(k)];
     let settings = DefaultSettingsBuilder::default()
         .verbose(false)
