@@ -11,9 +11,10 @@
 //! over the window (friction and inclination off by the mismatch), which
 //! the next re-plan sees again. Under small angles the angles are nearly
 //! linear in the state, so two Gauss-Newton steps from the differentiator's
-//! guess converge. Their Jacobian comes from the variational equations
-//! integrated with the state ([`integrate_with_sensitivity`]), not from a
-//! finite difference per state (five integrations were a fifth of a campaign).
+//! guess converge, the second with the first's Jacobian. The Jacobian comes
+//! from the variational equations integrated with the state
+//! ([`integrate_with_sensitivity`]), not from a finite difference per state
+//! (the eleven integrations of two such steps were a fifth of a campaign).
 
 use nalgebra::{Matrix4, Vector4};
 
@@ -45,26 +46,38 @@ pub fn fit_window(model: &Model, law: &dyn Profile, frames: &[(f64, [f64; 2])]) 
     // The first guess: the differentiator over the window's first 0.2 s, at its start.
     let head: Vec<_> = frames.iter().copied().take_while(|f| f.0 <= t0 + 0.2).collect();
     let mut z0: Angles = quadratic(&head, t0)?;
-    for _ in 0..2 {
-        let base = integrate_with_sensitivity(model, at, (t0, t1), z0, n_out, TOL).ok()?;
-        let mut jtj = Matrix4::zeros();
-        let mut jtr = Vector4::zeros();
-        for (k, w, j, measured) in frame_samples(base.angles.len(), t0, t1, frames) {
-            let model_th = base.angles[k][j] * (1.0 - w) + base.angles[k + 1][j] * w;
-            let row = (base.sens[k].row(j) * (1.0 - w) + base.sens[k + 1].row(j) * w).transpose();
-            jtj += row * row.transpose();
-            jtr += row * (model_th - measured);
-        }
-        let step = jtj.try_inverse()? * jtr;
-        for k in 0..4 {
-            z0[k] -= step[k];
-        }
-    }
+    // Two Gauss-Newton steps, the second with the first's Jacobian: the
+    // angles are nearly linear in the state over a window.
+    let first = integrate_with_sensitivity(model, at, (t0, t1), z0, n_out, TOL).ok()?;
+    let step = gauss_newton_step(&first.angles, &first.sens, (t0, t1), frames)?;
+    z0 = std::array::from_fn(|k| z0[k] - step[k]);
+    let second = run(&z0)?;
+    let step = gauss_newton_step(&second.angles, &first.sens, (t0, t1), frames)?;
+    z0 = std::array::from_fn(|k| z0[k] - step[k]);
     let fitted = run(&z0)?;
     Some(Estimate {
         t_s: t1,
         angles: fitted.angles[fitted.angles.len() - 1],
     })
+}
+
+/// The Gauss-Newton step on the start state from the model's samples
+/// `angles` and their sensitivities `sens` to it (the step is subtracted).
+fn gauss_newton_step(
+    angles: &[Angles],
+    sens: &[Matrix4<f64>],
+    (t0, t1): (f64, f64),
+    frames: &[(f64, [f64; 2])],
+) -> Option<Vector4<f64>> {
+    let mut jtj = Matrix4::zeros();
+    let mut jtr = Vector4::zeros();
+    for (k, w, j, measured) in frame_samples(angles.len(), t0, t1, frames) {
+        let model_th = angles[k][j] * (1.0 - w) + angles[k + 1][j] * w;
+        let row = (sens[k].row(j) * (1.0 - w) + sens[k + 1].row(j) * w).transpose();
+        jtj += row * row.transpose();
+        jtr += row * (model_th - measured);
+    }
+    Some(jtj.try_inverse()? * jtr)
 }
 
 /// Where each frame's angles fall among `n_out` uniform samples from t0 to

@@ -27,8 +27,8 @@ struct Base {
     u: f64,
 }
 
-/// One variable's derivative of the position-dependent parts: `dJ_i` and
-/// the field gradient times `dd_i` are zero for a rate or L1ddot.
+/// A coordinate's derivative of the position-dependent parts: `dJ_i`, and
+/// the unit `dq` that moves the bodies by `J_i dq`.
 struct Moves {
     dj: [Matrix2x3<f64>; 2],
     dq: Vector3<f64>,
@@ -55,52 +55,75 @@ impl Model {
         };
         let grads = [self.field_gradient(base.k.d[0]), self.field_gradient(base.k.d[1])];
         let mut jac = AccelJacobian::zeros();
-        for col in 0..7 {
+        for col in 0..3 {
             let dsigma = sigma_derivative(self, s, &base.k, col);
-            let moves = (col < 3).then(|| position_moves(&base.k, s, self.l_m - s.q[2], col));
-            let dqd = Vector3::from_fn(|i, _| f64::from(u8::from(col == 3 + i)));
-            let du = if col == 6 { 1.0 } else { 0.0 };
-            let d = self.tangent(s, &base, (moves.as_ref(), &grads), dsigma, (dqd, du));
+            let moves = position_moves(&base.k, s, self.l_m - s.q[2], col);
+            let d = self.tangent(s, &base, (&moves, &grads), dsigma);
             jac.set_column(col, &d);
         }
+        // The rates and L1ddot do not move the bodies: their columns at once,
+        // `M_aa^-1 (d rhs_a / d qd)` and `-M_aa^-1 M_al`.
+        let inv = inverse_2x2(&m_aa);
+        let d_rhs = -self.rate_derivative_of_forces(s, &base.k) - base.mass * self.c_per_s;
+        let d_rates = inv * d_rhs.fixed_view::<2, 3>(0, 0);
+        jac.fixed_view_mut::<2, 3>(0, 3).copy_from(&d_rates);
+        jac.set_column(6, &(-(inv * m_al)));
         (thdd, jac)
     }
 
-    /// `d thdd` for one variable: `moves` (a coordinate's), the bias
-    /// accelerations' own derivative `dsigma`, and the rate and L1ddot parts.
+    /// `d f / d qd` (3 x 3): `sum_i m_i J_i^T (d sigma_i / d qd + 2 W R J_i)`,
+    /// R the quarter turn of the Coriolis acceleration.
+    fn rate_derivative_of_forces(&self, s: &State, k: &Kinematics) -> nalgebra::Matrix3<f64> {
+        let ms = [self.m1_kg, self.m2_kg];
+        let d_sigma: [[Vector2<f64>; 2]; 3] = std::array::from_fn(|c| sigma_derivative(self, s, k, 3 + c));
+        let mut out = nalgebra::Matrix3::zeros();
+        for i in 0..2 {
+            let j = &k.jac[i];
+            let mut c = Matrix2x3::from_columns(&[d_sigma[0][i], d_sigma[1][i], d_sigma[2][i]]);
+            for col in 0..3 {
+                c[(0, col)] -= 2.0 * self.w_radps * j[(1, col)];
+                c[(1, col)] += 2.0 * self.w_radps * j[(0, col)];
+            }
+            out += j.transpose() * c * ms[i];
+        }
+        out
+    }
+
+    /// `d thdd` for coordinate `moves` (its `dJ_i` and unit `dq`), with the
+    /// bias accelerations' own derivative `dsigma`; `grads` are the field
+    /// gradients at the bodies.
     fn tangent(
         &self,
         s: &State,
         b: &Base,
-        (moves, grads): (Option<&Moves>, &[Matrix2<f64>; 2]),
+        (moves, grads): (&Moves, &[Matrix2<f64>; 2]),
         dsigma: [Vector2<f64>; 2],
-        (dqd, du): (Vector3<f64>, f64),
     ) -> Vector2<f64> {
         let ms = [self.m1_kg, self.m2_kg];
         let mut df = Vector3::zeros();
         let mut dmass = nalgebra::Matrix3::zeros();
         for i in 0..2 {
             let j = &b.k.jac[i];
-            let mut dv = j * dqd;
-            let mut dacc = dsigma[i];
-            if let Some(m) = moves {
-                dv += m.dj[i] * s.qd;
-                // d(d_i) = J_i dq: the bodies' displacement moves with q.
-                dacc -= grads[i] * (j * m.dq);
-                dmass += (m.dj[i].transpose() * j + j.transpose() * m.dj[i]) * ms[i];
-                df += m.dj[i].transpose() * b.acc[i] * ms[i];
-            }
-            dacc += Vector2::new(-dv.y, dv.x) * (2.0 * self.w_radps);
-            df += j.transpose() * dacc * ms[i];
+            let dj = &moves.dj[i];
+            let dv = dj * s.qd;
+            // d(d_i) = J_i dq: the bodies' displacement moves with q.
+            let dacc = dsigma[i] - grads[i] * (j * moves.dq) + Vector2::new(-dv.y, dv.x) * (2.0 * self.w_radps);
+            dmass += (dj.transpose() * j + j.transpose() * dj) * ms[i];
+            df += (dj.transpose() * b.acc[i] + j.transpose() * dacc) * ms[i];
         }
-        let drhs = -df - self.c_per_s * (dmass * s.qd + b.mass * dqd);
-        let m_al = Vector2::new(b.mass[(0, 2)], b.mass[(1, 2)]);
+        let drhs = -df - self.c_per_s * (dmass * s.qd);
         let dm_al = Vector2::new(dmass[(0, 2)], dmass[(1, 2)]);
         let dm_aa = dmass.fixed_view::<2, 2>(0, 0).into_owned();
-        let db = Vector2::new(drhs[0], drhs[1]) - dm_al * b.u - m_al * du - dm_aa * b.thdd;
+        let db = Vector2::new(drhs[0], drhs[1]) - dm_al * b.u - dm_aa * b.thdd;
         let m_aa = b.mass.fixed_view::<2, 2>(0, 0).into_owned();
         solve_2x2(&m_aa, &db)
     }
+}
+
+/// The inverse of the positive definite angular block of M (see `solve_2x2`).
+fn inverse_2x2(a: &Matrix2<f64>) -> Matrix2<f64> {
+    let det = a[(0, 0)] * a[(1, 1)] - a[(0, 1)] * a[(1, 0)];
+    Matrix2::new(a[(1, 1)], -a[(0, 1)], -a[(1, 0)], a[(0, 0)]) / det
 }
 
 /// `d J_i / d q_col` and the unit `dq` for a coordinate (`col` < 3).

@@ -49,7 +49,9 @@ struct Constraints<'a> {
 
 /// Solves `qp` (see the module doc).
 pub fn solve(qp: Qp<'_>) -> Result<Solution, Failure> {
-    let hinv = nalgebra::Cholesky::new(qp.h.clone()).ok_or(Failure::Singular)?.inverse();
+    let hinv = nalgebra::Cholesky::new(qp.h.clone())
+        .ok_or(Failure::Singular)?
+        .inverse();
     let cons = Constraints {
         qp,
         hinv,
@@ -100,7 +102,11 @@ impl Constraints<'_> {
         let (w, s) = self.schur(active);
         let hinv_g = &self.hinv * self.qp.g;
         let b = DVector::from_iterator(active.len(), active.iter().map(|&k| self.rhs(k))) + w.transpose() * self.qp.g;
-        let u = if active.is_empty() { DVector::zeros(0) } else { s.lu().solve(&b).ok_or(Failure::Singular)? };
+        let u = if active.is_empty() {
+            DVector::zeros(0)
+        } else {
+            s.lu().solve(&b).ok_or(Failure::Singular)?
+        };
         Ok((&w * &u - hinv_g, u))
     }
 
@@ -127,7 +133,13 @@ impl Constraints<'_> {
 
     /// Makes bound p hold, dropping active bounds whose multiplier would turn
     /// negative on the way (the dual step); `d` and `u` move along.
-    fn add(&self, p: usize, active: &mut Vec<usize>, d: &mut DVector<f64>, u: &mut DVector<f64>) -> Result<(), Failure> {
+    fn add(
+        &self,
+        p: usize,
+        active: &mut Vec<usize>,
+        d: &mut DVector<f64>,
+        u: &mut DVector<f64>,
+    ) -> Result<(), Failure> {
         let a_p = self.normal(p);
         let hinv_a = &self.hinv * &a_p;
         let mut u_p = 0.0;

@@ -17,14 +17,21 @@ fn random_qp(rng: &mut rand::rngs::Xoshiro256PlusPlus, n: usize, m: usize, k: us
 fn assert_kkt(qp: Qp<'_>, (d, lambda, nu): &(DVector<f64>, DVector<f64>, DVector<f64>)) {
     let stationarity = qp.h * d + qp.g + qp.eq.0.transpose() * lambda - qp.bounds.0.transpose() * nu;
     let scale = 1.0 + qp.g.amax() + nu.amax() + lambda.amax();
-    assert!(stationarity.amax() < 1e-9 * scale, "stationarity {}", stationarity.amax());
+    assert!(
+        stationarity.amax() < 1e-9 * scale,
+        "stationarity {}",
+        stationarity.amax()
+    );
     let eq = qp.eq.1 + qp.eq.0 * d;
     assert!(eq.amax() < 1e-9, "equalities {}", eq.amax());
     let margin = qp.bounds.1 + qp.bounds.0 * d;
     for (i, (&s, &v)) in margin.iter().zip(nu.iter()).enumerate() {
         assert!(s > -1e-9, "bound {i} violated by {s}");
         assert!(v >= 0.0, "bound {i}'s multiplier {v} < 0");
-        assert!((s * v).abs() < 1e-8 * scale, "bound {i}: margin {s} with multiplier {v}");
+        assert!(
+            (s * v).abs() < 1e-8 * scale,
+            "bound {i}: margin {s} with multiplier {v}"
+        );
     }
 }
 
@@ -49,7 +56,10 @@ fn random_qps_meet_their_kkt_conditions_and_agree_with_the_interior_point() {
         let Ok(sol) = solve(qp) else {
             // Then the interior point must say infeasible too.
             let ip = crate::plan::sqp::interior_point(qp);
-            assert!(matches!(ip, Err(crate::plan::PlanError::InfeasibleTension)), "trial {trial}: {ip:?}");
+            assert!(
+                matches!(ip, Err(crate::plan::PlanError::InfeasibleTension)),
+                "trial {trial}: {ip:?}"
+            );
             infeasible += 1;
             continue;
         };
@@ -57,11 +67,17 @@ fn random_qps_meet_their_kkt_conditions_and_agree_with_the_interior_point() {
         active_seen += sol.2.iter().filter(|&&v| v > 0.0).count();
         // Clarabel at its tolerances of 1e-12 stalls on a few of these.
         if let Ok((d_ip, _, _)) = crate::plan::sqp::interior_point(qp) {
-            assert!((&sol.0 - &d_ip).amax() < 1e-6 * (1.0 + d_ip.amax()), "trial {trial}: steps differ");
+            assert!(
+                (&sol.0 - &d_ip).amax() < 1e-6 * (1.0 + d_ip.amax()),
+                "trial {trial}: steps differ"
+            );
             compared += 1;
         }
     }
-    assert!(active_seen > 200, "the trials should make bounds active ({active_seen} were)");
+    assert!(
+        active_seen > 200,
+        "the trials should make bounds active ({active_seen} were)"
+    );
     assert!(compared > 120, "only {compared} compared with the interior point");
     assert!(infeasible > 5, "only {infeasible} infeasible");
 }
