@@ -9,28 +9,34 @@
 //! base point's sines, cosines, Jacobians and mass matrix; the variables
 //! that do not move the bodies (the rates and L1ddot) skip the position terms.
 
-use nalgebra::{Matrix2, Matrix2x3, SMatrix, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
 
 use super::eom::{solve_2x2, Kinematics};
 use super::{Model, State};
 
-/// `d [th1dd, th2dd] / d [th1, th2, L1, th1dot, th2dot, L1dot, L1ddot]`
-/// [1/s^2, rad/(m s^2), 1/s, rad/(m s), rad/m].
+/// `d [th1dd, th2dd] / d [th1, th2, L1, th1dot, th2dot, L1dot, L1ddot]`,
+/// columns in [1/s^2, 1/s^2, rad/(m s^2), 1/s, 1/s, rad/(m s), rad/m].
 pub type AccelJacobian = SMatrix<f64, 2, 7>;
 
 /// What a tangent needs of the base point.
 struct Base {
+    /// Its kinematics (sines and cosines, J_i, displacements).
     k: Kinematics,
-    mass: nalgebra::Matrix3<f64>,
+    /// Its mass matrix M [kg m^2, kg m, kg].
+    mass: Matrix3<f64>,
+    /// Its bias accelerations `sigma_i + cor_i - g(r_i)` [m/s^2].
     acc: [Vector2<f64>; 2],
+    /// Its angular accelerations [rad/s^2].
     thdd: Vector2<f64>,
-    u: f64,
+    /// The commanded L1ddot [m/s^2].
+    l1dd_mps2: f64,
 }
 
-/// A coordinate's derivative of the position-dependent parts: `dJ_i`, and
-/// the unit `dq` that moves the bodies by `J_i dq`.
+/// A coordinate's derivative of the position-dependent parts.
 struct Moves {
+    /// `d J_i / d q_col` (J_i's units per unit of q_col).
     dj: [Matrix2x3<f64>; 2],
+    /// The unit vector of q_col: the bodies move by `J_i dq`.
     dq: Vector3<f64>,
 }
 
@@ -51,14 +57,14 @@ impl Model {
             mass,
             acc,
             thdd,
-            u: l1dd_mps2,
+            l1dd_mps2,
         };
         let grads = [self.field_gradient(base.k.d[0]), self.field_gradient(base.k.d[1])];
         let mut jac = AccelJacobian::zeros();
         for col in 0..3 {
             let dsigma = sigma_derivative(self, s, &base.k, col);
             let moves = position_moves(&base.k, s, self.l_m - s.q[2], col);
-            let d = self.tangent(s, &base, (&moves, &grads), dsigma);
+            let d = self.tangent(s, &base, &moves, &grads, dsigma);
             jac.set_column(col, &d);
         }
         // The rates and L1ddot do not move the bodies: their columns at once,
@@ -73,10 +79,10 @@ impl Model {
 
     /// `d f / d qd` (3 x 3): `sum_i m_i J_i^T (d sigma_i / d qd + 2 W R J_i)`,
     /// R the quarter turn of the Coriolis acceleration.
-    fn rate_derivative_of_forces(&self, s: &State, k: &Kinematics) -> nalgebra::Matrix3<f64> {
+    fn rate_derivative_of_forces(&self, s: &State, k: &Kinematics) -> Matrix3<f64> {
         let ms = [self.m1_kg, self.m2_kg];
         let d_sigma: [[Vector2<f64>; 2]; 3] = std::array::from_fn(|c| sigma_derivative(self, s, k, 3 + c));
-        let mut out = nalgebra::Matrix3::zeros();
+        let mut out = Matrix3::zeros();
         for i in 0..2 {
             let j = &k.jac[i];
             let mut c = Matrix2x3::from_columns(&[d_sigma[0][i], d_sigma[1][i], d_sigma[2][i]]);
@@ -96,12 +102,13 @@ impl Model {
         &self,
         s: &State,
         b: &Base,
-        (moves, grads): (&Moves, &[Matrix2<f64>; 2]),
+        moves: &Moves,
+        grads: &[Matrix2<f64>; 2],
         dsigma: [Vector2<f64>; 2],
     ) -> Vector2<f64> {
         let ms = [self.m1_kg, self.m2_kg];
         let mut df = Vector3::zeros();
-        let mut dmass = nalgebra::Matrix3::zeros();
+        let mut dmass = Matrix3::zeros();
         for i in 0..2 {
             let j = &b.k.jac[i];
             let dj = &moves.dj[i];
@@ -114,7 +121,7 @@ impl Model {
         let drhs = -df - self.c_per_s * (dmass * s.qd);
         let dm_al = Vector2::new(dmass[(0, 2)], dmass[(1, 2)]);
         let dm_aa = dmass.fixed_view::<2, 2>(0, 0).into_owned();
-        let db = Vector2::new(drhs[0], drhs[1]) - dm_al * b.u - dm_aa * b.thdd;
+        let db = Vector2::new(drhs[0], drhs[1]) - dm_al * b.l1dd_mps2 - dm_aa * b.thdd;
         let m_aa = b.mass.fixed_view::<2, 2>(0, 0).into_owned();
         solve_2x2(&m_aa, &db)
     }

@@ -8,8 +8,10 @@
 //! this method starts at the equality-constrained minimum and adds the most
 //! violated bound, one at a time, each step a solve of the size of the
 //! active set. It stays dual feasible throughout, so an unbounded dual step
-//! certifies an infeasible QP. The caller falls back to Clarabel if H is not
-//! positive definite or the iteration cap is met.
+//! says the QP is infeasible. The caller falls back to Clarabel if H is not
+//! positive definite or the iteration cap is met, and confirms an
+//! infeasible verdict there (a bound nearly dependent on the active ones
+//! looks impossible to this method's 1e-12 test).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -72,16 +74,18 @@ pub fn solve(qp: Qp<'_>) -> Result<Solution, Failure> {
 
 impl Constraints<'_> {
     fn normal(&self, k: usize) -> DVector<f64> {
-        match k < self.m_eq {
-            true => self.qp.eq.0.row(k).transpose(),
-            false => self.qp.bounds.0.row(k - self.m_eq).transpose(),
+        if k < self.m_eq {
+            self.qp.eq.0.row(k).transpose()
+        } else {
+            self.qp.bounds.0.row(k - self.m_eq).transpose()
         }
     }
 
     fn rhs(&self, k: usize) -> f64 {
-        match k < self.m_eq {
-            true => -self.qp.eq.1[k],
-            false => -self.qp.bounds.1[k - self.m_eq],
+        if k < self.m_eq {
+            -self.qp.eq.1[k]
+        } else {
+            -self.qp.bounds.1[k - self.m_eq]
         }
     }
 
@@ -151,10 +155,11 @@ impl Constraints<'_> {
                 s.lu().solve(&(w.transpose() * &a_p)).ok_or(Failure::Singular)?
             };
             let z = &hinv_a - &w * &r;
-            // Blocking: the active bound whose multiplier reaches zero first.
+            // Blocking: the active bound whose multiplier reaches zero first
+            // (a multiplier re-solved to -1e-17 counts as zero, not as a step back).
             let block = (self.m_eq..active.len())
                 .filter(|&j| r[j] > 0.0)
-                .map(|j| (u[j] / r[j], j))
+                .map(|j| (u[j].max(0.0) / r[j], j))
                 .min_by(|a, b| a.0.total_cmp(&b.0));
             let zn = z.dot(&a_p);
             let full = if zn > 1e-12 * a_p.dot(&hinv_a) {

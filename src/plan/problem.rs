@@ -30,7 +30,7 @@ pub struct Problem<'a> {
     pub k_control: f64,
     /// Which of the four angle terms are hard constraints.
     pub hard: [bool; 4],
-    /// Finite-difference scales for `[x; u]`.
+    /// Finite-difference scales for `[x; u]` (the tension bound's gradient).
     pub fd_scale: [f64; 7],
 }
 

@@ -72,23 +72,11 @@ pub fn reel_force(model: &Model, x: &X, u: f64) -> f64 {
     model.prescribed(&s, u).t_n
 }
 
-/// Central-difference gradient of `g(x, u)` with respect to `[x; u]` (7 entries).
+/// Central-difference gradient of `g(x, u)` with respect to `[x; u]` (7
+/// entries), for the tension path bound (once per node, not per stage).
 /// Steps are `1e-5 * scale[i]`, so the error is about 1e-10 relative.
 pub fn gradient_xu(g: impl Fn(&X, f64) -> f64, x: &X, u: f64, scale: &[f64; 7]) -> [f64; 7] {
-    let jac = jacobian_xu(|x, u| SVector::<f64, 1>::new(g(x, u)), x, u, scale);
-    jac[0]
-}
-
-/// Central-difference Jacobian of a vector function `g(x, u)` with respect
-/// to `[x; u]`: `jac[row][col]`.
-pub fn jacobian_xu<const R: usize>(
-    g: impl Fn(&X, f64) -> SVector<f64, R>,
-    x: &X,
-    u: f64,
-    scale: &[f64; 7],
-) -> [[f64; 7]; R] {
-    let mut jac = [[0.0; 7]; R];
-    for i in 0..7 {
+    std::array::from_fn(|i| {
         let h = 1e-5 * scale[i];
         let (mut xp, mut xm, mut up, mut um) = (*x, *x, u, u);
         if i < 6 {
@@ -98,12 +86,8 @@ pub fn jacobian_xu<const R: usize>(
             up += h;
             um -= h;
         }
-        let d = (g(&xp, up) - g(&xm, um)) / (2.0 * h);
-        for (row, out) in jac.iter_mut().enumerate() {
-            out[i] = d[row];
-        }
-    }
-    jac
+        (g(&xp, up) - g(&xm, um)) / (2.0 * h)
+    })
 }
 
 /// Derivative with respect to the controls p of `g(x(p), u(p))`, from the

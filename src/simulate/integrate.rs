@@ -43,7 +43,8 @@ pub struct Segment {
 pub struct SensitiveSegment {
     /// Angles and rates at the sample times (as [`Segment::angles`]).
     pub angles: Vec<Angles>,
-    /// Their derivatives with respect to the start angles and rates.
+    /// Their derivatives with respect to the start angles and rates [1 for
+    /// like quantities, s for an angle per start rate, 1/s for a rate per start angle].
     pub sens: Vec<Matrix4<f64>>,
 }
 
@@ -77,17 +78,8 @@ pub fn integrate_segment(
     tol: Tolerances,
 ) -> Result<Segment, IntegrationError> {
     let n = model.orbit_rate_radps;
-    let samples = samples.max(2);
     let fail = |reason: String| IntegrationError { t0_s, t1_s, reason };
-    let t_out: Vec<f64> = (0..samples)
-        .map(|k| {
-            if k + 1 == samples {
-                t1_s
-            } else {
-                t0_s + (t1_s - t0_s) * k as f64 / (samples - 1) as f64
-            }
-        })
-        .collect();
+    let t_out = uniform_times(t0_s, t1_s, samples);
     let tolerance = Tolerance {
         rtol: tol.rtol,
         atol: SVector::<f64, 4>::new(tol.atol, tol.atol, tol.atol * n, tol.atol * n),
@@ -127,16 +119,12 @@ pub fn integrate_with_sensitivity(
     tol: Tolerances,
 ) -> Result<SensitiveSegment, IntegrationError> {
     let n = model.orbit_rate_radps;
-    let samples = samples.max(2);
     let fail = |reason: String| IntegrationError { t0_s, t1_s, reason };
-    let t_out: Vec<f64> = (0..samples)
-        .map(|k| match k + 1 == samples {
-            true => t1_s,
-            false => t0_s + (t1_s - t0_s) * k as f64 / (samples - 1) as f64,
-        })
-        .collect();
-    let dilution = 5.0_f64.sqrt();
-    let mut atol = SVector::<f64, 20>::repeat(f64::INFINITY);
+    let t_out = uniform_times(t0_s, t1_s, samples);
+    // The error norm is the RMS over the components: the 16 uncontrolled
+    // ones (infinite atol) would dilute the angles' by sqrt(20 / 4).
+    let dilution = (SENS_DIM as f64 / 4.0).sqrt();
+    let mut atol = SVector::<f64, SENS_DIM>::repeat(f64::INFINITY);
     for (i, a) in [tol.atol, tol.atol, tol.atol * n, tol.atol * n].iter().enumerate() {
         atol[i] = a / dilution;
     }
@@ -145,32 +133,8 @@ pub fn integrate_with_sensitivity(
         atol,
         max_steps: 1_000_000,
     };
-    let rhs = |t: f64, y: &SVector<f64, 20>| {
-        let p = law(t);
-        let s = State {
-            q: Vector3::new(y[0], y[1], p.l1_m),
-            qd: Vector3::new(y[2], y[3], p.l1dot_mps),
-        };
-        let (thdd, jac) = model.prescribed_jacobian(&s, p.l1ddot_mps2);
-        let mut dy = SVector::<f64, 20>::zeros();
-        dy[0] = y[2];
-        dy[1] = y[3];
-        dy[2] = thdd[0];
-        dy[3] = thdd[1];
-        // S is stored by columns after the angles: S[(i, j)] = y[4 + 4 j + i].
-        for j in 0..4 {
-            let col = |i: usize| y[4 + 4 * j + i];
-            dy[4 + 4 * j] = col(2);
-            dy[4 + 4 * j + 1] = col(3);
-            for r in 0..2 {
-                // AccelJacobian's columns: th1, th2, (L1), th1dot, th2dot.
-                dy[4 + 4 * j + 2 + r] =
-                    jac[(r, 0)] * col(0) + jac[(r, 1)] * col(1) + jac[(r, 3)] * col(2) + jac[(r, 4)] * col(3);
-            }
-        }
-        dy
-    };
-    let mut y0 = SVector::<f64, 20>::zeros();
+    let rhs = |t: f64, y: &SVector<f64, SENS_DIM>| variational_rhs(model, &law(t), y);
+    let mut y0 = SVector::<f64, SENS_DIM>::zeros();
     y0.fixed_rows_mut::<4>(0).copy_from_slice(&start);
     for j in 0..4 {
         y0[4 + 5 * j] = 1.0;
@@ -183,6 +147,48 @@ pub fn integrate_with_sensitivity(
             .map(|y| Matrix4::from_column_slice(&y.as_slice()[4..]))
             .collect(),
     })
+}
+
+/// The angles and the 4 x 4 sensitivity, stored by columns after them.
+const SENS_DIM: usize = 20;
+
+/// `samples >= 2` uniform instants from t0 to t1, both included (t1 exactly).
+fn uniform_times(t0_s: f64, t1_s: f64, samples: usize) -> Vec<f64> {
+    let samples = samples.max(2);
+    (0..samples)
+        .map(|k| {
+            if k + 1 == samples {
+                t1_s
+            } else {
+                t0_s + (t1_s - t0_s) * k as f64 / (samples - 1) as f64
+            }
+        })
+        .collect()
+}
+
+/// `[angles' rates; A S]` for `y = [angles; S by columns]`: `S[(i, j)] = y[4 + 4 j + i]`.
+fn variational_rhs(model: &Model, p: &ProfilePoint, y: &SVector<f64, SENS_DIM>) -> SVector<f64, SENS_DIM> {
+    let s = State {
+        q: Vector3::new(y[0], y[1], p.l1_m),
+        qd: Vector3::new(y[2], y[3], p.l1dot_mps),
+    };
+    let (thdd, jac) = model.prescribed_jacobian(&s, p.l1ddot_mps2);
+    let mut dy = SVector::<f64, SENS_DIM>::zeros();
+    dy[0] = y[2];
+    dy[1] = y[3];
+    dy[2] = thdd[0];
+    dy[3] = thdd[1];
+    for j in 0..4 {
+        let col = |i: usize| y[4 + 4 * j + i];
+        dy[4 + 4 * j] = col(2);
+        dy[4 + 4 * j + 1] = col(3);
+        for r in 0..2 {
+            // AccelJacobian's columns: th1, th2, (L1), th1dot, th2dot.
+            dy[4 + 4 * j + 2 + r] =
+                jac[(r, 0)] * col(0) + jac[(r, 1)] * col(1) + jac[(r, 3)] * col(2) + jac[(r, 4)] * col(3);
+        }
+    }
+    dy
 }
 
 #[cfg(test)]
@@ -209,7 +215,7 @@ mod tests {
         for (a, b) in with.angles.iter().zip(&plain.angles) {
             assert!((0..4).all(|i| (a[i] - b[i]).abs() < 1e-10), "{a:?} vs {b:?}");
         }
-        let h = 1e-6;
+        let h = 1e-4;
         for j in 0..4 {
             let shifted = |sign: f64| {
                 let mut z = z0;
