@@ -408,7 +408,8 @@ type Assess<'a> = dyn Fn(Strategy, Result<&dyn Profile, String>) -> Outcome + 'a
 /// model, run on the true rig. On the nominal model (whose friction and
 /// inclination are off by the whole mismatch) its medians on three ascents and
 /// descent-0.6 were 0.26-0.36 of open loop's, against 0.16-0.23 here
-/// (issue 22; seed 1, 200 draws). A researcher identifies the rig before
+/// (issue 22; seed 1, 200 draws; 0.18-0.24 on th1 since issue 25's exact
+/// planner Jacobians). A researcher identifies the rig before
 /// running the loop on it; its masses stay nominal (identify does not fit them).
 fn closed_loop(
     c: &Campaign,
