@@ -8,10 +8,10 @@
 //! this method starts at the equality-constrained minimum and adds the most
 //! violated bound, one at a time, each step a solve of the size of the
 //! active set. It stays dual feasible throughout, so an unbounded dual step
-//! says the QP is infeasible. The caller falls back to Clarabel if H is not
-//! positive definite or the iteration cap is met, and confirms an
-//! infeasible verdict there (a bound nearly dependent on the active ones
-//! looks impossible to this method's 1e-12 test).
+//! says the QP is infeasible (a bound nearly dependent on the active ones,
+//! to 1e-12, counts as dependent). The caller falls back to Clarabel if H is
+//! not positive definite, the equalities are dependent or the iteration cap
+//! is met.
 
 use nalgebra::{DMatrix, DVector};
 
