@@ -25,6 +25,21 @@ pub struct Prescribed {
     pub t2_n: f64,
 }
 
+/// The prescribed-L1 dynamics at one state up to the angular accelerations:
+/// what [`Model::prescribed`] and its derivative (`tangent.rs`) both start from.
+pub(super) struct Solved {
+    /// The kinematics (sines and cosines, J_i, displacements).
+    pub(super) k: Kinematics,
+    /// The mass matrix M [kg m^2, kg m, kg].
+    pub(super) mass: Matrix3<f64>,
+    /// The bias accelerations `sigma_i + cor_i - g(r_i)` [m/s^2].
+    pub(super) acc: [Vector2<f64>; 2],
+    /// `-f - c M qd` [N m, N m, N].
+    pub(super) rhs: Vector3<f64>,
+    /// The angular accelerations [rad/s^2].
+    pub(super) thdd: Vector2<f64>,
+}
+
 /// Per-body kinematics in the rotating frame.
 pub(super) struct Kinematics {
     /// Displacement of body i from the mother [m].
@@ -53,17 +68,13 @@ impl Model {
     /// prescribed: rows 1-2 of the EOM give `thdd`, row 3 gives T
     /// (physics.md section 3). `l1dd_mps2` is the commanded L1ddot.
     pub fn prescribed(&self, s: &State, l1dd_mps2: f64) -> Prescribed {
-        let k = self.kinematics(&s.q);
-        let mass = self.mass_of(&k);
-        let acc = self.bias_accels(s, &k);
-        let f = self.generalized(&k, &acc);
-        let rhs = -f - self.c_per_s * (mass * s.qd);
-
-        let m_aa = mass.fixed_view::<2, 2>(0, 0).into_owned();
-        let m_al = Vector2::new(mass[(0, 2)], mass[(1, 2)]);
-        let b = Vector2::new(rhs[0], rhs[1]) - m_al * l1dd_mps2;
-        let thdd = solve_2x2(&m_aa, &b);
-
+        let Solved {
+            k,
+            mass,
+            acc,
+            rhs,
+            thdd,
+        } = self.solve_angles(s, l1dd_mps2);
         let qdd = Vector3::new(thdd[0], thdd[1], l1dd_mps2);
         let t_n = -((mass.row(2) * qdd)[0] - rhs[2]);
 
@@ -76,6 +87,26 @@ impl Model {
             thdd_radps2: thdd,
             t_n,
             t2_n,
+        }
+    }
+
+    /// Rows 1-2 of the EOM solved for `thdd` with L1ddot prescribed.
+    pub(super) fn solve_angles(&self, s: &State, l1dd_mps2: f64) -> Solved {
+        let k = self.kinematics(&s.q);
+        let mass = self.mass_of(&k);
+        let acc = self.bias_accels(s, &k);
+        let f = self.generalized(&k, &acc);
+        let rhs = -f - self.c_per_s * (mass * s.qd);
+        let m_aa = mass.fixed_view::<2, 2>(0, 0).into_owned();
+        let m_al = Vector2::new(mass[(0, 2)], mass[(1, 2)]);
+        let b = Vector2::new(rhs[0], rhs[1]) - m_al * l1dd_mps2;
+        let thdd = solve_2x2(&m_aa, &b);
+        Solved {
+            k,
+            mass,
+            acc,
+            rhs,
+            thdd,
         }
     }
 

@@ -11,26 +11,12 @@
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
 
-use super::eom::{solve_2x2, Kinematics};
+use super::eom::{solve_2x2, Kinematics, Solved};
 use super::{Model, State};
 
 /// `d [th1dd, th2dd] / d [th1, th2, L1, th1dot, th2dot, L1dot, L1ddot]`,
 /// columns in [1/s^2, 1/s^2, rad/(m s^2), 1/s, 1/s, rad/(m s), rad/m].
 pub type AccelJacobian = SMatrix<f64, 2, 7>;
-
-/// What a tangent needs of the base point.
-struct Base {
-    /// Its kinematics (sines and cosines, J_i, displacements).
-    k: Kinematics,
-    /// Its mass matrix M [kg m^2, kg m, kg].
-    mass: Matrix3<f64>,
-    /// Its bias accelerations `sigma_i + cor_i - g(r_i)` [m/s^2].
-    acc: [Vector2<f64>; 2],
-    /// Its angular accelerations [rad/s^2].
-    thdd: Vector2<f64>,
-    /// The commanded L1ddot [m/s^2].
-    l1dd_mps2: f64,
-}
 
 /// A coordinate's derivative of the position-dependent parts.
 struct Moves {
@@ -44,27 +30,15 @@ impl Model {
     /// The angular accelerations at `s` under `l1dd_mps2` and their exact
     /// Jacobian ([`AccelJacobian`]'s columns).
     pub fn prescribed_jacobian(&self, s: &State, l1dd_mps2: f64) -> (Vector2<f64>, AccelJacobian) {
-        let k = self.kinematics(&s.q);
-        let mass = self.mass_of(&k);
-        let acc = self.bias_accels(s, &k);
-        let f = self.generalized(&k, &acc);
-        let rhs = -f - self.c_per_s * (mass * s.qd);
-        let m_aa = mass.fixed_view::<2, 2>(0, 0).into_owned();
-        let m_al = Vector2::new(mass[(0, 2)], mass[(1, 2)]);
-        let thdd = solve_2x2(&m_aa, &(Vector2::new(rhs[0], rhs[1]) - m_al * l1dd_mps2));
-        let base = Base {
-            k,
-            mass,
-            acc,
-            thdd,
-            l1dd_mps2,
-        };
+        let base = self.solve_angles(s, l1dd_mps2);
+        let m_aa = base.mass.fixed_view::<2, 2>(0, 0).into_owned();
+        let m_al = Vector2::new(base.mass[(0, 2)], base.mass[(1, 2)]);
         let grads = [self.field_gradient(base.k.d[0]), self.field_gradient(base.k.d[1])];
         let mut jac = AccelJacobian::zeros();
         for col in 0..3 {
             let dsigma = sigma_derivative(self, s, &base.k, col);
             let moves = position_moves(&base.k, s, self.l_m - s.q[2], col);
-            let d = self.tangent(s, &base, &moves, &grads, dsigma);
+            let d = self.tangent((s, l1dd_mps2), &base, &moves, &grads, dsigma);
             jac.set_column(col, &d);
         }
         // The rates and L1ddot do not move the bodies: their columns at once,
@@ -74,7 +48,7 @@ impl Model {
         let d_rates = inv * d_rhs.fixed_view::<2, 3>(0, 0);
         jac.fixed_view_mut::<2, 3>(0, 3).copy_from(&d_rates);
         jac.set_column(6, &(-(inv * m_al)));
-        (thdd, jac)
+        (base.thdd, jac)
     }
 
     /// `d f / d qd` (3 x 3): `sum_i m_i J_i^T (d sigma_i / d qd + 2 W R J_i)`,
@@ -95,13 +69,14 @@ impl Model {
         out
     }
 
-    /// `d thdd` for coordinate `moves` (its `dJ_i` and unit `dq`), with the
-    /// bias accelerations' own derivative `dsigma`; `grads` are the field
+    /// `d thdd` at the base point `b` (state `s` under `l1dd_mps2` [m/s^2])
+    /// for coordinate `moves` (its `dJ_i` and unit `dq`), with the bias
+    /// accelerations' own derivative `dsigma`; `grads` are the field
     /// gradients at the bodies.
     fn tangent(
         &self,
-        s: &State,
-        b: &Base,
+        (s, l1dd_mps2): (&State, f64),
+        b: &Solved,
         moves: &Moves,
         grads: &[Matrix2<f64>; 2],
         dsigma: [Vector2<f64>; 2],
@@ -121,7 +96,7 @@ impl Model {
         let drhs = -df - self.c_per_s * (dmass * s.qd);
         let dm_al = Vector2::new(dmass[(0, 2)], dmass[(1, 2)]);
         let dm_aa = dmass.fixed_view::<2, 2>(0, 0).into_owned();
-        let db = Vector2::new(drhs[0], drhs[1]) - dm_al * b.l1dd_mps2 - dm_aa * b.thdd;
+        let db = Vector2::new(drhs[0], drhs[1]) - dm_al * l1dd_mps2 - dm_aa * b.thdd;
         let m_aa = b.mass.fixed_view::<2, 2>(0, 0).into_owned();
         solve_2x2(&m_aa, &db)
     }
@@ -265,18 +240,15 @@ mod tests {
     }
 
     #[test]
-    fn the_jacobian_agrees_with_central_differences_on_the_rig() {
-        let model = Model::new(&ModelParams::Rig(RigParams::default()));
-        let n = model.orbit_rate_radps;
-        let l = model.l_m;
-        check(&model, &states(l, n), &[1.0, 1.0, l, n, n, l * n, l * n * n]);
-    }
-
-    #[test]
-    fn the_jacobian_agrees_with_central_differences_on_the_orbit() {
-        let model = Model::new(&ModelParams::Orbit(OrbitParams::default()));
-        let n = model.orbit_rate_radps;
-        let l = model.l_m;
-        check(&model, &states(l, n), &[1.0, 1.0, l, n, n, l * n, l * n * n]);
+    fn the_jacobian_agrees_with_central_differences_on_the_rig_and_the_orbit() {
+        for params in [
+            ModelParams::Rig(RigParams::default()),
+            ModelParams::Orbit(OrbitParams::default()),
+        ] {
+            let model = Model::new(&params);
+            let n = model.orbit_rate_radps;
+            let l = model.l_m;
+            check(&model, &states(l, n), &[1.0, 1.0, l, n, n, l * n, l * n * n]);
+        }
     }
 }

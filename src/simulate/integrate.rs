@@ -77,21 +77,18 @@ pub fn integrate_segment(
     samples: usize,
     tol: Tolerances,
 ) -> Result<Segment, IntegrationError> {
-    let n = model.orbit_rate_radps;
     let fail = |reason: String| IntegrationError { t0_s, t1_s, reason };
     let t_out = uniform_times(t0_s, t1_s, samples);
     let tolerance = Tolerance {
         rtol: tol.rtol,
-        atol: SVector::<f64, 4>::new(tol.atol, tol.atol, tol.atol * n, tol.atol * n),
+        atol: SVector::<f64, 4>::from(angle_atol(model, tol)),
         max_steps: 1_000_000,
     };
     let rhs = |t: f64, y: &SVector<f64, 4>| {
         let p = law(t);
-        let s = State {
-            q: Vector3::new(y[0], y[1], p.l1_m),
-            qd: Vector3::new(y[2], y[3], p.l1dot_mps),
-        };
-        let thdd = model.prescribed(&s, p.l1ddot_mps2).thdd_radps2;
+        let thdd = model
+            .prescribed(&angle_state(y.as_slice(), &p), p.l1ddot_mps2)
+            .thdd_radps2;
         SVector::<f64, 4>::new(y[2], y[3], thdd[0], thdd[1])
     };
     let (ys, stats) =
@@ -118,14 +115,13 @@ pub fn integrate_with_sensitivity(
     samples: usize,
     tol: Tolerances,
 ) -> Result<SensitiveSegment, IntegrationError> {
-    let n = model.orbit_rate_radps;
     let fail = |reason: String| IntegrationError { t0_s, t1_s, reason };
     let t_out = uniform_times(t0_s, t1_s, samples);
     // The error norm is the RMS over the components: the 16 uncontrolled
     // ones (infinite atol) would dilute the angles' by sqrt(20 / 4).
     let dilution = (SENS_DIM as f64 / 4.0).sqrt();
     let mut atol = SVector::<f64, SENS_DIM>::repeat(f64::INFINITY);
-    for (i, a) in [tol.atol, tol.atol, tol.atol * n, tol.atol * n].iter().enumerate() {
+    for (i, a) in angle_atol(model, tol).iter().enumerate() {
         atol[i] = a / dilution;
     }
     let tolerance = Tolerance {
@@ -152,6 +148,21 @@ pub fn integrate_with_sensitivity(
 /// The angles and the 4 x 4 sensitivity, stored by columns after them.
 const SENS_DIM: usize = 20;
 
+/// The absolute tolerances on `[th1, th2, th1dot, th2dot]`: `atol` rad on
+/// the angles, `atol * n` rad/s on the rates (n: the orbit rate).
+fn angle_atol(model: &Model, tol: Tolerances) -> [f64; 4] {
+    let n = model.orbit_rate_radps;
+    [tol.atol, tol.atol, tol.atol * n, tol.atol * n]
+}
+
+/// The model's state from the angles and rates `y[0..4]` and the climber's `p`.
+fn angle_state(y: &[f64], p: &ProfilePoint) -> State {
+    State {
+        q: Vector3::new(y[0], y[1], p.l1_m),
+        qd: Vector3::new(y[2], y[3], p.l1dot_mps),
+    }
+}
+
 /// `samples >= 2` uniform instants from t0 to t1, both included (t1 exactly).
 fn uniform_times(t0_s: f64, t1_s: f64, samples: usize) -> Vec<f64> {
     let samples = samples.max(2);
@@ -168,11 +179,7 @@ fn uniform_times(t0_s: f64, t1_s: f64, samples: usize) -> Vec<f64> {
 
 /// `[angles' rates; A S]` for `y = [angles; S by columns]`: `S[(i, j)] = y[4 + 4 j + i]`.
 fn variational_rhs(model: &Model, p: &ProfilePoint, y: &SVector<f64, SENS_DIM>) -> SVector<f64, SENS_DIM> {
-    let s = State {
-        q: Vector3::new(y[0], y[1], p.l1_m),
-        qd: Vector3::new(y[2], y[3], p.l1dot_mps),
-    };
-    let (thdd, jac) = model.prescribed_jacobian(&s, p.l1ddot_mps2);
+    let (thdd, jac) = model.prescribed_jacobian(&angle_state(y.as_slice(), p), p.l1ddot_mps2);
     let mut dy = SVector::<f64, SENS_DIM>::zeros();
     dy[0] = y[2];
     dy[1] = y[3];
